@@ -1,0 +1,104 @@
+"""The engine seam on a system with a closed-form answer: a double integrator under state feedback."""
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+
+import mcdesign  # noqa: F401  (float64)
+from mcdesign.engine import monte_carlo, rollout, vehicle_keys
+
+
+@dataclass(frozen=True)
+class DoubleIntegrator:
+    noise: float = 0.0
+
+    def dynamics(self, params, x, u):
+        return jnp.array([x[1], u / params["m"]])
+
+    def actuate(self, params, command, key):
+        return command + self.noise * jax.random.normal(key, ())
+
+    def measure(self, params, x, key):
+        return x
+
+    def perturb(self, params, key):
+        return {"m": params["m"] * (1.0 + 0.1 * jax.random.uniform(key, (), minval=-1, maxval=1))}
+
+
+@dataclass(frozen=True)
+class StateFeedback:
+    def init(self, params, y0, ref0):
+        return jnp.zeros(())
+
+    def step(self, params, state, y, ref, t):
+        return state + 1.0, -params["K"] @ (y - jnp.array([ref, 0.0]))
+
+
+@dataclass(frozen=True)
+class Step:
+    dt: float = 0.01
+    n_steps: int = 200
+    substeps: int = 2
+    record_every: int = 10
+    x0: tuple = (1.0, 0.0)
+
+    def initial_state(self, params, key):
+        return jnp.array(self.x0)
+
+    def reference(self, t):
+        return jnp.zeros(())
+
+    def step_stats(self, params, x, command, u):
+        return {"steps": jnp.ones(()), "u2": u**2}
+
+    def final_stats(self, params, x, ref):
+        return {"failed": jnp.abs(x[0] - ref) > 0.5, "distance": jnp.abs(x[0] - ref)}
+
+    def diverged(self, params, x):
+        return jnp.abs(x[0]) > 1e3
+
+    def record(self, params, x, command):
+        return x[0]
+
+
+def test_rollout_matches_exact_discretization():
+    # With u held over each period, the sampled closed loop is exactly x+ = (Ad - Bd K) x.
+    K = jnp.array([2.0, 3.0])
+    plant, ctrl, sc = DoubleIntegrator(), StateFeedback(), Step(substeps=4)
+    res = jax.jit(lambda: rollout(plant, ctrl, sc, {"m": 1.0}, {"K": K}, jax.random.PRNGKey(0), record=True))()
+    A = np.array([[0, 1], [0, 0.0]])
+    B = np.array([[0], [1.0]])
+    M = scipy.linalg.expm(np.block([[A, B], [np.zeros((1, 3))]]) * sc.dt)
+    Ad, Bd = M[:2, :2], M[:2, 2:]
+    Acl = Ad - Bd @ np.asarray(K)[None]
+    x = np.array(sc.x0)
+    xs = []
+    for k in range(sc.n_steps):
+        if k % sc.record_every == 0:
+            xs.append(x[0])
+        x = Acl @ x
+    np.testing.assert_allclose(res.final_state, x, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(res.trajectory, xs, rtol=1e-6, atol=1e-9)
+    assert float(res.step_stats["steps"]) == sc.n_steps
+    assert not bool(res.failed)
+
+
+def test_divergence_is_contained_and_counted():
+    plant, ctrl, sc = DoubleIntegrator(), StateFeedback(), Step()
+    keys = vehicle_keys(0, jnp.arange(1), 8)[0]
+    good = {"K": jnp.array([2.0, 3.0])}
+    bad = {"K": jnp.array([-50.0, -50.0])}  # destabilizing
+    r_good = monte_carlo(plant, ctrl, sc, {"m": 1.0}, good, keys)
+    r_bad = monte_carlo(plant, ctrl, sc, {"m": 1.0}, bad, keys)
+    assert int(r_good.failed.sum()) == 0
+    assert int(r_bad.failed.sum()) == 8
+    assert bool(jnp.all(jnp.isfinite(r_bad.final_state)))
+
+
+def test_keys_do_not_depend_on_layout():
+    a = vehicle_keys(3, jnp.arange(10), 5)
+    b = vehicle_keys(3, jnp.arange(4, 7), 5)
+    np.testing.assert_array_equal(np.asarray(a[4:7]), np.asarray(b))
