@@ -1,0 +1,115 @@
+"""Shared fixtures for the Monospinner core tests (issue 2).
+
+Everything expensive is computed once per session: the paper vehicle, its jitted design (hover ->
+equilibrium -> linear model -> LQR), and one subprocess run of ``mcdesign analyze`` on the shipped paper
+config. Helpers that build vehicles from plain numbers live here too, so that the special cases of Section
+3.2.3 and the random batches are written the same way everywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mcdesign  # noqa: F401  (float64)
+from mcdesign.analysis import design
+from mcdesign.config import load_yaml
+from mcdesign.dynamics import ModelOptions
+from mcdesign.hover import equilibrium, solve_hover
+from mcdesign.linear import linearize
+from mcdesign.study import load_setup
+from mcdesign.vehicle import VehicleParams, vehicle_from_dict
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER_CONFIG = REPO / "configs" / "monospinner_paper.yaml"
+DATA_FILE = Path(mcdesign.__file__).resolve().parent / "data" / "monospinner.yaml"
+
+# One jitted design function for the whole session (the CLI jits the same function with the same static
+# argument, so its compilation is shared with the in-process CLI tests).
+jit_design = jax.jit(design, static_argnums=(2,))
+
+
+@jax.jit
+def _hover_chain_norm(p):
+    h = solve_hover(p, ModelOptions())
+    eq = equilibrium(p, h)
+    return h, eq, linearize(p, eq, ModelOptions())
+
+
+@jax.jit
+def _hover_chain_axis(p):
+    h = solve_hover(p, ModelOptions(drag="axis"))
+    eq = equilibrium(p, h)
+    return h, eq, linearize(p, eq, ModelOptions(drag="axis"))
+
+
+def hover_chain(p: VehicleParams, drag: str = "norm"):
+    """(HoverSolution, Equilibrium, LinearModel) of one vehicle, jitted once per drag model."""
+    return (_hover_chain_axis if drag == "axis" else _hover_chain_norm)(p)
+
+
+def make_vehicle(*, inertia, r_P, drag, mass=0.208, n_P=(0.0, 0.0, 1.0), kappa=0.016471, kappa_f=6e-6,
+                 I_P=0.0, tau_mot=0.075, max_thrust=10.0, g=9.81) -> VehicleParams:
+    """A float64 VehicleParams from plain numbers (``inertia`` a 3x3 matrix or a diagonal)."""
+    inertia = np.asarray(inertia, float)
+    if inertia.ndim == 1:
+        inertia = np.diag(inertia)
+    a = lambda x: jnp.asarray(np.asarray(x, float), jnp.float64)  # noqa: E731
+    return VehicleParams(mass=a(mass), inertia_B=a(inertia), r_P_B=a(r_P), n_P_B=a(n_P), thrust_coefficient=a(kappa_f),
+                         torque_to_thrust=a(kappa), drag_B=a(drag), propeller_inertia=a(I_P),
+                         motor_time_constant=a(tau_mot), max_thrust=a(max_thrust), gravity=a(g))
+
+
+@pytest.fixture(scope="session")
+def data() -> dict:
+    """``mcdesign/data/monospinner.yaml`` (read with the package's YAML loader: ``6e-06`` is a float)."""
+    return load_yaml(DATA_FILE)
+
+
+@pytest.fixture(scope="session")
+def published(data) -> dict:
+    return data["published"]
+
+
+@pytest.fixture(scope="session")
+def paper_cfg() -> dict:
+    return load_yaml(PAPER_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def paper_params(paper_cfg) -> VehicleParams:
+    """The vehicle of ``configs/monospinner_paper.yaml``, through the config layer."""
+    return load_setup(paper_cfg).params()
+
+
+@pytest.fixture(scope="session")
+def paper_vehicle_from_data(data) -> VehicleParams:
+    """The ``paper_vehicle`` block of the data file, keys verbatim."""
+    keys = ("mass", "inertia_B", "propeller_position_B", "thrust_direction_B", "thrust_coefficient",
+            "torque_to_thrust", "drag_coefficients_B", "propeller_inertia", "motor_time_constant", "max_thrust",
+            "gravity")
+    return vehicle_from_dict({k: data["paper_vehicle"][k] for k in keys})
+
+
+@pytest.fixture(scope="session")
+def paper_design(paper_params, paper_cfg):
+    costs = load_setup(paper_cfg).control["lqr_costs"]
+    return jit_design(paper_params, costs, ModelOptions())
+
+
+@pytest.fixture(scope="session")
+def paper_json() -> dict:
+    """``python -m mcdesign analyze configs/monospinner_paper.yaml --json`` in a real subprocess (once)."""
+    proc = subprocess.run([sys.executable, "-m", "mcdesign", "analyze", str(PAPER_CONFIG), "--json"],
+                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
+    assert len(lines) == 1, "--json must print exactly one JSON object"
+    return json.loads(lines[0])
