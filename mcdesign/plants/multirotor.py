@@ -11,7 +11,8 @@ Model (equation numbers of ``shared/seeds/002``):
 Realistic effects of Section 7 (each switchable; all numbers live in ``params``):
 
 * rotor-rate limits ``[rate_min, rate_max]`` (rad/s): a command ``u`` outside ``[rate_min^2, rate_max^2]`` is clipped
-  (negative ``u`` would need a reversed rotor);
+  (negative ``u`` would need a reversed rotor); with ``limit_rates=False`` the plant is the ideal model (12): no
+  limits and ``u`` of either sign (a reversible rotor, ``Omega = sign(u) sqrt|u|``);
 * quantized commands: the rate command is rounded to a grid of ``quant_step`` (rad/s) above ``rate_min``;
 * first-order motors ``Omega' = (Omega_cmd - Omega) / tau_motor``;
 * rotor-rate noise (Section 7: "rotational velocity dependent Gaussian noise"; Table 2 gives no number):
@@ -186,8 +187,8 @@ class MultirotorPlant:
         lo, hi = params["rate_min"], params["rate_max"]
         if self.limit_rates:
             rate = jnp.sqrt(jnp.clip(u, lo**2, hi**2))
-        else:
-            rate = jnp.sqrt(jnp.maximum(u, 0.0))
+        else:  # ideal: no limits at all, the rotor may reverse (rate |rate| = u), as in the paper's analysis
+            rate = jnp.sign(u) * jnp.sqrt(jnp.abs(u))
         if self.quantize:
             step = params["quant_step"]
             rate = lo + jnp.round((rate - lo) / step) * step
