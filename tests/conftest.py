@@ -21,6 +21,7 @@ import pytest
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.analysis import design
 from mcdesign.config import load_yaml
+from mcdesign.controllability import structured_tests
 from mcdesign.dynamics import ModelOptions
 from mcdesign.hover import equilibrium, solve_hover
 from mcdesign.linear import linearize
@@ -34,25 +35,29 @@ DATA_FILE = Path(mcdesign.__file__).resolve().parent / "data" / "monospinner.yam
 # One jitted design function for the whole session (the CLI jits the same function with the same static
 # argument, so its compilation is shared with the in-process CLI tests).
 jit_design = jax.jit(design, static_argnums=(2,))
-
-
-@jax.jit
-def _hover_chain_norm(p):
-    h = solve_hover(p, ModelOptions())
-    eq = equilibrium(p, h)
-    return h, eq, linearize(p, eq, ModelOptions())
+# The LQR costs of Section 4 as the config layer hands them to ``design`` (same pytree -> no recompilation).
+PAPER_COSTS = {"position": 1.0, "roll_pitch": 10.0, "input": 1.0, "others": 0.0}
 
 
 @jax.jit
 def _hover_chain_axis(p):
-    h = solve_hover(p, ModelOptions(drag="axis"))
+    opts = ModelOptions(drag="axis")
+    h = solve_hover(p, opts)
     eq = equilibrium(p, h)
-    return h, eq, linearize(p, eq, ModelOptions(drag="axis"))
+    lin = linearize(p, eq, opts)
+    return h, eq, lin, structured_tests(lin.A_S_C, lin.B_S_C, eq.v_C[1], eq.n_P_C[2], p.mass, eq.omega)
 
 
 def hover_chain(p: VehicleParams, drag: str = "norm"):
-    """(HoverSolution, Equilibrium, LinearModel) of one vehicle, jitted once per drag model."""
-    return (_hover_chain_axis if drag == "axis" else _hover_chain_norm)(p)
+    """(HoverSolution, Equilibrium, LinearModel, structured tests) of one vehicle.
+
+    The drag (7) case reuses the session's compiled :data:`jit_design` (same shapes as the paper vehicle);
+    the per-axis drag (41) has its own jitted chain.
+    """
+    if drag == "axis":
+        return _hover_chain_axis(p)
+    d = jit_design(p, dict(PAPER_COSTS), ModelOptions())
+    return d.hover, d.eq, d.lin, d.structured
 
 
 def make_vehicle(*, inertia, r_P, drag, mass=0.208, n_P=(0.0, 0.0, 1.0), kappa=0.016471, kappa_f=6e-6,
@@ -100,8 +105,8 @@ def paper_vehicle_from_data(data) -> VehicleParams:
 
 @pytest.fixture(scope="session")
 def paper_design(paper_params, paper_cfg):
-    costs = load_setup(paper_cfg).control["lqr_costs"]
-    return jit_design(paper_params, costs, ModelOptions())
+    assert load_setup(paper_cfg).control["lqr_costs"] == PAPER_COSTS
+    return jit_design(paper_params, dict(PAPER_COSTS), ModelOptions())
 
 
 @pytest.fixture(scope="session")
