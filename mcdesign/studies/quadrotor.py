@@ -202,6 +202,7 @@ class TrackingScenario:
     record_every: int = 5
     tol_deg: float = 1.0
     rate_limit: float = 1e3
+    record_kind: str = "full"  # "energy": only phi, V, |tau_tilde_xy|, |tau_tilde_z| (continuous loop)
 
     def initial_state(self, plant_params, key):
         R0, w0, Om0 = self.init.sample(plant_params, self.reference(jnp.zeros(())), key)
@@ -229,6 +230,14 @@ class TrackingScenario:
 
     def record(self, plant_params, x, command):
         d = self.loop.diagnostics(plant_params, x, command)
+        if self.record_kind == "energy":
+            if self.loop.mode != "continuous":
+                raise ValueError("record_kind='energy' needs the continuous loop (V needs the controller params)")
+            pp = plant_params["plant"]
+            V = td.energy(d["zdB"], d["Omega"], d["wt"], pp["J"], pp["tau_dist"][2], plant_params["ctrl"],
+                          self.loop.controller.integral)
+            return {"phi": d["phi"], "V": V, "tt_xy": jnp.linalg.norm(d["tau_tilde"][:2]),
+                    "tt_z": jnp.abs(d["tau_tilde"][2])}
         return {"phi": d["phi"], "zdB": d["zdB"], "wt": d["wt"], "Omega": d["Omega"], "tau": d["tau"],
                 "tau_tilde": d["tau_tilde"], "z_I": x["R"][2, :]}
 
@@ -813,6 +822,28 @@ def _fingerprint(config: dict) -> str:
     return hashlib.sha256(json.dumps(relevant, sort_keys=True, default=str).encode()).hexdigest()[:32]
 
 
+@functools.lru_cache(maxsize=8)
+def _sweep_runner(loop: Loop, scenario: TrackingScenario, kx, fx, ky, fy, tol):
+    """Jitted: per cell (x value, y value, vehicle keys) the per-vehicle metrics of one Monte Carlo."""
+    ep, ec = loop.engine()
+    rdt = scenario.dt * scenario.record_every
+
+    def cell(nominal, cp, xval, yval, keys):
+        p = dict(cp)
+        p[kx], p[ky] = xval * fx, yval * fy
+        epp, ecp = loop.params(nominal, p)
+        res = monte_carlo(ep, ec, scenario, epp, ecp, keys, record=True)
+        phi = res.trajectory["phi"]
+        outside = phi >= tol
+        n_rec = phi.shape[-1]
+        last = jnp.where(outside.any(-1), n_rec - 1 - jnp.argmax(outside[..., ::-1], axis=-1), -1)
+        return {"failed": res.failed, "settle_time": (last + 1) * rdt, "time_outside": res.step_stats["time_outside"],
+                "final_phi": res.final_stats["phi"], "excess_xy": res.step_stats["excess_xy"],
+                "excess_z": res.step_stats["excess_z"], "torque_sq": res.step_stats["torque_sq"]}
+
+    return jax.jit(jax.vmap(cell, in_axes=(None, None, 0, 0, 0)))
+
+
 def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
     """Grid over ``sweep.x`` x ``sweep.y``: per cell a Monte Carlo of ``n_vehicles`` perturbed vehicles from
     random initial states; writes ``<out_name>.nc`` and heatmaps; resumable from per-chunk checkpoints."""
@@ -831,26 +862,12 @@ def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
     ep, ec = loop.engine()
     nominal = _nominal(setup)
     tol = math.radians(sim["tol_deg"])
-    rdt = sc.dt * sc.record_every
     grid_x = np.repeat(np.asarray(xv), len(yv))
     grid_y = np.tile(np.asarray(yv), len(xv))
     kx, fx = SWEEP_PARAMS[xn]
     ky, fy = SWEEP_PARAMS[yn]
 
-    def cell(xval, yval, keys):
-        p = dict(cp)
-        p[kx], p[ky] = xval * fx, yval * fy
-        epp, ecp = loop.params(nominal, p)
-        res = monte_carlo(ep, ec, sc, epp, ecp, keys, record=True)
-        phi = res.trajectory["phi"]
-        outside = phi >= tol
-        n_rec = phi.shape[-1]
-        last = jnp.where(outside.any(-1), n_rec - 1 - jnp.argmax(outside[..., ::-1], axis=-1), -1)
-        return {"failed": res.failed, "settle_time": (last + 1) * rdt, "time_outside": res.step_stats["time_outside"],
-                "final_phi": res.final_stats["phi"], "excess_xy": res.step_stats["excess_xy"],
-                "excess_z": res.step_stats["excess_z"], "torque_sq": res.step_stats["torque_sq"]}
-
-    run_chunk = jax.jit(jax.vmap(cell))
+    run_chunk = _sweep_runner(loop, sc, kx, fx, ky, fy, tol)
     ckpt = out_dir / f"{sw['out_name']}_ckpt"
     ckpt.mkdir(parents=True, exist_ok=True)
     fp = _fingerprint(config)
@@ -865,7 +882,7 @@ def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
                 continue
         pad = np.concatenate([idx, np.full(chunk - len(idx), idx[-1])])
         keys = vehicle_keys(setup["seed"], jnp.asarray(pad), nv)
-        out = jax.tree.map(np.asarray, run_chunk(jnp.asarray(grid_x[pad]), jnp.asarray(grid_y[pad]), keys))
+        out = jax.tree.map(np.asarray, run_chunk(nominal, cp, jnp.asarray(grid_x[pad]), jnp.asarray(grid_y[pad]), keys))
         data = {k: v[: len(idx)] for k, v in out.items()}
         data.update(cells=idx, fingerprint=np.array(fp))
         save_npz(path, **data)
@@ -875,7 +892,7 @@ def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
     failed = full["failed"].astype(bool)
     ts = np.where(failed, np.inf, full["settle_time"])
     pct = np.asarray(sw["percentiles"])
-    perc = np.moveaxis(np.percentile(ts, pct, axis=-1), 0, -1)
+    perc = np.moveaxis(np.percentile(ts, pct, axis=-1, method="inverted_cdf"), 0, -1)  # inf-safe
     coords = {xn: np.asarray(xv), yn: np.asarray(yv), "vehicle": np.arange(nv), "percentile": pct}
     dims = (xn, yn, "vehicle")
     ds = xr.Dataset(
