@@ -1,16 +1,16 @@
 """Shared fixtures for the Monospinner core tests (issue 2).
 
 Everything expensive is computed once per session: the paper vehicle, its jitted design (hover ->
-equilibrium -> linear model -> LQR), and one subprocess run of ``mcdesign analyze`` on the shipped paper
-config. Helpers that build vehicles from plain numbers live here too, so that the special cases of Section
+equilibrium -> linear model -> LQR), and one in-process run of ``mcdesign analyze --json`` on the shipped
+paper config. Helpers that build vehicles from plain numbers live here too, so that the special cases of Section
 3.2.3 and the random batches are written the same way everywhere.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -20,6 +20,7 @@ import pytest
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.analysis import design
+from mcdesign.cli import main
 from mcdesign.config import load_yaml
 from mcdesign.controllability import structured_tests
 from mcdesign.dynamics import ModelOptions
@@ -111,10 +112,12 @@ def paper_design(paper_params, paper_cfg):
 
 @pytest.fixture(scope="session")
 def paper_json() -> dict:
-    """``python -m mcdesign analyze configs/monospinner_paper.yaml --json`` in a real subprocess (once)."""
-    proc = subprocess.run([sys.executable, "-m", "mcdesign", "analyze", str(PAPER_CONFIG), "--json"],
-                          capture_output=True, text=True, cwd=REPO, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]
+    """``mcdesign analyze configs/monospinner_paper.yaml --json`` (the shipped config verbatim, through
+    ``mcdesign.cli.main`` in-process, stdout captured): one JSON object on one line."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["analyze", str(PAPER_CONFIG), "--json"])
+    assert rc == 0
+    lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
     assert len(lines) == 1, "--json must print exactly one JSON object"
     return json.loads(lines[0])

@@ -2,8 +2,8 @@
 a design without hover is a result (exit 0), and a malformed config is an error (exit 2, one line naming the
 field).
 
-The published-number checks read the JSON of one real subprocess run (fixture ``paper_json``); everything else
-calls ``mcdesign.cli.main`` in-process.
+The published-number checks read the JSON that ``mcdesign.cli.main`` prints for the shipped config (fixture
+``paper_json``, in-process); one test runs the real entry point in a subprocess for its exit status.
 """
 
 from __future__ import annotations
@@ -124,19 +124,6 @@ def test_K_lqr_matches_scipy_care(paper_json):
     K = (B.T @ X)[0]
     np.testing.assert_allclose(paper_json["K_lqr"], K, rtol=1e-6, atol=1e-8)
     assert np.max(np.linalg.eigvals(A - B @ K[None, :]).real) < 0
-
-
-def test_in_process_json_matches_subprocess(paper_json, paper_cfg, tmp_path, capsys):
-    """The in-process CLI gives the same numbers (config without the noise block: no saturation part)."""
-    cfg = copy.deepcopy(paper_cfg)
-    cfg.pop("noise")
-    path = tmp_path / "paper.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    assert main(["analyze", str(path), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    for key in ("A_c", "B_c", "K_lqr"):
-        np.testing.assert_allclose(out[key], paper_json[key], rtol=1e-10, atol=1e-12)
-    assert out["hover"]["f_bar"] == pytest.approx(paper_json["hover"]["f_bar"], rel=1e-12)
 
 
 def test_readable_summary(paper_cfg, tmp_path, capsys):
