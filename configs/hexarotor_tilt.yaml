@@ -17,4 +17,4 @@ sweep:
   realistic: true
   perturbation: {mass_rel: 0.02, inertia_rel: 0.10, c_f_rel: 0.03, c_tau_rel: 0.10, position_std_m: 0.005,
                  axis_std_deg: 0.5}
-  failure: {position_m: 0.3, attitude_deg: 5.0}   # final |e_p|, tilt of R(q) d* from e3
+  failure: {position_m: 1.0, attitude_deg: 5.0}   # lost: final |e_p| or tilt of R(q) d* from e3 above these

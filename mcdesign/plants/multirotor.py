@@ -39,7 +39,7 @@ import mcdesign  # noqa: F401  (float64)
 __all__ = [
     "quat_mul", "quat_conj", "quat_to_rot", "quat_axis_angle", "quat_from_rpy", "rpy_from_quat", "rot_x",
     "rot_y", "rot_z", "skew", "star_geometry", "allocation_matrices", "Perturbation", "MultirotorPlant",
-    "nominal_params", "HZ",
+    "nominal_params", "HZ", "inv3",
 ]
 
 HZ = 2.0 * np.pi  # rad/s per Hz
@@ -115,6 +115,15 @@ def rot_z(a):
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
+def inv3(A):
+    """Inverse of a 3 x 3 matrix by cofactors (elementwise: compiles much faster than a batched LAPACK solve)."""
+    c0 = jnp.cross(A[1], A[2])
+    c1 = jnp.cross(A[2], A[0])
+    c2 = jnp.cross(A[0], A[1])
+    det = A[0] @ c0
+    return jnp.stack([c0, c1, c2], axis=1) / det
+
+
 # ------------------------------------------------------------------------------------------------- geometry
 def star_geometry(arm_length: float, alpha, beta, n: int = 6):
     """Star-shaped multi-rotor of Section 7: positions (65) and spin axes (66), both ``(n, 3)`` (numpy).
@@ -177,7 +186,7 @@ class MultirotorPlant:
         q_dot = 0.5 * quat_mul(q, jnp.concatenate([jnp.zeros(1), w])) \
             + self.quat_norm_gain * (1.0 - q @ q) * q
         v_dot = -params["g"] * jnp.array([0.0, 0.0, 1.0]) + R @ (F @ uu) / params["m"]
-        w_dot = jnp.linalg.solve(J, -jnp.cross(w, J @ w) + M @ uu)
+        w_dot = inv3(J) @ (-jnp.cross(w, J @ w) + M @ uu)
         rotor_dot = (u["rate"] - x["rotor"]) / params["tau_motor"] if self.motor_dynamics \
             else jnp.zeros_like(x["rotor"])
         return {"t": jnp.ones(()), "p": x["v"], "q": q_dot, "v": v_dot, "w": w_dot, "rotor": rotor_dot}
@@ -191,9 +200,10 @@ class MultirotorPlant:
             rate = jnp.sign(u) * jnp.sqrt(jnp.abs(u))
         if self.quantize:
             step = params["quant_step"]
-            rate = lo + jnp.round((rate - lo) / step) * step
-            if self.limit_rates:
-                rate = jnp.clip(rate, lo, hi)
+            levels = jnp.round((rate - lo) / step)
+            if self.limit_rates:  # the highest level that does not exceed the limit
+                levels = jnp.clip(levels, 0.0, jnp.floor((hi - lo) / step + 1e-9))
+            rate = lo + levels * step
         return rate
 
     def actuate(self, params, command, key):

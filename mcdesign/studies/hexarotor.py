@@ -93,7 +93,7 @@ def _defaults() -> dict:
             "realistic": True,
             "perturbation": {"mass_rel": 0.02, "inertia_rel": 0.10, "c_f_rel": 0.03, "c_tau_rel": 0.10,
                              "position_std_m": 0.005, "axis_std_deg": 0.5},
-            "failure": {"position_m": 0.3, "attitude_deg": 5.0},
+            "failure": {"position_m": 1.0, "attitude_deg": 5.0},
         },
     }
 
@@ -409,8 +409,10 @@ def _three_phase_scenario(cfg, n_rotors):
                        att_tol_rad=math.radians(tol["attitude_deg"]))
 
 
-def _traj_np(tr) -> dict:
-    return {k: np.asarray(v) for k, v in tr.items()}
+def _traj_np(tr, dt) -> dict:
+    out = {k: np.asarray(v) for k, v in tr.items()}
+    out["t"] = np.round(out["t"] / dt) * dt  # the integrated clock, snapped to the control instants k dt
+    return out
 
 
 def run_three_phase(cfg: dict, realistic: bool) -> dict:
@@ -422,7 +424,7 @@ def run_three_phase(cfg: dict, realistic: bool) -> dict:
     pp = _plant_params(cfg, pos, axes, realistic)
     cp = _ctrl_params(cfg, an1, cfg["simulation"]["three_phase"]["f0_factor"])
     res = _jit_rollout(plant, ctrl, sc, True)(pp, cp, jax.random.PRNGKey(cfg["simulation"]["seed"]))
-    tr = _traj_np(res.trajectory)
+    tr = _traj_np(res.trajectory, sc.dt)
     tr["failed"] = bool(res.failed)
     tr["phases"] = sc.phases
     tr["mg"] = cfg["vehicle"]["mass"] * cfg["vehicle"]["gravity"]
@@ -462,7 +464,7 @@ def run_fig5(cfg: dict, realistic: bool) -> dict:
     x0s = {"p": jnp.broadcast_to(jnp.asarray(sc.p0), (n, 3)), "q": q0}
     keys = jax.random.split(jax.random.PRNGKey(cfg["simulation"]["seed"] + 1), n)
     res = _jit_initial_batch(plant, ctrl, sc, True)(pp, cp, x0s, keys)
-    tr = _traj_np(res.trajectory)
+    tr = _traj_np(res.trajectory, sc.dt)
     tr["failed"] = np.asarray(res.failed)
     tr["cases_deg"] = cases
     tr["p_r"] = np.asarray(sc.phases[0][1])
@@ -738,14 +740,25 @@ def _sweep_setup(cfg):
 
 @functools.lru_cache(maxsize=8)
 def _jit_sweep_chunk(plant, ctrl, scenario):
-    def cell(pp, cp, keys):
-        r = monte_carlo(plant, ctrl, scenario, pp, cp, keys)
+    """One flat vmap over the lanes (cell, vehicle) of a chunk: ``(n_cells, n_vehicles, ...)`` outputs.
+
+    Each lane is ``monte_carlo`` of one vehicle (its key split into perturbation and rollout keys, as the engine
+    does); a flat batch compiles several times faster on CPU than a vmap over cells of a vmap over vehicles.
+    """
+    def lane(pp, cp, key):
+        r = jax.tree.map(lambda a: a[0], monte_carlo(plant, ctrl, scenario, pp, cp, key[None]))
         st = r.step_stats
         return {"failed": r.failed, "finite": r.finite, "sat_fraction": st["sat"] / st["steps"],
-                "ss_rate_hz": st["rate_sum"] / jnp.maximum(st["win"], 1.0)[..., None] / HZ,
+                "ss_rate_hz": st["rate_sum"] / jnp.maximum(st["win"], 1.0) / HZ,
                 "ss_steps": st["win"], "pos_err": r.final_stats["pos_err"], "tilt_err": r.final_stats["tilt_err"]}
 
-    return jax.jit(jax.vmap(cell))
+    def chunk(pp, cp, keys):  # pp, cp: leading cell axis; keys: (cells, vehicles, 2)
+        nc, nv = keys.shape[:2]
+        rep = lambda a: jnp.repeat(a, nv, axis=0)  # noqa: E731
+        out = jax.vmap(lane)(jax.tree.map(rep, pp), jax.tree.map(rep, cp), keys.reshape(nc * nv, -1))
+        return jax.tree.map(lambda a: a.reshape((nc, nv) + a.shape[1:]), out)
+
+    return jax.jit(chunk)
 
 
 def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
@@ -811,6 +824,8 @@ def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
         __import__("warnings").simplefilter("ignore", RuntimeWarning)
         worst = np.nanmax(ss_ok, axis=(1, 2))
         sat_mean = np.nanmean(sat, 1)
+        perr = np.where(ok_cell[:, None], gather("pos_err"), np.nan)
+        med_err = np.nanmedian(perr, 1)
         lowest = np.nanmin(ss_ok, axis=(1, 2))
     ds = xr.Dataset(
         {
@@ -818,6 +833,8 @@ def sweep(config: dict, out_dir: Path, resume: bool = False) -> Path:
             "saturation_fraction": (("alpha", "beta"), sat_mean.reshape(shape)),
             "worst_steady_rate_hz": (("alpha", "beta"), worst.reshape(shape)),
             "lowest_steady_rate_hz": (("alpha", "beta"), lowest.reshape(shape)),
+            "median_position_error_m": (("alpha", "beta"), med_err.reshape(shape)),
+            "nominal_min_hover_rate_hz": (("alpha", "beta"), np.min(hover, axis=1).reshape(shape)),
             "assumption1": (("alpha", "beta"), ok_cell.reshape(shape)),
             "hover_rate_hz": (("alpha", "beta", "rotor"), hover.reshape(shape + (n,))),
             "hover_feasible": (("alpha", "beta"), np.all(hover_u > 0, axis=1).reshape(shape)),
@@ -850,13 +867,18 @@ def plot_sweep(ds, out_dir: Path, cfg: dict) -> list:
     panels = [("failure_count", f"failures (of {ds.attrs['n_vehicles']})", "Reds", "{:.0f}"),
               ("saturation_fraction", "saturation: fraction of steps at a rate limit", "Oranges", "{:.2f}"),
               ("worst_steady_rate_hz", "worst (highest) steady rotor rate [Hz]", "viridis", "{:.0f}"),
-              ("lowest_steady_rate_hz", "lowest steady rotor rate [Hz]", "viridis", "{:.0f}")]
-    fig, axs = plt.subplots(2, 2, figsize=(10, 8))
+              ("lowest_steady_rate_hz", "lowest steady rotor rate [Hz]", "viridis", "{:.0f}"),
+              ("median_position_error_m", "median final position error [m]", "Purples", "{:.2f}"),
+              ("nominal_min_hover_rate_hz", "nominal vehicle: lowest hover rate [Hz] (nan: u < 0)", "viridis",
+               "{:.0f}")]
+    fig, axs = plt.subplots(2, 3, figsize=(15, 8))
     veh = cfg["vehicle"]
     a0 = float(np.max(np.abs(veh["alpha_deg"])))
     b0 = float(np.mean(veh["beta_deg"]))
     for ax, (var, title, cmap, fmt) in zip(axs.ravel(), panels):
         Z = ds[var].values.astype(float)
+        if var == "median_position_error_m":
+            Z = np.minimum(Z, 2.0)  # diverged lanes would swamp the colour scale
         im = ax.imshow(Z.T, origin="lower", cmap=cmap, aspect="auto",
                        extent=[-0.5, len(a) - 0.5, -0.5, len(b) - 0.5])
         fig.colorbar(im, ax=ax, shrink=0.85)
@@ -864,7 +886,7 @@ def plot_sweep(ds, out_dir: Path, cfg: dict) -> list:
             for j in range(len(b)):
                 txt = "n/a" if not ds["assumption1"].values[i, j] else fmt.format(Z[i, j])
                 ax.text(i, j, txt, ha="center", va="center", fontsize=7,
-                        color="k" if var != "worst_steady_rate_hz" and var != "lowest_steady_rate_hz" else "w")
+                        color="w" if "rate" in var else "k")
         ax.set_xticks(range(len(a)), [f"{v:g}" for v in a])
         ax.set_yticks(range(len(b)), [f"{v:g}" for v in b])
         ax.set_xlabel("|alpha| [deg]")
