@@ -270,3 +270,39 @@ def parse_control(block, field: str = "control") -> dict:
         raise ConfigError(f"{field}.estimator_input", f"must be 'true' (eq. 52 as printed) or 'command', got {est!r}")
     return {"rate_hz": get_number(block, "rate_hz", field, default=1000.0, positive=True), "lqr_costs": c,
             "estimator_input": est}
+
+
+def parse_design(block, field: str = "design") -> dict:
+    """``design: {vary: <point name>, x: [min, max], y: [min, max], resolution: m, chosen: [x, y]}``."""
+    check_keys(block, field, {"vary", "x", "y", "resolution", "chosen", "z"}, required=("vary", "x", "y", "resolution"))
+    out = {"vary": block["vary"]}
+    if not isinstance(out["vary"], str):
+        raise ConfigError(f"{field}.vary", "must be the name of a components point")
+    res = get_number(block, "resolution", field, positive=True)
+    for ax in ("x", "y"):
+        lo, hi = get_array(block, ax, field, (2,))
+        if not hi >= lo:
+            raise ConfigError(f"{field}.{ax}", f"must be [min, max] with min <= max, got [{lo}, {hi}]")
+        n = int(np.floor((hi - lo) / res + 1e-9)) + 1
+        if n < 1:
+            raise ConfigError(f"{field}.{ax}", "empty grid")
+        out[ax] = lo + res * np.arange(n)
+    if out["x"].size * out["y"].size > 50_000_000:
+        raise ConfigError(f"{field}.resolution", f"grid of {out['x'].size} x {out['y'].size} cells is too large")
+    out["resolution"] = res
+    out["z"] = get_number(block, "z", field, default=0.0) if "z" in block else 0.0
+    out["chosen"] = get_array(block, "chosen", field, (2,)) if "chosen" in block else None
+    return out
+
+
+def parse_sweep(block, field: str = "sweep") -> dict:
+    check_keys(block, field, {"metrics", "chunk_size", "seed", "precision", "hover_continuation"})
+    metrics = block.get("metrics", ["saturation"])
+    if not isinstance(metrics, list) or not metrics or any(m not in ("saturation", "montecarlo") for m in metrics):
+        raise ConfigError(f"{field}.metrics", f"must be a non-empty list from [saturation, montecarlo], got {metrics!r}")
+    precision = block.get("precision", "float64")
+    if precision not in ("float64", "float32"):
+        raise ConfigError(f"{field}.precision", f"must be float64 or float32, got {precision!r}")
+    return {"metrics": metrics, "chunk_size": get_int(block, "chunk_size", field, default=4096, minimum=1),
+            "seed": get_int(block, "seed", field, default=0, minimum=0), "precision": precision,
+            "hover_continuation": get_bool(block, "hover_continuation", field, default=True)}

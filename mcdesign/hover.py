@@ -133,17 +133,20 @@ def solve_hover(p: VehicleParams, opts: ModelOptions = DEFAULT_OPTIONS, *, omega
                 iterations: int = 40) -> HoverSolution:
     """Solve (11)-(12) for one vehicle (vmap for a batch).
 
-    ``omega_guess`` (optional, rad/s in B) adds a start, e.g. the solution of a neighbouring design for
-    continuation over a grid. Returns the lowest-thrust physical solution among the starts.
+    ``omega_guess`` (optional, rad/s in B, shape ``(3,)`` or ``(k, 3)``) adds starts, e.g. the solutions of
+    neighbouring designs for continuation over a grid; NaN rows are ignored. Returns the lowest-thrust physical solution among the starts.
     """
     dtype = p.inertia_B.dtype
     tol = 1e-9 if dtype == jnp.float64 else 2e-4
     params_finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(p)]))
     g0 = planar_initial_guess(p)
-    starts = [g0, 0.8 * g0, 1.25 * g0]
+    starts = jnp.stack([g0, 0.8 * g0, 1.25 * g0])
     if omega_guess is not None:
-        starts.append(jnp.asarray(omega_guess, dtype))
-    starts = jnp.stack(starts)
+        extra = jnp.asarray(omega_guess, dtype).reshape(-1, 3)
+        # NaN rows mean "no guess": replace them by the closed-form guess (LAPACK must never see NaN: batched
+        # factorizations of NaN matrices can stall the CPU runtime).
+        extra = jnp.where(jnp.all(jnp.isfinite(extra), axis=1, keepdims=True), extra, g0)
+        starts = jnp.concatenate([starts, extra], axis=0)
     p_sg = jax.lax.stop_gradient(p)
     ws = jax.vmap(lambda w0: _newton(p_sg, w0, opts, iterations))(starts)
     codes, resids, fs = jax.vmap(lambda w: _classify(p_sg, w, opts, tol))(ws)
