@@ -27,8 +27,9 @@ def np_hover_residual(w, v):
     """(12) with (11): omega x (I_B omega + I_P omega_PE) - (r_P x n_P f + n_P kappa f - |omega| K_d omega), where
     f = m g |omega| / (n_P . omega) and n_P . omega_PE = -sqrt(f / kappa_f) (f = kappa_f (Omega - n_P.omega)^2)."""
     n = v["n_P_B"]
-    f = v["mass"] * v["gravity"] * np.linalg.norm(w) / (n @ w)
-    h = v["inertia_B"] @ w - v["propeller_inertia"] * np.sqrt(f / v["thrust_coefficient"]) * n
+    with np.errstate(invalid="ignore", divide="ignore"):  # random solver starts may have n_P . omega <= 0
+        f = v["mass"] * v["gravity"] * np.linalg.norm(w) / (n @ w)
+        h = v["inertia_B"] @ w - v["propeller_inertia"] * np.sqrt(f / v["thrust_coefficient"]) * n
     torque = np.cross(v["r_P_B"], n) * f + n * v["torque_to_thrust"] * f - np.linalg.norm(w) * v["drag_B"] * w
     return np.cross(w, h) - torque
 
@@ -125,6 +126,17 @@ def test_no_hover_flags(paper_params, paper_design):
     assert not bool(h.ok) and int(h.code) == 3
     h = solve(paper_params._replace(drag_B=jnp.asarray([np.nan, 7e-5, 7e-5])))
     assert not bool(h.ok) and int(h.code) == 4
+    # no airframe drag: nothing balances the propeller torque kappa f about the spin axis, so (12) has no
+    # solution (scipy from 40 random starts finds none either) and Newton must say so, not return a root
+    p0 = paper_params._replace(drag_B=jnp.zeros(3))
+    h = solve(p0)
+    assert not bool(h.ok) and int(h.code) == 1 and "converge" in HOVER_REASONS[1]
+    v, rng = np_vehicle(p0), np.random.default_rng(0)
+    for _ in range(40):
+        w0 = rng.normal(size=3) * rng.choice([5, 20, 60, 150])
+        w0[2] = abs(w0[2]) + 0.1
+        w, _, ier, _ = scipy.optimize.fsolve(np_hover_residual, w0, args=(v,), full_output=True, xtol=1e-13)
+        assert not (ier == 1 and w[2] > 0 and np.linalg.norm(np_hover_residual(w, v)) < 1e-10), w
 
 
 # ----------------------------------------------------------------------------------------------------------
