@@ -659,7 +659,10 @@ def simulate(config: dict, out_dir: Path) -> dict:
             "max_tau_z": float(np.abs(r0.trajectory["tau"][:, 2]).max()),
             "reference": type(ref).__name__}
     sp = summary["setpoint"]
-    sp["time_optimal_bound"] = _time_optimal(math.radians(sp["phi0_deg"]), float(cp["J1_hat"]), float(cp["tau_xy"]))
+    # rest-to-rest bang-bang eigen-axis time over phi0 - 3 tol (a trajectory that settles inside the tol cone
+    # must have come to rest within it): no law with |tau_xy| <= tau_xy can settle faster (planar motion)
+    sp["time_optimal_bound"] = _time_optimal(math.radians(sp["phi0_deg"]) - 3 * tol, float(cp["J1_hat"]),
+                                             float(cp["tau_xy"]))
     _plot_setpoint(runs["setpoint"], cp, sim, out_dir)
     _plot_tracking(runs, sim, out_dir)
 

@@ -1,0 +1,205 @@
+"""The Fritsch study through the engine: the paper's central claim (tracking error = set-point error), almost
+global convergence over 500+ random starts with the energy law and the bound (12), the undesired equilibrium
+against its linearization, and the simulate/sweep entry points (reproducible, resumable) from configs/."""
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import yaml
+
+import mcdesign  # noqa: F401  (float64)
+from mcdesign.config import ConfigError
+from mcdesign.controllers import thrust_direction as td
+from mcdesign.engine import rollout
+from mcdesign.plants.quadrotor_attitude import uniform_rotation
+from mcdesign.results import read_dataset
+from mcdesign.studies import quadrotor as q
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def _simulate_config():
+    cfg = yaml.safe_load((CONFIGS / "quadrotor_simulate.yaml").read_text())
+    cfg["simulation"]["horizon"] = 3.0
+    cfg["montecarlo"].update(n=8, horizon=1.0)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return q.load_setup(_simulate_config())
+
+
+@pytest.fixture(scope="module")
+def fixed_runs(setup):
+    """The batches simulate() runs (same objects and shapes, so simulate reuses the compiled rollouts):
+    per reference its scenario start and the common error-identity start; for the set point also the
+    undesired equilibrium exactly and 1e-6 rad away."""
+    pp, cp = q._nominal(setup), setup["cp"]
+    out = {}
+    for name in ("setpoint", "cone", "lissajous"):
+        ref, init_s = setup["scenarios"][name]
+        loop = q.build_loop(setup, ref)
+        sc = q.build_scenario(setup, loop, q.GivenInitial(), record_every=1)
+        errors = [init_s, setup["error_identity"]]
+        if name == "setpoint":
+            errors += [q.FixedError(180.0, 0.0), q.FixedError(180.0 - math.degrees(1e-6), 0.0)]
+        out[name] = q.run_fixed(loop, sc, pp, cp, q.stack_x0(loop, errors))
+    return out
+
+
+def test_tracking_error_dynamics_equal_the_set_point_ones(setup, fixed_runs):
+    """Same initial error (z_dB, Omega, omega~), a fixed and two moving references: the error trajectories
+    agree to integration accuracy, although the vehicle's motion is entirely different."""
+    base = fixed_runs["setpoint"][0].trajectory
+    for name in ("cone", "lissajous"):
+        tr = fixed_runs[name][0].trajectory
+        for key in ("zdB", "wt", "Omega", "phi", "tau_tilde"):
+            diff = np.abs(tr[key][1] - base[key][1]).max()
+            assert diff < 1e-6, (name, key, diff)
+        assert np.abs(tr["z_I"][1] - base["z_I"][1]).max() > 0.3  # the references really differ
+        assert np.abs(tr["tau"][1] - base["tau"][1]).max() > 1e-2  # ... and so do the applied torques
+    assert base["phi"][1][0] > math.radians(100) and base["phi"][1][-1] < math.radians(1e-3)
+
+
+def test_undesired_equilibrium_stays_exactly_and_a_1e6_offset_leaves_at_the_linear_rate(setup, fixed_runs):
+    res, _ = fixed_runs["setpoint"]
+    phi_exact, phi_off = res.trajectory["phi"][2], res.trajectory["phi"][3]
+    assert np.all(phi_exact == math.pi)
+    assert phi_off[0] == pytest.approx(math.pi - 1e-6, abs=1e-12)
+    assert phi_off[-1] < math.radians(1.0)
+    # near w_u the tilt obeys J1 x'' + delta x' - c' x = 0, c' = c_phi sin(phi_l)/sin(phi_u): from (x0, 0) the
+    # growing mode has amplitude -lam_- / (lam_+ - lam_-) x0
+    p = setup["cp"]
+    J1, d = setup["params"]["inertia"][0], float(p["delta_phi"])
+    c_u = float(p["c_phi"] * jnp.sin(p["phi_l"]) / jnp.sin(p["phi_u"]))
+    lp, lm = ((-d + s * math.sqrt(d * d + 4 * J1 * c_u)) / (2 * J1) for s in (1, -1))
+    t_pred = math.log(0.1 / (1e-6 * -lm / (lp - lm))) / lp
+    t_leave = np.argmax(phi_off < math.pi - 0.1) * setup["sim"]["dt"]
+    assert t_leave == pytest.approx(t_pred, rel=0.02)
+
+
+def test_500_random_starts_converge_with_V_non_increasing_and_the_bound_12(setup):
+    """Attitudes uniform on SO(3), error rates up to 3 rad/s, tau_hat_z ~ U(-b, b), plus 4 starts exactly on the
+    undesired equilibrium: every other trajectory reaches phi < 1 deg, |tau~| respects (12) at every step and V
+    never increases by more than integration error."""
+    cp, b = setup["cp"], setup["b"]
+    n, n_u = 500, 4
+    loop = q.build_loop(setup, td.SetPoint())
+    sc = q.TrackingScenario(loop, q.GivenInitial(), dt=0.002, n_steps=1500, substeps=1, record_every=1,
+                            record_kind="energy")
+    k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(2024), 4)
+    R0 = jax.vmap(uniform_rotation)(jax.random.split(k1, n))
+    d = jax.random.normal(k2, (n, 3))
+    wt0 = 3.0 * jax.random.uniform(k3, (n, 1)) ** (1 / 3) * d / jnp.linalg.norm(d, axis=1, keepdims=True)
+    tz = jax.random.uniform(k4, (n,), minval=-b, maxval=b)
+    ref0 = loop.reference(jnp.zeros(()))
+    xu = [q.FixedError(180.0, 0.0, yaw_deg=y).x0(ref0) for y in (0.0, 40.0, 130.0, 250.0)]
+    R0 = jnp.concatenate([R0, jnp.stack([x["R"] for x in xu])])
+    wt0 = jnp.concatenate([wt0, jnp.zeros((n_u, 3))])
+    tz = jnp.concatenate([tz, jnp.zeros(n_u)])
+    J = jnp.diag(jnp.asarray(setup["params"]["inertia"]))
+    ep, ec = loop.engine()
+
+    @jax.jit
+    def run(R0, wt0, tz):
+        def one(R, w, t):
+            pp = {"J": J, "tau_dist": jnp.array([0.0, 0.0, 1.0]) * t}
+            epp, ecp = loop.params(pp, cp, {"R": R, "wt": w, "Omega": jnp.zeros(())})
+            return rollout(ep, ec, sc, epp, ecp, jax.random.PRNGKey(0), record=True)
+
+        return jax.vmap(one)(R0, wt0, tz)
+
+    res = jax.tree.map(np.asarray, run(R0, wt0, tz))
+    phi, V = res.trajectory["phi"], res.trajectory["V"]
+    on_wu = np.arange(n + n_u) >= n
+    assert phi[~on_wu, 0].max() > math.radians(170)  # the draw includes near-inverted starts
+    assert np.all(res.final_stats["phi"][~on_wu] < math.radians(1.0))
+    assert np.all(phi[on_wu] == math.pi)
+    assert np.array_equal(res.failed, on_wu)
+    assert res.trajectory["tt_xy"].max() <= float(cp["tau_xy"]) * (1 + 1e-12)
+    assert res.trajectory["tt_z"].max() <= float(cp["tau_z"]) * (1 + 1e-12)
+    assert res.trajectory["tt_xy"].max() > 0.99 * float(cp["tau_xy"])  # the bound is reached, and respected
+    assert res.step_stats["excess_xy"].max() < 1e-12 and res.step_stats["excess_z"].max() < 1e-12
+    rise = np.diff(V, axis=1).max(axis=1) / V[:, 0]
+    assert rise.max() < 1e-9
+    assert np.all(V[~on_wu, -1] < 1e-3 * V[~on_wu, 0])
+
+
+def test_configs_validate_and_bad_fields_are_named():
+    for path in sorted(CONFIGS.glob("quadrotor_*.yaml")):
+        cfg = yaml.safe_load(path.read_text())
+        assert cfg["model"] == "quadrotor_fritsch"
+        q.validate(cfg)
+    base = yaml.safe_load((CONFIGS / "quadrotor_sweep.yaml").read_text())
+    cases = [
+        (lambda c: c.update(bogus=1), "bogus"),
+        (lambda c: c.setdefault("parameters", {}).update(c_phi=4.0), "parameters.c_phi"),
+        (lambda c: c.setdefault("parameters", {}).update(r_phi=1.5), "parameters.r_phi"),
+        (lambda c: c.setdefault("parameters", {}).update(c_Omega=0.2), "parameters.c_Omega"),
+        (lambda c: c.setdefault("parameters", {}).update(inertia=[1, 2]), "parameters.inertia"),
+        (lambda c: c["simulation"].update(loop="euler"), "simulation.loop"),
+        (lambda c: c["sweep"]["x"].update(values=[1.0, 3.9]), "sweep.x.values"),
+        (lambda c: c["sweep"]["y"].update(param="warp"), "sweep.y.param"),
+        (lambda c: c["sweep"].update(disturbance_z=0.05), "sweep.disturbance_z"),
+        (lambda c: c.update(model="monospinner"), "model"),
+    ]
+    for mutate, field in cases:
+        cfg = copy.deepcopy(base)
+        mutate(cfg)
+        with pytest.raises(ConfigError) as e:
+            q.validate(cfg)
+        assert e.value.field == field, (field, str(e.value))
+
+
+def _tiny_sweep_config():
+    cfg = yaml.safe_load((CONFIGS / "quadrotor_sweep.yaml").read_text())
+    cfg["sweep"].update(x={"param": "c_phi", "values": [2.4, 3.8]}, y={"param": "delta_phi", "values": [0.04, 0.32]},
+                        n_vehicles=4, chunk_cells=2, horizon=1.0)
+    return cfg
+
+
+def test_sweep_writes_the_grid_and_resume_gives_identical_results(tmp_path):
+    cfg = _tiny_sweep_config()
+    path = q.sweep(cfg, tmp_path)
+    ds = read_dataset(path)
+    assert ds["failed"].shape == (2, 2, 4)
+    tol = math.radians(cfg["simulation"]["tol_deg"])
+    np.testing.assert_array_equal(ds["failed"].values, ds["final_phi"].values >= tol)
+    np.testing.assert_allclose(ds["failure_fraction"].values, ds["failed"].values.mean(-1))
+    ff = ds["failure_fraction"].values  # weak damping (settles in ~1.4 s) fails a 1 s horizon, the paper's
+    assert ff[:, 0].min() > ff[:, 1].max()  # delta_phi (p90 ~0.45 s in the full sweep) does not
+    assert float(ds["excess_tau_tilde_xy"].max()) < 1e-12
+    assert (tmp_path / "quadrotor_sweep.png").exists() and (tmp_path / "quadrotor_sweep.svg").exists()
+    # resume: one chunk kept (must be reused as is), one lost (must be recomputed identically)
+    ckpt = tmp_path / "quadrotor_sweep_ckpt"
+    kept, lost = ckpt / "chunk_00000.npz", ckpt / "chunk_00001.npz"
+    stamp = kept.stat().st_mtime_ns
+    lost.unlink()
+    path.unlink()
+    ds2 = read_dataset(q.sweep(cfg, tmp_path, resume=True))
+    assert kept.stat().st_mtime_ns == stamp and lost.exists()
+    for name in ds.data_vars:
+        np.testing.assert_array_equal(ds[name].values, ds2[name].values)
+
+
+def test_simulate_writes_plots_and_a_summary_consistent_with_the_runs(setup, fixed_runs, tmp_path):
+    summary = q.simulate(_simulate_config(), tmp_path)
+    for name in ("setpoint", "tracking", "error_identity", "montecarlo"):
+        assert (tmp_path / f"quadrotor_{name}.png").stat().st_size > 10_000
+        assert (tmp_path / f"quadrotor_{name}.svg").exists()
+    assert json.loads((tmp_path / "quadrotor_summary.json").read_text()) == json.loads(json.dumps(summary))
+    base = fixed_runs["setpoint"][0].trajectory
+    diff = max(np.abs(fixed_runs["cone"][0].trajectory[k][1] - base[k][1]).max() for k in ("zdB", "wt", "Omega"))
+    assert summary["error_identity"]["max_abs_difference"]["cone"] == pytest.approx(diff, rel=1e-12)
+    assert summary["undesired_equilibrium"]["exact"]["final_phi_deg"] == 180.0
+    assert summary["montecarlo"]["n_failed"] == 0
+    assert summary["linearization"]["n_unstable_undesired"] == 2
+    sp = summary["setpoint"]
+    assert sp["settle_time"] >= sp["time_optimal_bound"]  # no |tau| <= tau_xy law beats bang-bang
