@@ -30,8 +30,8 @@ def np_euler_wdot_C(w_C, f, v, R_CB):
 @pytest.fixture(scope="module")
 def lin_eq(paper_design):
     d = paper_design
-    return ({k: np.asarray(x) for k, x in d.lin._asdict().items()}, {k: np.asarray(x) for k, x in d.eq._asdict().items()},
-            {k: np.asarray(x, float) for k, x in d.params._asdict().items()})
+    as_np = lambda nt: {k: np.asarray(x) for k, x in nt._asdict().items()}  # noqa: E731
+    return as_np(d.lin), as_np(d.eq), {k: np.asarray(x, float) for k, x in d.params._asdict().items()}
 
 
 def test_A_block_structure_eq34(lin_eq):
