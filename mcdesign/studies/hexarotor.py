@@ -885,15 +885,17 @@ def plot_sweep(ds, out_dir: Path, cfg: dict) -> list:
         for i in range(len(a)):
             for j in range(len(b)):
                 txt = "n/a" if not ds["assumption1"].values[i, j] else fmt.format(Z[i, j])
-                ax.text(i, j, txt, ha="center", va="center", fontsize=7,
-                        color="w" if "rate" in var else "k")
+                rgb = im.cmap(im.norm(Z[i, j]))[:3] if np.isfinite(Z[i, j]) else (1, 1, 1)
+                lum = 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]
+                ax.text(i, j, txt, ha="center", va="center", fontsize=7, color="k" if lum > 0.5 else "w")
         ax.set_xticks(range(len(a)), [f"{v:g}" for v in a])
         ax.set_yticks(range(len(b)), [f"{v:g}" for v in b])
         ax.set_xlabel("|alpha| [deg]")
         ax.set_ylabel("beta [deg]")
         ax.set_title(title, fontsize=9)
-        if a0 in a and b0 in b:
-            ax.plot(list(a).index(a0), list(b).index(b0), "s", mfc="none", mec="cyan", ms=18, mew=2)
+        ia, ib = np.nonzero(np.isclose(a, a0, atol=1e-3))[0], np.nonzero(np.isclose(b, b0, atol=1e-3))[0]
+        if ia.size and ib.size:
+            ax.plot(ia[0], ib[0], "s", mfc="none", mec="cyan", ms=18, mew=2)
     fig.suptitle(f"Tilt sweep: {ds.attrs['n_vehicles']} perturbed vehicles per cell, hover tilted "
                  f"{ds.attrs['tilt_roll_deg']:g} deg, {'realistic effects' if ds.attrs['realistic'] else 'ideal'} "
                  "(cyan: paper's design)", fontsize=10)
