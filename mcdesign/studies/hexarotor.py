@@ -26,7 +26,7 @@ import functools
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -310,8 +310,8 @@ def _loop(cfg, realistic: bool, perturbation: Perturbation = Perturbation()):
                             perturbation=perturbation)
     ctrl = ZeroMomentController(dt=dt, omega_dd=cfg["controller"]["omega_dd"], remark3=cfg["controller"]["remark3"])
     if realistic:
-        ctrl = DelayedSampledFeedback(ctrl, delay_steps=int(round(eff["delay_s"] / dt)),
-                                      sample_every=int(round(eff["control_rate_hz"] / eff["position_attitude_rate_hz"])))
+        every = int(round(eff["control_rate_hz"] / eff["position_attitude_rate_hz"]))
+        ctrl = DelayedSampledFeedback(ctrl, delay_steps=int(round(eff["delay_s"] / dt)), sample_every=every)
     return plant, ctrl
 
 
