@@ -284,6 +284,13 @@ CORPUS = [
     ("components_unknown_key",
      _mut_components(_mut_set(("vehicle", "components", "springs"), [])), "vehicle.components.springs"),
     ("components_missing_aero_key", _mut_components(_mut_del(("vehicle", "gravity"))), "vehicle.gravity"),
+    # all mass on one line: the computed inertia is singular (the message may name the computed inertia)
+    ("components_collinear_singular_inertia",
+     _mut_components(_mut_set(("vehicle", "components"), {
+         "points": {"motor": {"position": [0.0, 0.0, 0.0], "mass": 0.04},
+                    "battery": {"position": [-0.2, 0.0, 0.0], "mass": 0.06}},
+         "rods": [["motor", "battery"]], "rod_density": 0.06, "propeller_at": "motor",
+         "thrust_direction": [0.0, 0.0, 1.0]})), "vehicle"),
 ]
 
 
