@@ -937,8 +937,10 @@ def _plot_sweep(ds, xn, yn, out_dir, name):
         a.set(xlabel=xn, ylabel=yn, title=title)
         for i in range(len(xv)):
             for j in range(len(yv)):
-                txt = "fail" if not np.isfinite(val[i, j]) else f"{val[i, j]:.2f}"
-                a.text(i, j, txt, ha="center", va="center", fontsize=7, color="w")
+                fin = np.isfinite(val[i, j])
+                txt = f"{val[i, j]:.2f}" if fin else "fail"
+                color = ("k" if "fraction" in title else "w") if fin else "r"
+                a.text(i, j, txt, ha="center", va="center", fontsize=7, color=color)
         fig.colorbar(im, ax=a)
     fig.suptitle(f"{int(ds.attrs['n_vehicles'])} vehicles per cell, inertia mismatch +-{ds.attrs['inertia_rel']:g}, "
                  f"loop {ds.attrs['loop']}", fontsize=10)
