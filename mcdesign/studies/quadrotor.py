@@ -37,7 +37,7 @@ import mcdesign  # noqa: F401  (float64)
 from mcdesign.config import ConfigError, check_keys, get_bool, get_int, get_number
 from mcdesign.controllers import thrust_direction as td
 from mcdesign.engine import monte_carlo, rollout, vehicle_keys
-from mcdesign.plants.quadrotor_attitude import (QuadrotorAttitude, hat, nominal_params, rotation_about_axis,
+from mcdesign.plants.quadrotor_attitude import (QuadrotorAttitude, nominal_params, rotation_about_axis,
                                                 rotation_to_direction, uniform_rotation)
 from mcdesign.results import load_npz, read_dataset, save_npz, write_dataset
 
