@@ -62,9 +62,11 @@ def heatmap(ds, var: str, path_stem: Path, *, title: str, cbar_label: str, log10
             cb.set_ticklabels([f"$10^{{{int(t)}}}$" for t in ticks])
     no = (~hover).astype(float)
     if no.any():
-        ax.contourf(x, y, no, levels=[0.5, 1.5], colors="none", hatches=["////"])
-        ax.contour(x, y, no, levels=[0.5], colors="0.3", linewidths=0.8)
-        ax.fill_between([], [], color="none", hatch="////", edgecolor="0.3", label="no hover solution")
+        # exact cells in light grey, hatching over them (contour-interpolated at the cell scale)
+        ax.pcolormesh(xe, ye, np.ma.masked_where(hover, no), cmap=colors.ListedColormap(["0.88"]), shading="flat")
+        if no.shape[0] > 1 and no.shape[1] > 1:
+            ax.contourf(x, y, no, levels=[0.5, 1.5], colors="none", hatches=["////"])
+        ax.fill_between([], [], facecolor="0.88", hatch="////", edgecolor="0.3", label="no hover solution")
     cx, cy = float(ds.attrs.get("chosen_x", np.nan)), float(ds.attrs.get("chosen_y", np.nan))
     if np.isfinite(cx):
         ax.plot(cx, cy, marker="*", ms=16, mfc="red", mec="white", mew=1.2, ls="none",

@@ -1,0 +1,373 @@
+"""The Monospinner behind the engine seam (Section 5.2.2): nonlinear plant (1)-(8) + motor (42), the nominal
+discrete LQG controller (49)-(50), scenarios (hover, Fig. 7; reference step, Fig. 8; hand launch, Fig. 9),
+perturbations, and the per-cell Monte Carlo evaluation used by sweeps.
+
+Closed loop at the control rate (zero-order hold, ``substeps`` RK4 steps per period):
+
+* measurement (47)-(48): the true inertial state is mapped to the nominal C/L coordinates of (58) (the C frame
+  of the *nominal* design; the L frame's yaw only moves psi, which is not measured, so the mapping needs no
+  clock), deviations from the nominal equilibrium, plus Gaussian noise ``diag(sigma_meas)``. The position error
+  is taken relative to the reference ``s_ref^E``: ``s^C = R^CE (s^E - s_ref^E)``;
+* estimator (49): ``x_hat = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z`` with ``u_prev`` the command the
+  controller sent (after clipping): the physically realizable variant (the estimator cannot know the actuator
+  noise; eq. (52) as printed feeds it the true input, the difference in std(u) is ~1e-5 N, see ERRATA);
+* control (50): ``u = -K_d x_hat``; the plant receives ``f_com = clip(f_bar + u + w_act, 0, max_thrust)``;
+* failure: the final distance to the reference exceeds ``failure_distance`` (5 m), or the lane diverged or
+  became non-finite (frozen in its lane by the engine).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import ConfigError, check_keys, get_bool, get_int, get_number
+from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
+from .engine import monte_carlo, rollout, vehicle_keys
+from .rotations import quat_to_rotmat, rot_x, rot_y
+from .saturation import MEASURED, DiscreteController, discrete_controller
+from .vehicle import VehicleParams
+
+__all__ = ["PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
+           "Perturbation", "nominal_closed_loop", "parse_montecarlo", "cell_montecarlo", "run_montecarlo_stage"]
+
+
+class PlantParams(NamedTuple):
+    vehicle: VehicleParams
+    R_CB: jax.Array  # nominal C frame (13)-(14)
+    x_bar: jax.Array  # (12,) nominal equilibrium in state order (58) (s, v, phi, theta, p, q, r, f)
+    meas_std: jax.Array  # (9,)
+    act_std: jax.Array  # ()
+
+
+class ControllerParams(NamedTuple):
+    A_d: jax.Array
+    B_d: jax.Array
+    C_d: jax.Array
+    K_d: jax.Array
+    K_f: jax.Array
+    f_bar: jax.Array
+    max_thrust: jax.Array
+    s_bar_C: jax.Array
+
+
+def _mask():
+    return np.array(MEASURED)
+
+
+@dataclasses.dataclass(frozen=True)
+class Perturbation:
+    """Relative half-ranges of the uniform perturbations of Section 5.2.2 (a documented choice, not the paper's).
+
+    ``inertia``: each principal moment times ``1 + U(-a, a)``, the largest capped at the sum of the other two
+    (a planar body sits on that bound), so the perturbed inertia stays symmetric positive definite and
+    physical; ``inertia_axes_deg``: the principal axes turned by a random rotation of up to this angle;
+    ``mass``, ``drag``: ``1 + U(-a, a)`` factors (drag per axis).
+    """
+
+    inertia: float = 0.03
+    inertia_axes_deg: float = 0.0
+    mass: float = 0.05
+    drag: float = 0.2
+
+    def apply(self, v: VehicleParams, key) -> VehicleParams:
+        dt = v.inertia_B.dtype
+        k1, k2, k3, k4, k5 = jax.random.split(key, 5)
+        u = lambda k, shape, a: 1.0 + a * jax.random.uniform(k, shape, dt, -1.0, 1.0)  # noqa: E731
+        lam, Q = jnp.linalg.eigh(v.inertia_B)
+        lam = lam * u(k1, (3,), self.inertia)
+        lam = jnp.sort(lam)
+        lam = lam.at[2].set(jnp.minimum(lam[2], lam[0] + lam[1]))
+        if self.inertia_axes_deg > 0:
+            axis = jax.random.normal(k5, (3,), dt)
+            axis = axis / jnp.linalg.norm(axis)
+            ang = jnp.deg2rad(self.inertia_axes_deg) * jax.random.uniform(k4, (), dt)
+            K = jnp.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+            Rr = jnp.eye(3, dtype=dt) + jnp.sin(ang) * K + (1 - jnp.cos(ang)) * K @ K
+            Q = Rr @ Q
+        inertia = (Q * lam) @ Q.T
+        inertia = 0.5 * (inertia + inertia.T)
+        return v._replace(inertia_B=inertia, mass=v.mass * u(k2, (), self.mass), drag_B=v.drag_B * u(k3, (3,), self.drag))
+
+
+@dataclasses.dataclass(frozen=True)
+class MonospinnerPlant:
+    """Nonlinear plant (1)-(8) + motor (42); state: inertial 14-vector of :mod:`mcdesign.dynamics`."""
+
+    opts: ModelOptions = DEFAULT_OPTIONS
+    perturbation: Perturbation = Perturbation()
+    noise: bool = True
+
+    def dynamics(self, params: PlantParams, x, u):
+        return inertial_dynamics(params.vehicle, x, u, self.opts)
+
+    def actuate(self, params: PlantParams, command, key):
+        w = params.act_std * jax.random.normal(key, (), command.dtype) if self.noise else 0.0
+        return jnp.clip(command + w, 0.0, params.vehicle.max_thrust)
+
+    def measure(self, params: PlantParams, x, key):
+        """``(z_rest, s_C, R_CE)``: noisy (phi, theta, p, q, r, f) deviations, noisy CoM position in the nominal C
+        frame (before subtracting the reference) and the attitude needed to express the reference there."""
+        cl = inertial_to_cl(x, params.R_CB, jnp.zeros((), x.dtype))
+        R_CE = params.R_CB @ quat_to_rotmat(x[6:10]).T
+        n = params.meas_std * jax.random.normal(key, (9,), x.dtype) if self.noise else jnp.zeros(9, x.dtype)
+        rest = jnp.concatenate([cl[6:8], cl[9:12], cl[12:13]]) - params.x_bar[6:12]
+        return {"s_C": cl[0:3] + n[0:3], "rest": rest + n[3:9], "R_CE": R_CE}
+
+    def perturb(self, params: PlantParams, key):
+        return params._replace(vehicle=self.perturbation.apply(params.vehicle, key))
+
+
+@dataclasses.dataclass(frozen=True)
+class LQGController:
+    """Steady-state Kalman filter (49) + discrete LQR (50). State ``(x_hat (12), u_prev ())``."""
+
+    def _z(self, p: ControllerParams, y, ref):
+        ds = y["s_C"] - y["R_CE"] @ jnp.asarray(ref, y["s_C"].dtype) - p.s_bar_C
+        return jnp.concatenate([ds, y["rest"]])
+
+    def init(self, p: ControllerParams, y0, ref0):
+        z = self._z(p, y0, ref0)
+        return (p.C_d.T @ z, jnp.zeros((), z.dtype))
+
+    def step(self, p: ControllerParams, state, y, ref, t):
+        x_hat, u_prev = state
+        z = self._z(p, y, ref)
+        pred = p.A_d @ x_hat + p.B_d * u_prev
+        x_hat = pred + p.K_f @ (z - p.C_d @ pred)
+        u = -p.K_d @ x_hat
+        f_com = jnp.clip(p.f_bar + u, 0.0, p.max_thrust)
+        return (x_hat, f_com - p.f_bar), p.f_bar + u
+
+
+@dataclasses.dataclass(frozen=True)
+class MonospinnerScenario:
+    """``kind``: ``"hover"`` (Fig. 7), ``"step"`` (reference change of ``step_size`` m at ``step_time`` s, Fig. 8,
+    as a ramp over ``step_ramp_s`` seconds: with 0.7 N of thrust headroom an instantaneous 1 m step saturates
+    the LQR's thrust command for seconds and the loop does not recover)
+    or ``"launch"`` (hand launch, Fig. 9: body rates off by ``launch_rate_fraction`` of |omega_bar| in a random
+    direction, roll/pitch off by ``launch_roll_pitch_deg`` in a random direction, zero velocity)."""
+
+    dt: float = 1e-3
+    n_steps: int = 10_000
+    substeps: int = 1
+    record_every: int = 10
+    kind: str = "hover"
+    failure_distance: float = 5.0
+    step_time: float = 1.0
+    step_size: tuple = (0.0, 1.0, 0.0)
+    step_ramp_s: float = 0.0
+    launch_rate_fraction: float = 0.3
+    launch_roll_pitch_deg: float = 20.0
+
+    def initial_state(self, params: PlantParams, key):
+        """The nominal hover equilibrium (the unperturbed design's, as the paper prescribes), or a launch."""
+        x_bar = params.x_bar
+        dt = x_bar.dtype
+        cl = jnp.concatenate([x_bar[0:6], jnp.zeros(3, dt), x_bar[8:11], x_bar[11:12]])
+        x0 = cl_to_inertial(cl, params.R_CB, jnp.zeros((), dt))
+        if self.kind != "launch":
+            return x0
+        k1, k2 = jax.random.split(key)
+        d = jax.random.normal(k1, (3,), dt)
+        d = d / jnp.linalg.norm(d)
+        w_bar = jnp.linalg.norm(x_bar[8:11])
+        ang = jax.random.uniform(k2, (), dt, 0, 2 * jnp.pi)
+        a = jnp.deg2rad(self.launch_roll_pitch_deg)
+        cl = cl.at[6].set(a * jnp.cos(ang)).at[7].set(a * jnp.sin(ang))
+        cl = cl.at[9:12].add(self.launch_rate_fraction * w_bar * d)
+        cl = cl.at[3:6].set(0.0)
+        return cl_to_inertial(cl, params.R_CB, jnp.zeros((), dt))
+
+    def reference(self, t):
+        if self.kind == "step":
+            t = jnp.asarray(t)
+            if self.step_ramp_s > 0:
+                on = jnp.clip((t - self.step_time) / self.step_ramp_s, 0.0, 1.0)
+            else:
+                on = (t >= self.step_time).astype(jnp.result_type(float))
+            return jnp.asarray(self.step_size) * on
+        return jnp.zeros(3)
+
+    def step_stats(self, params: PlantParams, x, command, u):
+        sat = (u >= params.vehicle.max_thrust) | (u <= 0)  # the applied thrust command was clipped
+        du = u - params.x_bar[11]  # u_true of (50), N
+        return {"saturated": sat.astype(x.dtype), "u": du, "u2": du * du}
+
+    def final_stats(self, params: PlantParams, x, ref):
+        dist = jnp.linalg.norm(x[0:3] - ref)
+        return {"failed": ~(dist <= self.failure_distance), "distance": dist}
+
+    def diverged(self, params: PlantParams, x):
+        return (jnp.linalg.norm(x[0:3]) > 1e4) | (jnp.linalg.norm(x[10:13]) > 1e4)
+
+    def record(self, params: PlantParams, x, command):
+        R = quat_to_rotmat(x[6:10])  # R^EB
+        roll = jnp.arctan2(-R[1, 2], R[2, 2])  # Euler (1,2,3) angles from E to B (Fig. 8)
+        pitch = jnp.arcsin(jnp.clip(R[0, 2], -1, 1))
+        return {"s_E": x[0:3], "roll_pitch": jnp.stack([roll, pitch]), "omega_B": x[10:13], "f": x[13],
+                "f_com": command}
+
+
+def nominal_closed_loop(d, noise: dict, control: dict):
+    """Plant and controller parameters of a :class:`mcdesign.analysis.NominalDesign` (jittable)."""
+    dtype = d.lin.A_c.dtype
+    dc: DiscreteController = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / control["rate_hz"], control["lqr_costs"],
+                                                 jnp.asarray(noise["measurement"], dtype),
+                                                 jnp.asarray(noise["actuator"], dtype),
+                                                 noise.get("extra_rate_process_noise", 0.0))
+    eq = d.eq
+    x_bar = jnp.concatenate([eq.x[0:8], eq.x[9:12], jnp.atleast_1d(eq.f)])
+    pp = PlantParams(d.params, eq.R_CB, x_bar, jnp.asarray(noise["measurement"], dtype),
+                     jnp.asarray(noise["actuator"], dtype))
+    cp = ControllerParams(dc.A_d, dc.B_d, dc.C_d, dc.K_d, dc.K_f, eq.f, d.params.max_thrust, eq.s_C)
+    return pp, cp, dc.ok
+
+
+# ------------------------------------------------------------------------------------------------------------
+# config and sweep stage
+# ------------------------------------------------------------------------------------------------------------
+
+def parse_montecarlo(block, field: str = "montecarlo") -> dict:
+    check_keys(block, field, {"vehicles", "duration_s", "substeps", "failure_distance", "scenario", "step",
+                              "launch", "perturbation", "chunk_cells", "precision", "noise", "record_every"})
+    scen = block.get("scenario", "hover")
+    if scen not in ("hover", "step", "launch"):
+        raise ConfigError(f"{field}.scenario", f"must be hover, step or launch, got {scen!r}")
+    pert = check_keys(block.get("perturbation", {}), f"{field}.perturbation",
+                      {"inertia", "inertia_axes_deg", "mass", "drag"})
+    pf = f"{field}.perturbation"
+    p = Perturbation(inertia=get_number(pert, "inertia", pf, default=0.03, minimum=0, maximum=0.5),
+                     inertia_axes_deg=get_number(pert, "inertia_axes_deg", pf, default=0.0, minimum=0, maximum=90),
+                     mass=get_number(pert, "mass", pf, default=0.05, minimum=0, maximum=0.5),
+                     drag=get_number(pert, "drag", pf, default=0.2, minimum=0, maximum=0.9))
+    step = check_keys(block.get("step", {}), f"{field}.step", {"time_s", "size_m", "ramp_s"})
+    launch = check_keys(block.get("launch", {}), f"{field}.launch", {"rate_fraction", "roll_pitch_deg"})
+    size = step.get("size_m", [0.0, 1.0, 0.0])
+    if not (isinstance(size, list) and len(size) == 3):
+        raise ConfigError(f"{field}.step.size_m", "must be a list of 3 numbers (m, E frame)")
+    precision = block.get("precision", "float64")
+    if precision not in ("float64", "float32"):
+        raise ConfigError(f"{field}.precision", f"must be float64 or float32, got {precision!r}")
+    return {
+        "vehicles": get_int(block, "vehicles", field, default=200, minimum=1),
+        "duration_s": get_number(block, "duration_s", field, default=10.0, positive=True),
+        "substeps": get_int(block, "substeps", field, default=1, minimum=1),
+        "failure_distance": get_number(block, "failure_distance", field, default=5.0, positive=True),
+        "scenario": scen,
+        "step_time": get_number(step, "time_s", f"{field}.step", default=1.0, nonnegative=True),
+        "step_size": tuple(float(v) for v in size),
+        "step_ramp_s": get_number(step, "ramp_s", f"{field}.step", default=4.0, nonnegative=True),
+        "launch_rate_fraction": get_number(launch, "rate_fraction", f"{field}.launch", default=0.3, nonnegative=True),
+        "launch_roll_pitch_deg": get_number(launch, "roll_pitch_deg", f"{field}.launch", default=20.0, nonnegative=True),
+        "perturbation": dataclasses.asdict(p),
+        "chunk_cells": get_int(block, "chunk_cells", field, default=8, minimum=1),
+        "precision": precision,
+        "noise": get_bool(block, "noise", field, default=True),
+        "record_every": get_int(block, "record_every", field, default=10, minimum=1),
+    }
+
+
+def build(mc: dict, control: dict, opts: ModelOptions = DEFAULT_OPTIONS):
+    """The static (plant, controller, scenario) triple of a parsed montecarlo block."""
+    dt = 1.0 / control["rate_hz"]
+    n_steps = int(round(mc["duration_s"] / dt))
+    every = mc["record_every"]
+    n_steps = max(every, (n_steps // every) * every)
+    plant = MonospinnerPlant(opts, Perturbation(**mc["perturbation"]), mc["noise"])
+    scen = MonospinnerScenario(dt=dt, n_steps=n_steps, substeps=mc["substeps"], record_every=every,
+                               kind=mc["scenario"], failure_distance=mc["failure_distance"], step_time=mc["step_time"],
+                               step_size=mc["step_size"], step_ramp_s=mc["step_ramp_s"], launch_rate_fraction=mc["launch_rate_fraction"],
+                               launch_roll_pitch_deg=mc["launch_roll_pitch_deg"])
+    return plant, LQGController(), scen
+
+
+def summarize(res, n_steps: int) -> dict:
+    """Per-cell numbers from a batch of rollouts with a leading vehicle axis."""
+    dist = res.final_stats["distance"]
+    return {"failures": jnp.sum(res.failed).astype(jnp.int32),
+            "median_final_distance": jnp.nanmedian(jnp.where(res.finite, dist, jnp.inf)),
+            "saturated_fraction": jnp.mean(res.step_stats["saturated"]) / n_steps,
+            "u_std": jnp.sqrt(jnp.mean(res.step_stats["u2"] / n_steps - (res.step_stats["u"] / n_steps) ** 2)),
+            "nonfinite": jnp.sum(~res.finite).astype(jnp.int32)}
+
+
+def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: ControllerParams, keys, mc_dtype,
+                    record: bool = False):
+    """All vehicles of one cell (cast to ``mc_dtype`` for the simulation)."""
+    pp = jax.tree.map(lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, pp)
+    cp = jax.tree.map(lambda a: a.astype(mc_dtype), cp)
+    res = monte_carlo(plant, controller, scenario, pp, cp, keys, record=record)
+    return summarize(res, scenario.n_steps), res
+
+
+def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0):
+    """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed."""
+    from .analysis import design
+    from .sweep import _cell_params, _pad, _shard, run_chunks
+
+    comp, aero = setup.vehicle_data
+    plant, ctrl, scen = build(mc, setup.control, setup.opts)
+    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
+    ok_cells = np.flatnonzero(design_res["hover_ok"] & design_res["controllable"])
+    chunk = max(1, min(mc["chunk_cells"], max(1, ok_cells.size)))
+    nveh = mc["vehicles"]
+
+    def cell(xy, guess, cell_index):
+        p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], xy, dtype)
+        d = design(p, setup.control["lqr_costs"], setup.opts, omega_guess=guess)
+        pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
+        keys = vehicle_keys(seed, cell_index[None], nveh)[0]
+        s, _ = cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype)
+        s["mc_controller_ok"] = ok & d.hover.ok
+        return s
+
+    fn = jax.jit(jax.vmap(cell))
+    xy_all = grid.xy
+
+    def compute(a, b):
+        idx = ok_cells[a:b]
+        xy = jnp.asarray(_pad(xy_all[idx], chunk), dtype)
+        g = jnp.asarray(_pad(design_res["omega_BE_B"][idx], chunk), dtype)
+        ci = jnp.asarray(_pad(idx, chunk), jnp.int32)
+        r = jax.tree.map(np.asarray, fn(*_shard((xy, g, ci), chunk)))
+        return {k: v[: b - a] for k, v in r.items()}
+
+    if ok_cells.size:
+        r = run_chunks("montecarlo", ok_cells.size, chunk, ckpt, compute,
+                       f"Monte Carlo ({nveh} vehicles x {scen.n_steps} steps per cell)")
+    else:
+        r = {}
+    n = grid.n
+    out = {"failures": np.full(n, -1, np.int32), "median_final_distance": np.full(n, np.nan),
+           "saturated_fraction": np.full(n, np.nan), "u_std": np.full(n, np.nan), "nonfinite": np.full(n, -1, np.int32),
+           "mc_controller_ok": np.zeros(n, bool)}
+    for k in out:
+        if k in r:
+            out[k][ok_cells] = r[k]
+    trajectories = None
+    if record and dcfg["chosen"] is not None:
+        trajectories = record_chosen(setup, dcfg, mc, seed, dtype, record)
+    return out, trajectories
+
+
+def record_chosen(setup, dcfg, mc, seed, dtype, n_record: int) -> dict:
+    """``--record N``: N trajectories of the chosen design (Fig. 8-style time histories)."""
+    from .analysis import design
+    from .sweep import _cell_params
+
+    comp, aero = setup.vehicle_data
+    plant, ctrl, scen = build(mc, setup.control, setup.opts)
+    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
+    p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], jnp.asarray(dcfg["chosen"], dtype), dtype)
+    d = design(p, setup.control["lqr_costs"], setup.opts)
+    pp, cp, _ = nominal_closed_loop(d, setup.noise, setup.control)
+    keys = vehicle_keys(seed + 1, jnp.arange(1), n_record)[0]
+    _, res = jax.jit(lambda pp, cp, k: cell_montecarlo(plant, ctrl, scen, pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
+    tr = jax.tree.map(np.asarray, res.trajectory)
+    t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
+    return {"t": t, **{k: v for k, v in tr.items()}, "failed": np.asarray(res.failed)}
