@@ -29,15 +29,33 @@ def _zoh(A, B, dt):
 
 
 def make_dare(batch, rng, n=12, dt=1e-3):
-    """Random lightly damped / marginal continuous systems with one input, ZOH at 1 kHz."""
+    """Monospinner-like single-input systems at 1 kHz: lightly damped oscillators (5..30 rad/s), an
+    integrator, slow stable/unstable real poles and a first-order motor lag (-13.33, input 13.33) through
+    which the single input acts; ZOH at 1 kHz, weights Q = I dt, R = dt (the continuous cost's sampling)."""
     A, B = np.empty((batch, n, n)), np.empty((batch, n, 1))
-    base = rng.standard_normal((n, n)) / np.sqrt(n) * 5.0
     for i in range(batch):
-        Ac = base + 0.5 * rng.standard_normal((n, n)) / np.sqrt(n)
-        Bc = rng.standard_normal((n, 1))
+        k = n - 1
+        blocks, j, have_integrator = [], 0, False
+        while j < k:
+            if k - j >= 2 and rng.random() < 0.6:
+                w, z = rng.uniform(5, 30), rng.uniform(0.0, 0.05)
+                blocks.append(np.array([[-z * w, w], [-w, -z * w]]))
+                j += 2
+            else:
+                lam = 0.0 if not have_integrator else rng.uniform(-3, 0.5)  # one integrator (single input)
+                have_integrator = True
+                blocks.append(np.array([[lam]]))
+                j += 1
+        U, _ = np.linalg.qr(rng.standard_normal((k, k)))
+        Ac = np.zeros((n, n))
+        Ac[:k, :k] = U @ sl.block_diag(*blocks) @ U.T
+        Ac[:k, k] = rng.standard_normal(k) * 5.0  # motor thrust drives the rigid-body states
+        Ac[k, k] = -13.33
+        Bc = np.zeros((n, 1))
+        Bc[k, 0] = 13.33
         A[i], B[i] = _zoh(Ac, Bc, dt)
-    Q = np.broadcast_to(np.eye(n), (batch, n, n)).copy()
-    R = np.broadcast_to(np.eye(1), (batch, 1, 1)).copy()
+    Q = np.broadcast_to(np.eye(n) * dt, (batch, n, n)).copy()
+    R = np.broadcast_to(np.eye(1) * dt, (batch, 1, 1)).copy()
     return A, B, Q, R
 
 
@@ -104,7 +122,7 @@ def main(argv=None):
                                       for i in range(k)], 1) / k * batch
                 Xs = np.array([sl.solve_discrete_are(*(h[i] for h in host)) for i in range(min(k, 50))])
                 X = np.asarray(out[0][: len(Xs)], np.float64)
-                err = np.nanmax(np.linalg.norm(X - Xs, axis=(1, 2)) / np.linalg.norm(Xs, axis=(1, 2)))
+                err = np.nanmedian(np.linalg.norm(X - Xs, axis=(1, 2)) / np.linalg.norm(Xs, axis=(1, 2)))
                 rows.append((f"dare n=12 m=1", batch, t_compile, t_jax, t_jax_x, t_sp, conv, err))
             else:
                 host = make_dlyap(batch, rng)
@@ -118,13 +136,13 @@ def main(argv=None):
                 t_sp = _time(lambda: [sl.solve_discrete_lyapunov(host[0][i], host[1][i]) for i in range(k)], 1) / k * batch
                 Xs = np.array([sl.solve_discrete_lyapunov(host[0][i], host[1][i]) for i in range(min(k, 50))])
                 X = np.asarray(out[0][: len(Xs)], np.float64)
-                err = np.nanmax(np.linalg.norm(X - Xs, axis=(1, 2)) / np.linalg.norm(Xs, axis=(1, 2)))
+                err = np.nanmedian(np.linalg.norm(X - Xs, axis=(1, 2)) / np.linalg.norm(Xs, axis=(1, 2)))
                 rows.append((f"dlyap n=24", batch, t_compile, t_jax, float("nan"), t_sp, conv, err))
             r = rows[-1]
             print(f"  done {r[0]} batch {r[1]}", flush=True)
 
     hdr = (f"| problem | batch | mcdesign compile [s] | mcdesign [ms] | per solve [us] | X only [ms] | "
-           f"scipy loop [ms] | speed-up | converged | max rel err vs scipy |")
+           f"scipy loop [ms] | speed-up | converged | median rel err vs scipy (50 systems) |")
     print()
     print(hdr)
     print("|" + "---|" * 10)

@@ -80,8 +80,9 @@ def _tols(dtype, n):
     eps = float(jnp.finfo(dtype).eps)
     # doubling contraction: ||A_K|| <= sqrt(eps) means the neglected term is O(eps) relative.
     tol_a = eps**0.5
-    # relative residual: a backward-stable-quality solve sits at ~n*eps; allow a wide margin.
-    tol_r = max(eps**0.5, 1e3 * n * eps)
+    # relative residual: a backward-stable-quality solve sits at ~n*eps; allow a margin, but not more
+    # than sqrt(eps) (float32: 3.4e-4), since the forward error is the residual times the condition number.
+    tol_r = min(eps**0.5, 1e3 * n * eps) if eps < 1e-10 else eps**0.5
     return tol_a, tol_r
 
 
