@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -124,6 +125,20 @@ def _quat_z_to(n) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def _principal(inertia):
+    """Principal moments (ascending) and a proper rotation Q with ``inertia = Q diag(lam) Q^T``. A planar body
+    (I3 = I1 + I2, e.g. every components vehicle with all points in one plane) is put exactly on the bound
+    that MuJoCo's compiler checks (its eigendecomposition would otherwise miss it by rounding)."""
+    lam, Q = np.linalg.eigh(0.5 * (inertia + inertia.T))
+    if np.linalg.det(Q) < 0:
+        Q[:, 2] = -Q[:, 2]
+    if lam[2] > lam[0] + lam[1]:
+        if lam[2] - (lam[0] + lam[1]) > 1e-9 * lam[2]:
+            raise ValueError(f"inertia violates the triangle inequality: principal moments {lam.tolist()}")
+        lam[2] = lam[0] + lam[1]
+    return lam, Q
+
+
 def vehicle_xml(p: VehicleParams, *, components: Components | None = None, timestep: float = 1e-3,
                 integrator: str = "RK4") -> str:
     """MJCF of one vehicle (see the module docstring). With ``components``, the airframe is built from geoms
@@ -134,8 +149,9 @@ def vehicle_xml(p: VehicleParams, *, components: Components | None = None, times
     I_P = float(v.propeller_inertia)
     lines = []
     if components is None:
-        I = 0.5 * (v.inertia_B + v.inertia_B.T)
-        lines.append(f'<inertial pos="0 0 0" mass="{_f(v.mass)}" fullinertia="{_f([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])}"/>')
+        lam, Q = _principal(v.inertia_B)
+        lines.append(f'<inertial pos="0 0 0" mass="{_f(v.mass)}" diaginertia="{_f(lam)}" '
+                     f'quat="{_f(np.asarray(rotmat_to_quat(jnp.asarray(Q))))}"/>')
         prop_pos = v.r_P_B
     else:
         c = jax.tree.map(np.asarray, components)
@@ -293,18 +309,32 @@ def _force_law_np(pv: dict, w, Om, fm, u, drag: str, k_s: float):
 # ------------------------------------------------------------------------------------------------------------
 
 class _StageForces:
-    """Context manager installing the force law as MuJoCo's control callback (called at every RK4 stage)."""
+    """Context manager installing the force law as MuJoCo's control callback (called at every RK4 stage).
+    Plain Python floats: it runs four times per ``mj_step``."""
 
     def __init__(self, p: VehicleParams, opts: ModelOptions, spin_time_constant: float):
-        self.pv = _np_vehicle(p)
-        self.drag = opts.drag
-        self.k_s = self.pv["IP"] / spin_time_constant
+        pv = _np_vehicle(p)
+        self.n = [float(a) for a in pv["n"]]
+        self.K = [float(a) for a in pv["K"]]
+        self.kf, self.kap, self.IP, self.tau = pv["kf"], pv["kap"], pv["IP"], pv["tau"]
+        self.norm = opts.drag == "norm"
+        self.k_s = self.IP / spin_time_constant
 
     def __call__(self, m, d):
-        tau, thrust, dr = _force_law_np(self.pv, d.qvel[3:6], d.qvel[6], d.act[0], d.ctrl[MOTOR], self.drag, self.k_s)
-        d.ctrl[SPIN] = tau
+        w0, w1, w2, Om = d.qvel[3:7].tolist()
+        fm, u = float(d.act[0]), float(d.ctrl[MOTOR])
+        n, K = self.n, self.K
+        rel = Om - (n[0] * w0 + n[1] * w1 + n[2] * w2)
+        thrust = self.kf * rel * abs(rel)
+        safe = math.sqrt(max(self.kf * fm, _TINY))
+        spin = math.sqrt(max(fm, 0.0) / self.kf)
+        d.ctrl[SPIN] = self.kap * thrust + self.IP * (u - fm) / self.tau / (2.0 * safe) + self.k_s * (spin - rel)
         d.ctrl[THRUST] = thrust
-        d.qfrc_applied[3:6] = dr
+        if self.norm:
+            s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2 + _TINY)
+            d.qfrc_applied[3:6] = (-s * K[0] * w0, -s * K[1] * w1, -s * K[2] * w2)
+        else:
+            d.qfrc_applied[3:6] = (-K[0] * w0 * abs(w0), -K[1] * w1 * abs(w1), -K[2] * w2 * abs(w2))
 
     def __enter__(self):
         _mujoco().set_mjcb_control(self)
@@ -312,6 +342,9 @@ class _StageForces:
 
     def __exit__(self, *exc):
         _mujoco().set_mjcb_control(None)
+
+
+_TINY = float(np.finfo(float).tiny)
 
 
 def _set_state(d, x14, p: VehicleParams, c):
@@ -357,6 +390,32 @@ def simulate_open_loop_c(m, p: VehicleParams, x0, f_com: float, duration: float,
     return np.array(ts), np.array(xs), np.array(fs)
 
 
+@functools.lru_cache(maxsize=16)
+def _c_init(plant, controller, scenario):
+    @jax.jit
+    def init(pp, cp, init_key, noise_key):
+        x0 = scenario.initial_state(pp, init_key)
+        k0m, _ = jax.random.split(jax.random.fold_in(noise_key, 0))
+        y0 = plant.measure(pp, x0, k0m)
+        return x0, controller.init(cp, y0, scenario.reference(jnp.zeros(())))
+
+    return init
+
+
+@functools.lru_cache(maxsize=16)
+def _c_step(plant, controller, scenario):
+    @jax.jit
+    def step(pp, cp, c, x, noise_key, k):
+        bad = ~jnp.all(jnp.isfinite(x)) | scenario.diverged(pp, x)
+        km, ka = jax.random.split(jax.random.fold_in(noise_key, k))
+        y = plant.measure(pp, x, km)
+        t = k * scenario.dt
+        c_new, command = controller.step(cp, c, y, scenario.reference(t), t)
+        return c_new, plant.actuate(pp, command, ka), bad
+
+    return step
+
+
 def closed_loop_c(m, plant, controller, scenario, pp, cp, key, *, spin_time_constant: float = SPIN_TIME_CONSTANT,
                   record: bool = False):
     """One closed loop of the engine's scenario on MuJoCo C (``m``: the model of the vehicle ``pp.vehicle``,
@@ -366,41 +425,30 @@ def closed_loop_c(m, plant, controller, scenario, pp, cp, key, *, spin_time_cons
     if abs(m.opt.timestep - scenario.dt / scenario.substeps) > 1e-15:
         raise ValueError("model timestep must be scenario.dt / scenario.substeps")
     init_key, noise_key = jax.random.split(key)
-    x0 = jax.jit(scenario.initial_state)(pp, init_key)
-    k0m, _ = jax.random.split(jax.random.fold_in(noise_key, 0))
-
-    @jax.jit
-    def init(pp, cp, x0, k0m):
-        y0 = plant.measure(pp, x0, k0m)
-        return controller.init(cp, y0, scenario.reference(jnp.zeros(())))
-
-    @jax.jit
-    def step(pp, cp, c, x, k):
-        km, ka = jax.random.split(jax.random.fold_in(noise_key, k))
-        y = plant.measure(pp, x, km)
-        c_new, command = controller.step(cp, c, y, scenario.reference(k * scenario.dt), k * scenario.dt)
-        return c_new, plant.actuate(pp, command, ka)
-
-    cstate = init(pp, cp, x0, k0m)
+    x0, cstate = _c_init(plant, controller, scenario)(pp, cp, init_key, noise_key)
+    step = _c_step(plant, controller, scenario)
     d = mujoco.MjData(m)
     com = airframe_com(m)
     _set_state(d, np.asarray(x0), pp.vehicle, com)
-    x = _get_state(d, com)
+    x = x_prev = _get_state(d, com)
     alive = True
     traj = []
     with _StageForces(pp.vehicle, plant.opts, spin_time_constant):
-        for k in range(scenario.n_steps):
-            cstate, u = step(pp, cp, cstate, jnp.asarray(x), k)
+        for k in range(scenario.n_steps + 1):
+            cstate_new, u, bad = step(pp, cp, cstate, x, noise_key, k)
+            if bad:  # x is non-finite or diverged: keep the last good state (the engine freezes the lane)
+                alive = False
+                x = x_prev
+                break
+            if k == scenario.n_steps:
+                break
+            cstate = cstate_new
             if record and k % scenario.record_every == 0:
                 traj.append(x)
             d.ctrl[MOTOR] = float(u)
             for _ in range(scenario.substeps):
                 mujoco.mj_step(m, d)
-            x_new = _get_state(d, com)
-            if not np.all(np.isfinite(x_new)) or bool(scenario.diverged(pp, jnp.asarray(x_new))):
-                alive = False
-                break
-            x = x_new
+            x_prev, x = x, _get_state(d, com)
     ref = scenario.reference(scenario.n_steps * scenario.dt)
     fs = jax.tree.map(np.asarray, scenario.final_stats(pp, jnp.asarray(x), ref))
     return x, (not alive) or bool(fs["failed"]), fs, (np.array(traj) if record else None)
@@ -469,14 +517,34 @@ def _cast_floats(tree, dtype):
     return jax.tree.map(f, tree)
 
 
+def _smooth_forward(m, d):
+    """``mjx.forward`` without the stages this model has nothing for (collision, constraints, sensors, cameras,
+    tendons): kinematics, CoM, composite inertia, factorized mass matrix, transmission, velocity stage (CoM
+    velocities, passive forces, RNE bias), actuation, ``qacc = M^-1 qfrc_smooth`` (no constraint rows, so
+    ``qacc = qacc_smooth``). A test checks it equals ``mjx.forward`` and MuJoCo C's ``mj_forward``."""
+    mjx = _mjx()
+    d = mjx.kinematics(m, d)
+    d = mjx.com_pos(m, d)
+    d = mjx.crb(m, d)
+    d = mjx.factor_m(m, d)
+    d = mjx.transmission(m, d)
+    d = mjx.fwd_velocity(m, d)
+    d = mjx.fwd_actuation(m, d)
+    d = mjx.fwd_acceleration(m, d)
+    return d.qacc_smooth, d
+
+
 class MjxPlant:
     """The Monospinner plant with MJX doing the rigid-body dynamics; state: the MuJoCo 16-vector
     ``(qpos, qvel, act)``. Wraps a :class:`mcdesign.montecarlo.MonospinnerPlant` for measurement,
     actuation and perturbation (so noise, clipping and the perturbed vehicles are the native engine's)."""
 
     def __init__(self, base, nominal_vehicle: VehicleParams, *, timestep: float = 1e-3,
-                 spin_time_constant: float = SPIN_TIME_CONSTANT):
+                 spin_time_constant: float = SPIN_TIME_CONSTANT, pipeline: str = "forward"):
         mjx = _mjx()
+        if pipeline not in ("smooth", "forward"):
+            raise ValueError(f"pipeline must be 'smooth' or 'forward', got {pipeline!r}")
+        self.pipeline = pipeline
         self.base = base
         self.opts = base.opts
         self.spin_time_constant = spin_time_constant
@@ -505,10 +573,14 @@ class MjxPlant:
         qfrc = jnp.zeros(7, x.dtype).at[3:6].set(drag)
         d = data.replace(qpos=x[0:8], qvel=x[8:15], act=x[15:16], ctrl=jnp.stack([u, tau, thrust]).astype(x.dtype),
                          qfrc_applied=qfrc)
-        d = mjx.forward(model, d)
+        if self.pipeline == "forward":
+            d = mjx.forward(model, d)
+            qacc = d.qacc
+        else:
+            qacc, d = _smooth_forward(model, d)
         q = x[3:7]
         q_dot = quat_derivative(q, w) + 0.5 * (1.0 - q @ q) * q  # as mcdesign.dynamics: keeps |q| = 1
-        return jnp.concatenate([x[8:11], q_dot, x[14:15], d.qacc, d.act_dot])
+        return jnp.concatenate([x[8:11], q_dot, x[14:15], qacc, d.act_dot])
 
     def actuate(self, params: MjxParams, command, key):
         return self.base.actuate(params.pp, command, key)
