@@ -66,7 +66,7 @@ def _native_open_loop(p, x0, f_com, h):
         x = rk4_step(f, x, h)
         return x, x
 
-    _, xs = jax.lax.scan(body, x0, None, length=5000)
+    _, xs = jax.lax.scan(body, x0, None, length=2000)
     return jnp.concatenate([x0[None], xs])
 
 
@@ -100,10 +100,10 @@ def test_compiled_mass_properties_explicit(paper):
 
 
 def test_open_loop_matches_native(paper, fig6):
-    """MuJoCo C (RK4, h = 2e-4, float64) vs mcdesign's nonlinear model (RK4, same h) over 1 s: from hover,
+    """MuJoCo C (RK4, h = 5e-4, float64) vs mcdesign's nonlinear model (RK4, same h) over 1 s: from hover,
     from a perturbed start with a motor transient, and on the components model (CoM off the airframe origin)."""
     s, p, d = paper
-    h = 2e-4
+    h = 5e-4
     x_hover = cl_to_inertial(jnp.concatenate([d.eq.x, d.hover.f[None]]), d.eq.R_CB, 0.0)
     pert = x_hover.at[10:13].add(jnp.array([1.5, -1.0, 2.0])).at[13].add(0.25).at[3:6].add(jnp.array([0.3, 0, -0.2]))
     _, comp, aero = fig6
@@ -157,12 +157,13 @@ def test_mjx_batched_fields_match_per_candidate_models(paper):
     plant, _, _ = build(mc, s.control, s.opts)
     mp = M.MjxPlant(plant, p)
     keys = jax.random.split(jax.random.PRNGKey(1), 4)
-    params = jax.vmap(lambda k: mp.perturb(mp.params(pp), k))(keys)
+    params = jax.jit(jax.vmap(lambda k: mp.perturb(mp.params(pp), k)))(keys)
     x14 = cl_to_inertial(jnp.concatenate([d.eq.x, d.hover.f[None]]), d.eq.R_CB, 0.0).at[10:13].add(
         jnp.array([0.7, -0.4, 1.1])).at[13].add(0.1)
     u = d.hover.f + 0.2
-    xm = jax.vmap(lambda prm: M.state_to_mujoco(x14, prm.pp.vehicle))(params)
-    xdot = np.asarray(jax.jit(jax.vmap(mp.dynamics, in_axes=(0, 0, None)))(params, xm, u))
+    xm, xdot = jax.jit(jax.vmap(lambda prm: (lambda xm: (xm, mp.dynamics(prm, xm, u)))(
+        M.state_to_mujoco(x14, prm.pp.vehicle))))(params)
+    xm, xdot = np.asarray(xm), np.asarray(xdot)
     for i in range(keys.shape[0]):
         v = jax.tree.map(lambda a: a[i], params.pp.vehicle)
         m = M.model_from_vehicle(v)
@@ -190,29 +191,42 @@ def test_mjx_batched_fields_match_per_candidate_models(paper):
 
 
 def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6, tmp_path):
-    """The backend hook: run_montecarlo_stage on MJX vs mcdesign.montecarlo's, same cells and seeds: failure
-    counts within 2 per cell (measured: identical), final distances equal to 1e-6."""
-    from mcdesign.montecarlo import run_montecarlo_stage as native_stage
-    from mcdesign.sweep import Checkpoints, evaluate_design_cells, make_grid
+    """The backend hook: run_montecarlo_stage on MJX vs the native engine on the same cells, keys and nominal
+    controllers (cell_montecarlo, as mcdesign.montecarlo's stage evaluates a cell): failure counts within 2
+    per cell (measured: identical), final distances and std(u) equal to 1e-6."""
+    from mcdesign.engine import vehicle_keys
+    from mcdesign.montecarlo import cell_montecarlo
+    from mcdesign.sweep import Checkpoints, make_grid
 
     s, comp, aero = fig6
+    assert s.control["lqr_costs"] == PAPER_COSTS
     dcfg = parse_design({"vary": "electronics", "x": [-0.44, -0.08], "y": [-0.24, 0.16], "resolution": 0.12,
                          "chosen": [-0.32, -0.03]})
     grid = make_grid(dcfg)
-    res = evaluate_design_cells(s, dcfg, grid.xy)
-    assert 3 <= int(np.sum(res["hover_ok"] & res["controllable"])) < grid.n
+    designs = [jit_design(vehicle_from_components(comp.with_point("electronics", jnp.array([x, y, 0.0])), aero),
+                          dict(PAPER_COSTS), s.opts) for x, y in grid.xy]  # the session's compiled design
+    res = {"hover_ok": np.array([bool(d.hover.ok) for d in designs]),
+           "controllable": np.array([bool(d.controllable) for d in designs]),
+           "omega_BE_B": np.array([np.asarray(d.hover.omega_BE_B) for d in designs])}
+    ok = res["hover_ok"] & res["controllable"]
+    assert 3 <= int(ok.sum()) < grid.n
     mc = parse_montecarlo({"vehicles": 3, "duration_s": 0.3, "failure_distance": 0.01, "chunk_cells": 16,
                            "record_every": 10})
-    ck_native = Checkpoints(tmp_path / "native", "h", {})
-    ck_mjx = Checkpoints(tmp_path / "mjx", "h", {})
-    a, _ = native_stage(s, dcfg, mc, grid, res, ck_native, 5, jnp.float64)
-    b, _ = M.run_montecarlo_stage(s, dcfg, mc, grid, res, ck_mjx, 5, jnp.float64)
-    assert set(a) == set(b)
-    ok = a["failures"] >= 0
-    np.testing.assert_array_equal(ok, b["failures"] >= 0)
-    assert np.all(np.abs(a["failures"] - b["failures"]) <= 2)
-    assert 0 < a["failures"][ok].sum() < 3 * ok.sum(), a["failures"]  # the threshold makes cells differ
-    np.testing.assert_array_equal(a["failures"], b["failures"])
-    np.testing.assert_allclose(b["median_final_distance"][ok], a["median_final_distance"][ok], rtol=1e-6)
-    np.testing.assert_allclose(b["u_std"][ok], a["u_std"][ok], rtol=1e-6)
-    np.testing.assert_array_equal(a["mc_controller_ok"], b["mc_controller_ok"])
+    seed = 5
+    b, _ = M.run_montecarlo_stage(s, dcfg, mc, grid, res, Checkpoints(tmp_path, "h", {}), seed, jnp.float64)
+    np.testing.assert_array_equal(b["failures"] >= 0, ok)
+    plant, ctrl, scen = build(mc, s.control, s.opts)
+    native = jax.jit(lambda pp, cp, keys: cell_montecarlo(plant, ctrl, scen, pp, cp, keys, jnp.float64)[0])
+    a = {k: [] for k in ("failures", "median_final_distance", "u_std")}
+    for i in np.flatnonzero(ok):
+        pp, cp, _ = nominal_closed_loop(designs[i], s.noise, s.control)
+        r = native(pp, cp, vehicle_keys(seed, jnp.array([i]), mc["vehicles"])[0])
+        for k in a:
+            a[k].append(np.asarray(r[k]))
+    a = {k: np.array(v) for k, v in a.items()}
+    assert np.all(np.abs(a["failures"] - b["failures"][ok]) <= 2)
+    assert 0 < a["failures"].sum() < 3 * ok.sum(), a["failures"]  # the threshold makes the cells differ
+    np.testing.assert_array_equal(a["failures"], b["failures"][ok])
+    np.testing.assert_allclose(b["median_final_distance"][ok], a["median_final_distance"], rtol=1e-6)
+    np.testing.assert_allclose(b["u_std"][ok], a["u_std"], rtol=1e-6)
+    assert np.all(b["mc_controller_ok"] == ok)

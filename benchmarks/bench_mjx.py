@@ -1,0 +1,192 @@
+"""Vehicle-steps per second on the Monte Carlo workload: native engine vs MJX (jit + vmap) vs MuJoCo C through
+``mujoco.rollout`` (threads), side by side in one run (issue 6).
+
+Workload: the paper vehicle (configs/monospinner_paper.yaml) with its LQG controller at 1 kHz, hover scenario,
+measurement and actuator noise on, perturbed vehicles (the default perturbation), one RK4 step per control
+period. A vehicle-step is one control period of one vehicle.
+
+* native: ``mcdesign.engine.monte_carlo`` (jit + vmap) on the default JAX device;
+* mjx: the same engine with :class:`mcdesign.mjx.MjxPlant` (``mjx.forward`` at each RK4 stage);
+* rollout: MuJoCo C, ``mujoco.rollout`` with ``--threads`` threads, one call per control period (controller and
+  force law held over the period, evaluated with JAX/numpy on the host in between); plus ``rollout-open``: the
+  same models stepped open loop in a single ``rollout`` call (the C physics alone, no controller);
+* breakdown: one dynamics evaluation for the whole batch, native vs MJX (forward, and the leaner "smooth"
+  pipeline), to show where MJX's time goes.
+
+Needs only jax, numpy, scipy, pyyaml, mcdesign and the mujoco + mujoco-mjx wheels (no network). Examples::
+
+    python benchmarks/bench_mjx.py --batch 64 256 --duration 0.5          # a CPU sandbox
+    python benchmarks/bench_mjx.py --batch 1024 16384 65536 --duration 2 --precision float32 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _block(tree):
+    import jax
+
+    jax.tree.map(lambda a: a.block_until_ready() if hasattr(a, "block_until_ready") else a, tree)
+    return tree
+
+
+def _time(fn, *args, repeats: int = 1):
+    """(compile+first run seconds, best of ``repeats`` timed runs)."""
+    t0 = time.perf_counter()
+    _block(fn(*args))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _block(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--batch", type=int, nargs="+", default=[64, 256], help="vehicles per run")
+    ap.add_argument("--duration", type=float, default=0.5, help="simulated seconds (1 kHz control)")
+    ap.add_argument("--precision", choices=["float64", "float32"], default="float64",
+                    help="native and MJX (MuJoCo C is always float64)")
+    ap.add_argument("--threads", type=int, default=os.cpu_count(), help="mujoco.rollout threads")
+    ap.add_argument("--rollout-max-batch", type=int, default=4096,
+                    help="skip the closed-loop rollout above this batch (it builds one MjModel per vehicle)")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["native", "mjx", "rollout", "breakdown"])
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--json", type=Path, help="also write the results here")
+    args = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import mcdesign  # noqa: F401  (float64)
+    from mcdesign import mjx as M
+    from mcdesign.analysis import design
+    from mcdesign.config import load_yaml
+    from mcdesign.dynamics import inertial_dynamics
+    from mcdesign.engine import monte_carlo
+    from mcdesign.montecarlo import build, nominal_closed_loop, parse_montecarlo
+    from mcdesign.study import load_setup
+
+    dtype = jnp.float32 if args.precision == "float32" else jnp.float64
+    setup = load_setup(load_yaml(REPO / "configs" / "monospinner_paper.yaml"))
+    p = setup.params()
+    d = jax.jit(design)(p, setup.control["lqr_costs"])
+    pp64, cp64, _ = nominal_closed_loop(d, setup.noise, setup.control)
+    cast = lambda t: jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)  # noqa: E731
+    pp, cp = cast(pp64), cast(cp64)
+    mc = parse_montecarlo({"duration_s": args.duration, "scenario": "hover", "noise": True})
+    plant, ctrl, scen = build(mc, setup.control, setup.opts)
+    mplant = M.MjxPlant(plant, p, timestep=scen.dt)
+    mplant_smooth = M.MjxPlant(plant, p, timestep=scen.dt, pipeline="smooth")
+    steps = scen.n_steps
+
+    info = {"devices": [str(x) for x in jax.devices()], "backend": jax.default_backend(), "cpu_count": os.cpu_count(),
+            "machine": platform.machine(), "python": platform.python_version(), "jax": jax.__version__,
+            **M.versions(), "precision": args.precision, "duration_s": args.duration, "control_steps": steps,
+            "threads": args.threads}
+    print(json.dumps(info), flush=True)
+    rows = []
+
+    native = jax.jit(lambda pp, cp, k: monte_carlo(plant, ctrl, scen, pp, cp, k).failed)
+    mjxrun = jax.jit(lambda pp, cp, k: M.mjx_closed_loop(mplant, ctrl, scen, pp, cp, k).failed)
+
+    def record(name, n, first, best, extra=None):
+        row = {"backend": name, "batch": n, "first_s": round(first, 3), "run_s": round(best, 4),
+               "vehicle_steps_per_s": n * steps / best, **(extra or {})}
+        rows.append(row)
+        print(f"{name:>14}  batch {n:>7}  compile+run {first:8.2f} s  run {best:9.4f} s  "
+              f"{row['vehicle_steps_per_s']:12.4g} vehicle-steps/s" + (f"  {extra}" if extra else ""), flush=True)
+
+    for n in args.batch:
+        keys = jax.random.split(jax.random.PRNGKey(0), n)
+        if "native" not in args.skip:
+            record("native", n, *_time(native, pp, cp, keys, repeats=args.repeats))
+        if "mjx" not in args.skip:
+            record("mjx", n, *_time(mjxrun, pp, cp, keys, repeats=args.repeats))
+        if "rollout" not in args.skip and n <= args.rollout_max_batch:
+            timing = {}
+            t0 = time.perf_counter()
+            M.rollout_closed_loop(plant, ctrl, scen, pp64, cp64, keys, n_threads=args.threads, timing=timing)
+            total = time.perf_counter() - t0
+            record("rollout", n, total, total, {k: round(v, 3) for k, v in timing.items()})
+            record("rollout-open", n, *_rollout_open(M, p, scen, n, steps, args.threads))
+        if "breakdown" not in args.skip:
+            rows.extend(_breakdown(M, inertial_dynamics, mplant, mplant_smooth, pp, n, dtype))
+
+    if args.json:
+        args.json.write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    return 0
+
+
+def _rollout_open(M, p, scen, n, steps, threads):
+    """The C physics alone: n copies of the nominal model stepped open loop at the hover command (no
+    callback: the force-law controls are held at their hover values), one rollout call."""
+    import mujoco
+    import numpy as np
+    from mujoco import rollout as mj_rollout
+
+    m = M.model_from_vehicle(p, timestep=scen.dt / scen.substeps)
+    dd = mujoco.MjData(m)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    s0 = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, dd, s0, spec)
+    state0 = np.tile(s0, (n, 1))
+    ctrl = np.zeros((n, 1, m.nu))
+    datas = [mujoco.MjData(m) for _ in range(threads)]
+    with mj_rollout.Rollout(nthread=threads) as r:
+        t0 = time.perf_counter()
+        r.rollout([m] * n, datas, state0, ctrl, nstep=steps * scen.substeps)
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r.rollout([m] * n, datas, state0, ctrl, nstep=steps * scen.substeps)
+        best = time.perf_counter() - t0
+    return first, best
+
+
+def _breakdown(M, inertial_dynamics, mplant, mplant_smooth, pp, n, dtype, evals: int = 100):
+    """Seconds per dynamics evaluation of the whole batch (``evals`` chained evaluations in one jit)."""
+    import jax
+    import jax.numpy as jnp
+
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    params = jax.jit(jax.vmap(lambda k: mplant.perturb(mplant.params(pp), k)))(keys)
+    x14 = jnp.concatenate([jnp.zeros(6, dtype), jnp.array([1, 0, 0, 0], dtype), jnp.array([6.6, -2.0, 24.7], dtype),
+                           jnp.array([2.1], dtype)])
+    xm = jax.jit(jax.vmap(lambda prm: M.state_to_mujoco(x14, prm.pp.vehicle)))(params)
+    u = jnp.asarray(2.1, dtype)
+
+    def chain(f, x0):
+        return jax.jit(lambda x0: jax.lax.fori_loop(0, evals, lambda i, x: x + 1e-9 * f(x), x0))
+
+    cases = {
+        "native f(x)": chain(lambda x: jax.vmap(lambda prm, xx: inertial_dynamics(prm.pp.vehicle, xx, u))(params, x),
+                             jnp.tile(x14, (n, 1))),
+        "mjx forward": chain(lambda x: jax.vmap(lambda prm, xx: mplant.dynamics(prm, xx, u))(params, x), xm),
+        "mjx smooth": chain(lambda x: jax.vmap(lambda prm, xx: mplant_smooth.dynamics(prm, xx, u))(params, x), xm),
+    }
+    rows = []
+    for name, fn in cases.items():
+        x0 = jnp.tile(x14, (n, 1)) if name.startswith("native") else xm
+        first, best = _time(fn, x0, repeats=2)
+        per = best / evals
+        rows.append({"backend": f"breakdown: {name}", "batch": n, "s_per_eval": per, "evals_per_s": n / per})
+        print(f"  breakdown {name:>12}  batch {n:>7}  {per * 1e6:10.2f} us per batched evaluation  "
+              f"({n / per:10.4g} vehicle-evaluations/s)", flush=True)
+    return rows
+
+
+if __name__ == "__main__":
+    sys.exit(main())
