@@ -78,8 +78,11 @@ def propeller_speed(p: VehicleParams, f, omega_B):
     return p.n_P_B @ omega_B + jnp.sqrt(jnp.maximum(f, 0.0) / p.thrust_coefficient)
 
 
-def angular_acceleration_B(p: VehicleParams, omega_B, f, f_dot=0.0, opts: ModelOptions = DEFAULT_OPTIONS):
-    """Solve the Euler equation (2) for ``omega_dot_BE^B`` given the thrust ``f`` (and its rate ``f_dot``)."""
+def angular_acceleration_B(p: VehicleParams, omega_B, f, f_dot=0.0, opts: ModelOptions = DEFAULT_OPTIONS,
+                           inertia_inv=None):
+    """Solve the Euler equation (2) for ``omega_dot_BE^B`` given the thrust ``f`` (and its rate ``f_dot``).
+
+    ``inertia_inv`` (optional, ``I_B^-1``) replaces the linear solve by a product (Monte Carlo fast path)."""
     n = p.n_P_B
     spin = jnp.sqrt(jnp.maximum(f, 0.0) / p.thrust_coefficient)  # = -(n_P . omega_PE) >= 0
     h = p.inertia_B @ omega_B - p.propeller_inertia * spin * n  # total angular momentum I_B w + I_P w_PE (along n)
@@ -88,6 +91,8 @@ def angular_acceleration_B(p: VehicleParams, omega_B, f, f_dot=0.0, opts: ModelO
     if opts.spinup_torque:
         safe = jnp.sqrt(jnp.maximum(p.thrust_coefficient * f, jnp.finfo(omega_B.dtype).tiny))
         rhs = rhs + p.propeller_inertia * n * (f_dot / (2.0 * safe))
+    if inertia_inv is not None:
+        return inertia_inv @ rhs
     return jnp.linalg.solve(p.inertia_B, rhs)
 
 
@@ -96,7 +101,8 @@ def _gravity_E(p: VehicleParams):
     return jnp.array([z, z, -p.gravity])
 
 
-def inertial_dynamics(p: VehicleParams, x: Float[Array, "14"], f_com, opts: ModelOptions = DEFAULT_OPTIONS):
+def inertial_dynamics(p: VehicleParams, x: Float[Array, "14"], f_com, opts: ModelOptions = DEFAULT_OPTIONS,
+                      inertia_inv=None):
     """(1)-(8) + (42): time derivative of the inertial state ``(s^E, v^E, q_EB, omega_BE^B, f_P)``.
 
     The commanded thrust ``f_com`` drives the first-order motor; the quaternion derivative includes a
@@ -106,7 +112,7 @@ def inertial_dynamics(p: VehicleParams, x: Float[Array, "14"], f_com, opts: Mode
     R_EB = quat_to_rotmat(q)
     f_dot = (f_com - f) / p.motor_time_constant
     a = R_EB @ p.n_P_B * (f / p.mass) + _gravity_E(p)
-    w_dot = angular_acceleration_B(p, w, f, f_dot, opts)
+    w_dot = angular_acceleration_B(p, w, f, f_dot, opts, inertia_inv)
     q_dot = quat_derivative(q, w) + 0.5 * (1.0 - q @ q) * q  # keeps |q| = 1 against drift
     return jnp.concatenate([v, a, q_dot, w_dot, f_dot[None]])
 

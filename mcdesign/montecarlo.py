@@ -28,7 +28,7 @@ import numpy as np
 from .config import ConfigError, check_keys, get_bool, get_int, get_number
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from .engine import monte_carlo, rollout, vehicle_keys
-from .rotations import quat_to_rotmat, rot_x, rot_y
+from .rotations import inv3, quat_to_rotmat
 from .saturation import MEASURED, DiscreteController, discrete_controller
 from .vehicle import VehicleParams
 
@@ -42,6 +42,7 @@ class PlantParams(NamedTuple):
     x_bar: jax.Array  # (12,) nominal equilibrium in state order (58) (s, v, phi, theta, p, q, r, f)
     meas_std: jax.Array  # (9,)
     act_std: jax.Array  # ()
+    inertia_inv: jax.Array  # (3, 3) I_B^-1 of ``vehicle`` (kept consistent by ``perturb``)
 
 
 class ControllerParams(NamedTuple):
@@ -103,7 +104,7 @@ class MonospinnerPlant:
     noise: bool = True
 
     def dynamics(self, params: PlantParams, x, u):
-        return inertial_dynamics(params.vehicle, x, u, self.opts)
+        return inertial_dynamics(params.vehicle, x, u, self.opts, params.inertia_inv)
 
     def actuate(self, params: PlantParams, command, key):
         w = params.act_std * jax.random.normal(key, (), command.dtype) if self.noise else 0.0
@@ -119,7 +120,8 @@ class MonospinnerPlant:
         return {"s_C": cl[0:3] + n[0:3], "rest": rest + n[3:9], "R_CE": R_CE}
 
     def perturb(self, params: PlantParams, key):
-        return params._replace(vehicle=self.perturbation.apply(params.vehicle, key))
+        v = self.perturbation.apply(params.vehicle, key)
+        return params._replace(vehicle=v, inertia_inv=inv3(v.inertia_B))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,7 +225,7 @@ def nominal_closed_loop(d, noise: dict, control: dict):
     eq = d.eq
     x_bar = jnp.concatenate([eq.x[0:8], eq.x[9:12], jnp.atleast_1d(eq.f)])
     pp = PlantParams(d.params, eq.R_CB, x_bar, jnp.asarray(noise["measurement"], dtype),
-                     jnp.asarray(noise["actuator"], dtype))
+                     jnp.asarray(noise["actuator"], dtype), inv3(d.params.inertia_B))
     cp = ControllerParams(dc.A_d, dc.B_d, dc.C_d, dc.K_d, dc.K_f, eq.f, d.params.max_thrust, eq.s_C)
     return pp, cp, dc.ok
 

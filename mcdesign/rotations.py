@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["skew", "rot_x", "rot_y", "rot_z", "euler_ypr_to_rotmat", "euler_rates_matrix",
+__all__ = ["inv3", "skew", "rot_x", "rot_y", "rot_z", "euler_ypr_to_rotmat", "euler_rates_matrix",
            "quat_multiply", "quat_to_rotmat", "rotmat_to_quat", "quat_normalize", "quat_derivative"]
 
 
@@ -92,3 +92,12 @@ def rotmat_to_quat(R) -> Float[Array, "4"]:
 def quat_derivative(q, omega_body):
     """``q_dot = 1/2 q * (0, omega)`` with ``omega`` in the body frame."""
     return 0.5 * quat_multiply(q, jnp.concatenate([jnp.zeros(1, dtype=omega_body.dtype), omega_body]))
+
+
+def inv3(M: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+    """Inverse of a 3x3 matrix by the adjugate (rows are cross products of columns): elementwise only, so it
+    fuses into GPU kernels instead of calling a batched LAPACK solve every RK4 stage."""
+    c0, c1, c2 = M[:, 0], M[:, 1], M[:, 2]
+    r0, r1, r2 = jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)
+    det = c0 @ r0
+    return jnp.stack([r0, r1, r2]) / det
