@@ -100,7 +100,7 @@ def main(argv=None):
     print(json.dumps(info), flush=True)
     rows = []
 
-    native = jax.jit(lambda pp, cp, k: monte_carlo(plant, ctrl, scen, pp, cp, k).failed)
+    native = jax.jit(lambda pp, cp, k: monte_carlo(plant, ctrl, scen, pp, cp, k).final_state[:, 0:3])
     mjxrun = jax.jit(lambda pp, cp, k: M.mjx_closed_loop(mplant, ctrl, scen, pp, cp, k).failed)
 
     def record(name, n, first, best, extra=None):
@@ -119,9 +119,17 @@ def main(argv=None):
         if "rollout" not in args.skip and n <= args.rollout_max_batch:
             timing = {}
             t0 = time.perf_counter()
-            M.rollout_closed_loop(plant, ctrl, scen, pp64, cp64, keys, n_threads=args.threads, timing=timing)
+            x14, _ = M.rollout_closed_loop(plant, ctrl, scen, pp64, cp64, keys, n_threads=args.threads, timing=timing)
             total = time.perf_counter() - t0
-            record("rollout", n, total, total, {k: round(v, 3) for k, v in timing.items()})
+            loop = timing["controller_s"] + timing["force_law_s"] + timing["rollout_s"]
+            ref = np.asarray(jax.jit(lambda pp, cp, k: monte_carlo(plant, ctrl, scen, pp, cp, k).final_state[:, 0:3])(
+                pp64, cp64, keys))
+            extra = {k: round(v, 3) for k, v in timing.items()}
+            extra["max_final_pos_diff_vs_native_m"] = float(np.abs(x14[:, 0:3] - ref).max())
+            rows.append({"backend": "rollout", "batch": n, "first_s": round(total, 3), "run_s": round(loop, 4),
+                         "vehicle_steps_per_s": n * timing["timed_periods"] / loop, **extra})
+            print(f"{'rollout':>14}  batch {n:>7}  setup+run {total:8.2f} s  loop {loop:9.4f} s  "
+                  f"{rows[-1]['vehicle_steps_per_s']:12.4g} vehicle-steps/s  {extra}", flush=True)
             record("rollout-open", n, *_rollout_open(M, p, scen, n, steps, args.threads))
         if "breakdown" not in args.skip:
             rows.extend(_breakdown(M, inertial_dynamics, mplant, mplant_smooth, pp, n, dtype))

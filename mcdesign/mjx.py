@@ -733,9 +733,11 @@ def rollout_closed_loop(plant, controller, scenario, pp, cp, keys, *, n_threads:
             out, _ = roller.rollout(models, datas, state, control, control_spec=spec_ctrl, nstep=scenario.substeps)
             state = out[:, -1, :]
             t3 = time.perf_counter()
-            t_ctrl, t_force, t_roll = t_ctrl + t1 - t0, t_force + t2 - t1, t_roll + t3 - t2
+            if k > 0:  # the first period includes the controller's compilation
+                t_ctrl, t_force, t_roll = t_ctrl + t1 - t0, t_force + t2 - t1, t_roll + t3 - t2
     if timing is not None:
-        timing.update({"controller_s": t_ctrl, "force_law_s": t_force, "rollout_s": t_roll})
+        timing.update({"controller_s": t_ctrl, "force_law_s": t_force, "rollout_s": t_roll,
+                       "timed_periods": scenario.n_steps - 1})
     x14 = np.asarray(jax.vmap(state_from_mujoco)(jnp.asarray(state[:, 1:17])))
     ref = np.asarray(scenario.reference(scenario.n_steps * scenario.dt))
     dist = np.linalg.norm(x14[:, 0:3] - ref, axis=1)
