@@ -310,13 +310,13 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
 def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0):
     """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed."""
     from .analysis import design
-    from .sweep import _cell_params, _pad, _shard, run_chunks
+    from .sweep import _cell_params, _pad, _shard, padded_chunk_size, run_chunks
 
     comp, aero = setup.vehicle_data
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
     ok_cells = np.flatnonzero(design_res["hover_ok"] & design_res["controllable"])
-    chunk = max(1, min(mc["chunk_cells"], max(1, ok_cells.size)))
+    chunk = padded_chunk_size(max(1, min(mc["chunk_cells"], max(1, ok_cells.size))))
     nveh = mc["vehicles"]
 
     def cell(xy, guess, cell_index):

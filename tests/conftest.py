@@ -19,6 +19,16 @@ import numpy as np
 import pytest
 
 import mcdesign  # noqa: F401  (float64)
+
+# A persistent compilation cache shared by this session and the CLI subprocesses the tests start (they inherit
+# JAX_COMPILATION_CACHE_DIR): identical programs compile once per CI run, which is most of the suite's time.
+import os as _os
+import tempfile as _tempfile
+
+_CACHE = _os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _os.path.join(_tempfile.gettempdir(), "mcdesign-jax-cache"))
+_os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 from mcdesign.analysis import design
 from mcdesign.cli import main
 from mcdesign.config import load_yaml

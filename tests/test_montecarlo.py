@@ -1,0 +1,207 @@
+"""Monte Carlo engine for the Monospinner (issue 5): closed-loop behaviour against independent references,
+determinism across chunking, devices and resume, float32 vs float64."""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import yaml
+
+import mcdesign  # noqa: F401
+from mcdesign.analysis import design
+from mcdesign.config import load_yaml
+from mcdesign.engine import vehicle_keys
+from mcdesign.montecarlo import build, cell_montecarlo, nominal_closed_loop, parse_montecarlo
+from mcdesign.results import read_dataset
+from mcdesign.saturation import saturation_of_design
+from mcdesign.study import load_setup
+from mcdesign.sweep import run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
+
+
+@pytest.fixture(scope="module")
+def paper():
+    s = load_setup(load_yaml(ROOT / "configs" / "monospinner_paper.yaml"))
+    d = jax.jit(design, static_argnums=(2,))(s.params(), s.control["lqr_costs"], s.opts)
+    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
+    assert bool(ok)
+    return s, d, pp, cp
+
+
+def _run(s, pp, cp, mc_block, n, record=False, seed=0):
+    mc = parse_montecarlo(mc_block)
+    plant, ctrl, scen = build(mc, s.control, s.opts)
+    keys = vehicle_keys(seed, jnp.arange(1), n)[0]
+    f = jax.jit(lambda pp, cp, k: cell_montecarlo(plant, ctrl, scen, pp, cp, k, jnp.float64, record=record))
+    summ, res = f(pp, cp, keys)
+    return f, keys, summ, res, scen
+
+
+QUIET = {"noise": False, "perturbation": {"inertia": 0.0, "mass": 0.0, "drag": 0.0}}
+
+
+def test_noise_free_unperturbed_holds_hover_and_nobody_fails(paper):
+    s, d, pp, cp = paper
+    _, _, summ, res, scen = _run(s, pp, cp, {**QUIET, "vehicles": 200, "duration_s": 10.0, "record_every": 100},
+                                 200, record=True)
+    assert int(summ["failures"]) == 0
+    # The CoM circles the reference at radius s_bar_x at constant height: the position error is the
+    # deviation from that circle.
+    sE = np.asarray(res.trajectory["s_E"])  # (200, T, 3)
+    radius = np.linalg.norm(sE[..., :2], axis=-1)
+    sx = float(d.eq.s_C[0])
+    assert np.max(np.abs(radius - sx)) < 1e-3
+    assert np.max(np.abs(sE[..., 2])) < 1e-3
+
+
+def test_reference_step_converges_to_the_new_reference(paper):
+    s, d, pp, cp = paper
+    _, _, summ, res, scen = _run(s, pp, cp, {**QUIET, "vehicles": 1, "scenario": "step", "duration_s": 14.0,
+                                             "step": {"time_s": 1.0, "size_m": [0.0, 1.0, 0.0], "ramp_s": 4.0}}, 1)
+    final = np.asarray(res.final_state[0, :3])
+    # the CoM ends on its hover circle (radius s_x ~ 4 mm) around (0, 1, 0)
+    assert abs(np.linalg.norm(final[:2] - [0.0, 1.0]) - float(d.eq.s_C[0])) < 5e-3
+    assert abs(final[2]) < 5e-3
+
+
+@pytest.fixture(scope="module")
+def noisy(paper):
+    s, d, pp, cp = paper
+    block = {"noise": True, "vehicles": 200, "duration_s": 10.0,
+             "perturbation": {"inertia": 0.0, "mass": 0.0, "drag": 0.0}}
+    f, keys, summ, res, scen = _run(s, pp, cp, block, 200)
+    return f, keys, summ, res
+
+
+def test_std_of_u_matches_the_closed_form(paper, noisy):
+    s, d, pp, cp = paper
+    _, _, summ, res = noisy
+    # the simulation's estimator sees the command (it cannot know the actuator noise)
+    ctl = {**s.control, "estimator_input": "command"}
+    closed = float(saturation_of_design(d, s.noise, ctl).std_u)
+    n = res.step_stats["u"].shape[-1] if res.step_stats["u"].ndim > 1 else None
+    steps = 10_000
+    mean = np.asarray(res.step_stats["u"]) / steps
+    var = np.asarray(res.step_stats["u2"]) / steps - mean**2
+    empirical = float(np.sqrt(np.mean(var)))
+    assert n is None
+    assert abs(empirical / closed - 1) < 0.05, (empirical, closed)
+
+
+def test_destabilizing_gain_fails_every_vehicle(paper, noisy):
+    s, d, pp, cp = paper
+    f, keys, _, _ = noisy
+    summ, res = f(pp, cp._replace(K_d=-3.0 * cp.K_d), keys)
+    assert int(summ["failures"]) == 200
+    assert bool(jnp.all(jnp.isfinite(res.final_state)))  # diverged lanes are frozen, never NaN
+
+
+# --------------------------------------------------------------------------------------------------------
+# determinism of sweeps: chunk size, devices, resume; float32 vs float64
+# --------------------------------------------------------------------------------------------------------
+
+def _cfg(**mc):
+    cfg = load_yaml(SMOKE)
+    cfg = copy.deepcopy(cfg)
+    cfg["montecarlo"].update(mc)
+    return cfg
+
+
+def _write(tmp, name, cfg):
+    p = tmp / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+@pytest.fixture(scope="module")
+def reference_sweep(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("mc")
+    out = tmp / "all"
+    run_sweep(_cfg(chunk_cells=9), out)
+    return tmp, read_dataset(out / "results.nc")
+
+
+def _same_mc(a, b, exact=False):
+    """Failure counts identical; continuous metrics identical (same chunk shapes) or equal to rounding (other
+    batch shapes vectorize differently)."""
+    np.testing.assert_array_equal(a["failures"].values, b["failures"].values)
+    for v in ("median_final_distance", "saturated_fraction", "u_std"):
+        if exact:
+            np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
+        else:
+            np.testing.assert_allclose(a[v].values, b[v].values, rtol=1e-9, atol=1e-12, err_msg=v)
+
+
+def test_failure_counts_do_not_depend_on_chunk_size(reference_sweep):
+    tmp, ref = reference_sweep
+    assert ref["failures"].values.max() > 0 and (ref["failures"].values >= 0).all()  # non-trivial counts
+    out = tmp / "chunk4"
+    run_sweep(_cfg(chunk_cells=4), out)  # 4 does not divide 9: a padded last chunk
+    _same_mc(ref, read_dataset(out / "results.nc"))
+
+
+def _cli(args, env_extra=None, **kw):
+    env = {**os.environ, **(env_extra or {})}
+    return subprocess.Popen([sys.executable, "-m", "mcdesign", *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, **kw)
+
+
+def test_four_devices_give_identical_failure_counts(reference_sweep):
+    tmp, ref = reference_sweep
+    cfg_path = _write(tmp, "c9", _cfg(chunk_cells=9))
+    out4 = tmp / "dev4"
+    p = _cli(["sweep", str(cfg_path), "--out", str(out4)],
+             {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"})
+    assert p.wait(timeout=600) == 0, p.stdout.read().decode()[-2000:]
+    _same_mc(ref, read_dataset(out4 / "results.nc"))
+
+
+def test_killed_sweep_resumes_to_identical_results(reference_sweep):
+    """Chunks of one cell; killed after the first Monte Carlo checkpoint; resumed with the same command. Compared
+    with the uninterrupted 9-cell-chunk reference (failure counts exactly, the rest to rounding) and, chunk by
+    chunk, with an uninterrupted single-cell-chunk run of the same command (bit for bit)."""
+    tmp, ref = reference_sweep
+    cfg = _cfg(chunk_cells=1)
+    cfg_path = _write(tmp, "c1", cfg)
+    outk = tmp / "killed"
+    p = _cli(["sweep", str(cfg_path), "--out", str(outk)])
+    t0 = time.time()
+    while not list((outk / "checkpoints").glob("montecarlo_*.npz")) and time.time() - t0 < 600:
+        if p.poll() is not None:
+            break
+        time.sleep(0.1)
+    p.kill()
+    p.wait()
+    assert not (outk / "results.nc").exists()
+    done_before = len(list((outk / "checkpoints").glob("montecarlo_*.npz")))
+    assert 1 <= done_before < 9
+    p = _cli(["sweep", str(cfg_path), "--out", str(outk)])
+    log = p.communicate(timeout=600)[0].decode()
+    assert p.returncode == 0, log[-2000:]
+    assert "resuming" in log
+    resumed = read_dataset(outk / "results.nc")
+    _same_mc(ref, resumed)
+    outu = tmp / "uninterrupted1"
+    p = _cli(["sweep", str(cfg_path), "--out", str(outu)])
+    assert p.wait(timeout=600) == 0
+    _same_mc(read_dataset(outu / "results.nc"), resumed, exact=True)
+
+
+def test_float32_failure_counts_within_two_of_float64(reference_sweep):
+    tmp, ref = reference_sweep
+    out = tmp / "f32"
+    run_sweep(_cfg(chunk_cells=9, precision="float32"), out)
+    f32 = read_dataset(out / "results.nc")
+    diff = np.abs(f32["failures"].values.astype(int) - ref["failures"].values.astype(int))
+    assert diff.max() <= 2, diff
