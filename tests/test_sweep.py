@@ -2,7 +2,7 @@
 kill, stale checkpoints, and bad input.
 
 One coarse sweep (``configs/fig6_saturation.yaml`` at 0.02 m over the paper's extent, 19 x 21 cells, chunks of
-100) runs once through ``mcdesign.cli.main`` in-process; the other sweeps of this module rerun it into other
+16) runs once through ``mcdesign.cli.main`` in-process; the other sweeps of this module rerun it into other
 folders. ``run_sweep`` builds (and jits) its per-cell functions on every call; to pay the compilation once per
 module, :func:`shared_compilation` memoizes ``sweep._hover_pass1`` / ``sweep._design_fn`` on the *content* of
 their arguments (same components, aero, options, control, noise -> the same compiled function), which is what
@@ -34,7 +34,12 @@ from tests.test_saturation import scipy_reference
 
 FIG6_CONFIG = REPO / "configs" / "fig6_saturation.yaml"
 RES = 0.02
-CHUNK = 100  # 399 cells -> 4 chunks, the last one padded
+# 399 cells -> 25 chunks, the last one padded. Small on purpose: jaxlib's batched LAPACK kernels split large
+# batches over the CPU thread pool and wait for the pieces; on a 2-core machine two such kernels running at
+# once occupy both pool threads and deadlock (seen here with chunks of 100 cells). Chunks of 16 stay below the
+# size at which the kernels split.
+CHUNK = 16
+N_CHUNKS = 25
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -282,7 +287,7 @@ class _Kill(Exception):
 
 
 def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
-    """Interrupt the same command twice (after 2 and after 4 more checkpoint writes: once inside the hover
+    """Interrupt the same command twice (after 10 and after 20 more checkpoint writes: once inside the hover
     stage, once inside the design stage; plus a half-written temporary file as a SIGKILL during a write would
     leave), then run it to the end: results.nc equals the uninterrupted run's bit for bit."""
     path, _, _, ref, _ = coarse
@@ -296,22 +301,23 @@ def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
         real_save(self, stage, i, arrays)
         budget["n"] -= 1
 
+    ck = out / "checkpoints"
     monkeypatch.setattr(sweep.Checkpoints, "save", save_then_maybe_die)
-    budget["n"] = 2
+    budget["n"] = 10
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 130 and "interrupted" in err
-    assert sorted(p.name for p in (out / "checkpoints").glob("*.npz")) == ["hover1_00000.npz", "hover1_00001.npz"]
+    assert sorted(p.name for p in ck.glob("*.npz")) == [f"hover1_{i:05d}.npz" for i in range(10)]
     assert not (out / "results.nc").exists()
-    (out / "checkpoints" / ".design_00000.npz.x1y2.tmp").write_bytes(b"PK\x03\x04 half a file")
-    budget["n"] = 4
+    (ck / ".design_00000.npz.x1y2.tmp").write_bytes(b"PK\x03\x04 half a file")
+    budget["n"] = 20
     rc, _, err = run_cli(["sweep", path, "--out", out])
-    assert rc == 130 and "hover1: resuming, 2/4 chunks already done" in err
-    assert len(list((out / "checkpoints").glob("design_*.npz"))) == 2
+    assert rc == 130 and f"hover1: resuming, 10/{N_CHUNKS} chunks already done" in err
+    assert len(list(ck.glob("hover1_*.npz"))) == N_CHUNKS and len(list(ck.glob("design_*.npz"))) == 5
     assert not (out / "results.nc").exists()
     monkeypatch.setattr(sweep.Checkpoints, "save", real_save)
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 0, err
-    assert "design: resuming, 2/4 chunks already done" in err
+    assert f"design: resuming, 5/{N_CHUNKS} chunks already done" in err
     assert_identical(read_dataset(out / "results.nc"), ref)
 
 
