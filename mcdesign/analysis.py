@@ -41,7 +41,9 @@ def design(p: VehicleParams, costs: dict | None = None, opts: ModelOptions = DEF
     h = solve_hover(p, opts, omega_guess=omega_guess)
     eq = equilibrium(p, h)
     lin = linearize(p, eq, opts)
-    # Designs without hover: evaluate the rest on the fallback numbers, and mark everything not ok.
+    # Designs without hover: evaluate the rest on zeros (never NaN: LAPACK on NaN can stall the CPU runtime),
+    # and mark everything not ok.
+    lin = jax.tree.map(lambda a: jnp.where(h.ok & jnp.all(jnp.isfinite(a)), a, jnp.zeros_like(a)), lin)
     Q, R = lqr_weights(**costs, dtype=dtype)
     K, _, _, info = lqr(lin.A_c, lin.B_c[:, None], Q, R, return_info=True)
     st = structured_tests(lin.A_S_C, lin.B_S_C, eq.v_C[1], eq.n_P_C[2], p.mass, eq.omega)

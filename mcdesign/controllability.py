@@ -68,9 +68,15 @@ def controllability_matrix(A, B):
     return jnp.stack(cols, axis=-1)
 
 
+def _finite_or_zero(M):
+    """LAPACK must never see NaN: iterative routines (SVD, eig) on NaN can stall XLA's CPU runtime."""
+    return jnp.where(jnp.all(jnp.isfinite(M)), M, jnp.zeros_like(M))
+
+
 def _sigma_min_rel(M):
-    s = jnp.linalg.svd(M, compute_uv=False)
-    return s[-1] / jnp.maximum(s[0], jnp.finfo(s.dtype).tiny)
+    ok = jnp.all(jnp.isfinite(M))
+    s = jnp.linalg.svd(_finite_or_zero(M), compute_uv=False)
+    return jnp.where(ok, s[-1] / jnp.maximum(s[0], jnp.finfo(s.dtype).tiny), jnp.nan)
 
 
 def structured_tests(A_S_C, B_S_C, v_bar_y, n_P_z_C, mass, omega_bar) -> dict:
@@ -93,7 +99,8 @@ def structured_tests(A_S_C, B_S_C, v_bar_y, n_P_z_C, mass, omega_bar) -> dict:
     C = controllability_matrix(A_S_C, B_S_C)
     return {
         "U0": U0, "Ui": Ui, "ctrb_S": C,
-        "det_U0": jnp.linalg.det(U0), "det_Ui": jnp.linalg.det(Ui), "det_ctrb_S": jnp.linalg.det(C),
+        "det_U0": jnp.linalg.det(_finite_or_zero(U0)), "det_Ui": jnp.linalg.det(_finite_or_zero(Ui)),
+        "det_ctrb_S": jnp.linalg.det(_finite_or_zero(C)),
         "sigma_U0": _sigma_min_rel(U0), "sigma_Ui": _sigma_min_rel(Ui), "sigma_ctrb_S": _sigma_min_rel(C),
     }
 

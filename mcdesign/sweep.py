@@ -258,6 +258,8 @@ def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = Fal
         if setup.noise is None:
             raise ConfigError("noise", "the montecarlo metric needs a noise block")
         mc_cfg = parse_montecarlo(cfg.get("montecarlo", {}))
+    if cfg.get("backend", "native") not in ("native", "mjx"):
+        raise ConfigError("backend", f"must be 'native' or 'mjx', got {cfg.get('backend')!r}")
     dtype = jnp.float32 if scfg["precision"] == "float32" else jnp.float64
     grid = make_grid(dcfg)
     out = Path(out)
@@ -301,7 +303,11 @@ def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = Fal
     # Stage 3: Monte Carlo.
     trajectories = None
     if mc_cfg is not None:
-        from .montecarlo import run_montecarlo_stage
+        backend = cfg.get("backend", "native")
+        if backend == "mjx":
+            from .mjx import run_montecarlo_stage  # MuJoCo imports stay inside mcdesign.mjx
+        else:
+            from .montecarlo import run_montecarlo_stage
 
         mc, trajectories = run_montecarlo_stage(setup, dcfg, mc_cfg, grid, res, ckpt, scfg["seed"], dtype,
                                                 record=record)
