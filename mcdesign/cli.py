@@ -44,12 +44,37 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def init_distributed(args) -> None:
+    """Start JAX's multi-controller runtime for ``mcdesign sweep`` (one process per host or per GPU).
+
+    ``--distributed`` alone lets JAX auto-detect the cluster (SLURM, ...); ``--coordinator HOST:PORT
+    --num-processes N --process-id I`` starts it explicitly. On CPU-only machines the processes use gloo
+    collectives for their barriers.
+    """
+    import jax
+
+    if not (args.distributed or args.num_processes):
+        return
+    # gloo for CPU barriers/collectives (only affects the CPU backend; set before any backend starts)
+    try:
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    except Exception:  # noqa: BLE001 - a JAX without the option keeps its default
+        pass
+    kw = {}
+    if args.coordinator:
+        kw = {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
+              "process_id": args.process_id}
+    jax.distributed.initialize(**kw)
+
+
 def cmd_sweep(args) -> int:
     cfg = load_yaml(args.config)
+    init_distributed(args)
     if _model(cfg) == "monospinner":
         from .sweep import run_sweep
 
-        path = run_sweep(cfg, Path(args.out), resume=args.resume, config_path=args.config, record=args.record)
+        path = run_sweep(cfg, Path(args.out), resume=args.resume, restart=args.restart, config_path=args.config,
+                         record=args.record)
     else:
         mod = _study(cfg)
         mod.validate(cfg)
@@ -92,6 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")
     s.add_argument("--record", type=int, default=0, help="keep N Monte Carlo trajectories of the chosen design")
+    s.add_argument("--restart", action="store_true", help="discard existing checkpoints in --out")
+    s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (auto-detects SLURM)")
+    s.add_argument("--coordinator", help="HOST:PORT of process 0 for jax.distributed")
+    s.add_argument("--num-processes", type=int, default=0)
+    s.add_argument("--process-id", type=int, default=0)
     s.set_defaults(func=cmd_sweep)
     p = sub.add_parser("plot", help="draw the heatmaps of a results folder")
     p.add_argument("dir")
