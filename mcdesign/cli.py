@@ -105,6 +105,14 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_optimize(args) -> int:
+    from .optimize import run_optimize
+
+    summary = run_optimize(load_yaml(args.config), Path(args.out))
+    print(json.dumps({k: summary[k] for k in ("best", "best_loss", "evaluations") if k in summary}, default=str))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mcdesign", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -130,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("config")
     m.add_argument("--out", required=True)
     m.set_defaults(func=cmd_simulate)
+    o = sub.add_parser("optimize", help="gradient-based design optimization (optax) of the variables in optimize:")
+    o.add_argument("config")
+    o.add_argument("--out", required=True)
+    o.set_defaults(func=cmd_optimize)
     return ap
 
 
