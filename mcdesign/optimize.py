@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -201,7 +202,7 @@ def parse_optimize(block, names: tuple) -> dict:
 class Problem:
     """A design space and its objective terms for one components config (all methods are pure JAX)."""
 
-    def __init__(self, setup, ocfg: dict, *, use_saturation: bool, use_montecarlo: bool):
+    def __init__(self, setup, ocfg: dict, *, use_montecarlo: bool):
         from .engine import vehicle_keys
         from .montecarlo import build, parse_montecarlo
 
@@ -212,7 +213,6 @@ class Problem:
         self.names = self.components.names
         self.lo = np.array([v.lo for v in self.variables])
         self.hi = np.array([v.hi for v in self.variables])
-        self.use_saturation = use_saturation
         self.use_montecarlo = use_montecarlo
         self.x_config = self.config_values()
         mcc = ocfg["mc"]
@@ -223,6 +223,13 @@ class Problem:
         self.plant, self.controller, self.scenario = build(mc, setup.control, setup.opts)
         # common random numbers: the same perturbed vehicles and noise for every design and iteration
         self.mc_keys = vehicle_keys(mcc["seed"], jnp.arange(1), mcc["vehicles"])[0]
+
+    def key(self) -> str:
+        """What defines the objective (everything but the optimizer's settings)."""
+        o = self.ocfg
+        return json.dumps({"cfg": self.setup.raw, "variables": [dataclasses.asdict(v) for v in self.variables],
+                           "hover_margin": o["hover_margin"], "penalty": o["penalty"], "fold_margin": o["fold_margin"],
+                           "mc": o["mc"], "use_mc": self.use_montecarlo}, sort_keys=True, default=str)
 
     @property
     def dim(self) -> int:
@@ -290,15 +297,13 @@ class Problem:
         sig = jnp.linalg.svd(jnp.where(h.ok, J, jnp.eye(3, dtype=dtype)), compute_uv=False)[-1]
         valid = h.ok & d.lqr_ok
         out = {"thrust_fraction": tf, "hover_ok": h.ok, "hover_sigma_min": sig, "mass": p.mass}
-        if self.use_saturation:
-            from .saturation import saturation_of_design
+        # the closed form is always computed (it is cheap next to the rollouts, and the report needs it)
+        from .saturation import saturation_of_design
 
-            r = saturation_of_design(d, s.noise, s.control)
-            out["log10_p_sat"] = r.log10_p_sat
-            out["std_u"] = r.std_u
-            valid = valid & r.ok
-        else:
-            out["log10_p_sat"] = jnp.zeros((), dtype)
+        r = saturation_of_design(d, s.noise, s.control)
+        out.update({"log10_p_sat": r.log10_p_sat, "std_u": r.std_u, "log10_p_below_zero": r.log10_p_below_zero,
+                    "spectral_radius": r.spectral_radius, "f_bar": h.f, "omega_bar": h.omega})
+        valid = valid & r.ok
         if self.use_montecarlo:
             from .engine import monte_carlo
             from .montecarlo import nominal_closed_loop
@@ -340,6 +345,9 @@ class Problem:
         return val, t
 
 
+_VG_CACHE: dict = {}
+
+
 @dataclasses.dataclass
 class Compiled:
     """The jitted, vmapped functions of one problem (compile once, share everywhere)."""
@@ -352,7 +360,13 @@ class Compiled:
     def of(cls, problem: Problem, learning_rate, iterations: int):
         import optax
 
-        vg = jax.jit(jax.vmap(jax.value_and_grad(problem.loss, has_aux=True), in_axes=(0, None)))
+        # One jitted function per problem definition in this process: a second Problem built from the same config
+        # (e.g. the command after a notebook or a test) reuses the compiled program.
+        key = problem.key()
+        vg = _VG_CACHE.get(key)
+        if vg is None:
+            vg = jax.jit(jax.vmap(jax.value_and_grad(problem.loss, has_aux=True), in_axes=(0, None)))
+            _VG_CACHE[key] = vg
         sched = optax.cosine_decay_schedule(learning_rate, max(1, iterations), alpha=0.05)
         return cls(problem, vg, optax.adam(sched))
 
@@ -371,7 +385,7 @@ def make_problem(cfg: dict):
         raise ConfigError("noise", "optimize needs a noise block (both objectives use it)")
     ocfg = parse_optimize(cfg["optimize"], setup.vehicle_data[0].names)
     w = ocfg["weights"]
-    prob = Problem(setup, ocfg, use_saturation=w["saturation"] > 0, use_montecarlo=w["montecarlo"] > 0)
+    prob = Problem(setup, ocfg, use_montecarlo=w["montecarlo"] > 0)
     return setup, ocfg, prob
 
 
@@ -437,7 +451,8 @@ def optimize(comp: Compiled, u0, weights, iterations: int, *, verbose: bool = Fa
         best_loss = np.where(better, val, best_loss)
         best_u[better] = u_trial[better]
         if verbose:
-            print(f"  iter {it:3d}: best loss per start {np.array2string(best_loss, precision=4)}", flush=True)
+            print(f"  iter {it:3d}: best loss per start {np.array2string(best_loss, precision=4)}", file=sys.stderr,
+                  flush=True)
         if it == iterations:
             break
         g_safe = np.where(good[:, None], g, 0.0)
@@ -486,25 +501,22 @@ def fresh_montecarlo_fn(prob: Problem, ecfg: dict):
     return jax.jit(f), scen
 
 
-def closed_form(prob: Problem, xs) -> list[dict]:
-    """Saturation numbers of designs ``xs`` (n, d) (host side, float64): always with the saturation terms."""
-    from .analysis import design
-    from .saturation import saturation_of_design
-
-    s = prob.setup
-
-    def f(x):
-        p = prob.params(x)
-        d = design(p, s.control["lqr_costs"], s.opts)
-        r = saturation_of_design(d, s.noise, s.control)
-        return {"log10_p_sat": r.log10_p_sat, "std_u": r.std_u, "log10_p_below_zero": r.log10_p_below_zero,
-                "spectral_radius": r.spectral_radius, "saturation_ok": r.ok, "hover_ok": d.hover.ok,
-                "f_bar": d.hover.f, "thrust_fraction": d.hover.f / p.max_thrust, "mass": p.mass,
-                "r_P_B": p.r_P_B, "omega_bar": d.hover.omega}
-
-    r = _np(jax.jit(jax.vmap(f))(jnp.asarray(np.atleast_2d(xs), float)))
-    return [{k: (v[i].tolist() if np.ndim(v[i]) else (bool(v[i]) if v.dtype == bool else float(v[i])))
-             for k, v in r.items()} for i in range(np.atleast_2d(xs).shape[0])]
+def closed_form(comp: "Compiled", xs, batch: int) -> list[dict]:
+    """The closed-form numbers (and the terms) of designs ``xs`` (n, d), through the optimizer's compiled
+    function (no extra compilation): exact values at those designs."""
+    prob = comp.problem
+    xs = np.atleast_2d(np.asarray(xs, float))
+    parts = []
+    for a in range(0, xs.shape[0], batch):
+        blk = prob.to_u(xs[a:a + batch])
+        u = np.concatenate([blk, np.repeat(blk[-1:], batch - blk.shape[0], 0)])
+        (_, t), _ = comp.value_and_grad(jnp.asarray(u), jnp.zeros(2))
+        parts.append({k: np.asarray(v)[: blk.shape[0]] for k, v in t.items()})
+    t = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    keys = ("log10_p_sat", "std_u", "log10_p_below_zero", "spectral_radius", "valid", "hover_ok", "f_bar",
+            "thrust_fraction", "mass", "omega_bar", "hover_sigma_min", "mc", "mc_log_distance")
+    return [{k: (bool(t[k][i]) if t[k].dtype == bool else float(t[k][i])) for k in keys if k in t}
+            for i in range(xs.shape[0])]
 
 
 def _electronics_axes(prob: Problem, vary: str):
@@ -656,7 +668,7 @@ def run_optimize(cfg: dict, out: Path, *, verbose: bool = True) -> dict:
                "time_s": {"optimization_incl_compile": round(t_opt + (t_start - t0), 2), "loop": round(t_opt, 2)},
                "best_per_start": {"x": res["best_x_per_start"].tolist(), "loss": res["best_loss_per_start"].tolist()}}
     # exact re-evaluation: closed form and a fresh Monte Carlo with new seeds, best vs reference design
-    cf = closed_form(prob, np.stack([x_best, x_ref]))
+    cf = closed_form(comp, np.stack([x_best, x_ref]), ocfg["starts"])
     summary["closed_form"] = {"best": cf[0], "reference": cf[1]}
     ev = ocfg["evaluate"]
     if ev["enabled"]:
