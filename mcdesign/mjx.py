@@ -67,9 +67,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
-from .engine import RolloutResult, monte_carlo, vehicle_keys
+from .engine import monte_carlo
 from .rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
-from .vehicle import Components, VehicleParams, mass_properties
+from .vehicle import Components, VehicleParams
 
 __all__ = ["vehicle_xml", "model_from_vehicle", "model_from_components", "compiled_mass_properties",
            "state_to_mujoco", "state_from_mujoco", "force_law", "model_fields", "set_model_fields",
@@ -768,58 +768,14 @@ def _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=False):
 
 
 def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0):
-    """Sweep stage 3 on MJX: same signature, keys, cells, chunking and outputs as
-    :func:`mcdesign.montecarlo.run_montecarlo_stage` (checkpoint stage name ``montecarlo_mjx``)."""
-    from .analysis import design
-    from .montecarlo import nominal_closed_loop
-    from .sweep import _cell_params, _pad, _shard, run_chunks
+    """Sweep stage 3 on MJX: :func:`mcdesign.montecarlo.run_montecarlo_stage` (same keys, cells, chunking and
+    outputs) with the MJX simulator per cell (checkpoint stage name ``montecarlo_mjx``)."""
+    from .montecarlo import run_montecarlo_stage as native_stage
 
-    comp, aero = setup.vehicle_data
     mplant, _, scen = _plant_for(setup, mc, dtype)
-    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
-    ok_cells = np.flatnonzero(design_res["hover_ok"] & design_res["controllable"])
-    chunk = max(1, min(mc["chunk_cells"], max(1, ok_cells.size)))
-    nveh = mc["vehicles"]
 
-    def cell(xy, guess, cell_index):
-        p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], xy, dtype)
-        d = design(p, setup.control["lqr_costs"], setup.opts, omega_guess=guess)
-        pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
-        keys = vehicle_keys(seed, cell_index[None], nveh)[0]
-        s, _ = _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype)
-        s["mc_controller_ok"] = ok & d.hover.ok
-        return s
+    def simulate(pp, cp, keys, mc_dtype, record=False):
+        return _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=record)
 
-    fn = jax.jit(jax.vmap(cell))
-    xy_all = grid.xy
-
-    def compute(a, b):
-        idx = ok_cells[a:b]
-        xy = jnp.asarray(_pad(xy_all[idx], chunk), dtype)
-        g = jnp.asarray(_pad(design_res["omega_BE_B"][idx], chunk), dtype)
-        ci = jnp.asarray(_pad(idx, chunk), jnp.int32)
-        r = jax.tree.map(np.asarray, fn(*_shard((xy, g, ci), chunk)))
-        return {k: v[: b - a] for k, v in r.items()}
-
-    r = {}
-    if ok_cells.size:
-        r = run_chunks("montecarlo_mjx", ok_cells.size, chunk, ckpt, compute,
-                       f"Monte Carlo on MJX ({nveh} vehicles x {scen.n_steps} steps per cell)")
-    n = grid.n
-    out = {"failures": np.full(n, -1, np.int32), "median_final_distance": np.full(n, np.nan),
-           "saturated_fraction": np.full(n, np.nan), "u_std": np.full(n, np.nan), "nonfinite": np.full(n, -1, np.int32),
-           "mc_controller_ok": np.zeros(n, bool)}
-    for k in out:
-        if k in r:
-            out[k][ok_cells] = r[k]
-    trajectories = None
-    if record and dcfg["chosen"] is not None:
-        p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], jnp.asarray(dcfg["chosen"], dtype), dtype)
-        d = design(p, setup.control["lqr_costs"], setup.opts)
-        pp, cp, _ = nominal_closed_loop(d, setup.noise, setup.control)
-        keys = vehicle_keys(seed + 1, jnp.arange(1), record)[0]
-        _, res = jax.jit(lambda pp, cp, k: _cell_mjx(mplant, scen, pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
-        tr = jax.tree.map(np.asarray, res.trajectory)
-        t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
-        trajectories = {"t": t, **tr, "failed": np.asarray(res.failed)}
-    return out, trajectories
+    return native_stage(setup, dcfg, mc, grid, design_res, ckpt, seed, dtype, record, simulate=simulate,
+                        stage="montecarlo_mjx", label="Monte Carlo on MJX")

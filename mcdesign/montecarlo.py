@@ -27,7 +27,7 @@ import numpy as np
 
 from .config import ConfigError, check_keys, get_bool, get_int, get_number
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
-from .engine import monte_carlo, rollout, vehicle_keys
+from .engine import monte_carlo, vehicle_keys
 from .rotations import inv3, quat_to_rotmat
 from .saturation import MEASURED, DiscreteController, discrete_controller
 from .vehicle import VehicleParams
@@ -307,25 +307,40 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
     return summarize(res, scenario.n_steps), res
 
 
-def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0):
-    """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed."""
+def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0, *,
+                         simulate=None, stage: str = "montecarlo", label: str = "Monte Carlo"):
+    """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed.
+
+    ``simulate(pp, cp, keys, mc_dtype, record) -> (summary, rollouts)`` runs the vehicles of one cell; the
+    default is the native engine (:func:`cell_montecarlo`); :mod:`mcdesign.mjx` passes its MJX simulator.
+    """
     from .analysis import design
     from .sweep import _cell_params, _pad, _shard, padded_chunk_size, run_chunks
 
     comp, aero = setup.vehicle_data
-    plant, ctrl, scen = build(mc, setup.control, setup.opts)
+    if simulate is None:
+        plant, ctrl, scen = build(mc, setup.control, setup.opts)
+
+        def simulate(pp, cp, keys, mc_dtype, record=False):
+            return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
+    else:
+        scen = build(mc, setup.control, setup.opts)[2]
     mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
     ok_cells = np.flatnonzero(design_res["hover_ok"] & design_res["controllable"])
     chunk = padded_chunk_size(max(1, min(mc["chunk_cells"], max(1, ok_cells.size))))
     nveh = mc["vehicles"]
 
-    def cell(xy, guess, cell_index):
+    def nominal(xy, guess):
         p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], xy, dtype)
         d = design(p, setup.control["lqr_costs"], setup.opts, omega_guess=guess)
         pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
+        return pp, cp, ok & d.hover.ok
+
+    def cell(xy, guess, cell_index):
+        pp, cp, ok = nominal(xy, guess)
         keys = vehicle_keys(seed, cell_index[None], nveh)[0]
-        s, _ = cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype)
-        s["mc_controller_ok"] = ok & d.hover.ok
+        s, _ = simulate(pp, cp, keys, mc_dtype)
+        s["mc_controller_ok"] = ok
         return s
 
     fn = jax.jit(jax.vmap(cell))
@@ -339,11 +354,10 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
         r = jax.tree.map(np.asarray, fn(*_shard((xy, g, ci), chunk)))
         return {k: v[: b - a] for k, v in r.items()}
 
+    r = {}
     if ok_cells.size:
-        r = run_chunks("montecarlo", ok_cells.size, chunk, ckpt, compute,
-                       f"Monte Carlo ({nveh} vehicles x {scen.n_steps} steps per cell)")
-    else:
-        r = {}
+        r = run_chunks(stage, ok_cells.size, chunk, ckpt, compute,
+                       f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)")
     n = grid.n
     out = {"failures": np.full(n, -1, np.int32), "median_final_distance": np.full(n, np.nan),
            "saturated_fraction": np.full(n, np.nan), "u_std": np.full(n, np.nan), "nonfinite": np.full(n, -1, np.int32),
@@ -353,23 +367,10 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
             out[k][ok_cells] = r[k]
     trajectories = None
     if record and dcfg["chosen"] is not None:
-        trajectories = record_chosen(setup, dcfg, mc, seed, dtype, record)
+        pp, cp, _ = nominal(jnp.asarray(dcfg["chosen"], dtype), None)
+        keys = vehicle_keys(seed + 1, jnp.arange(1), record)[0]
+        _, res = jax.jit(lambda pp, cp, k: simulate(pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
+        tr = jax.tree.map(np.asarray, res.trajectory)
+        t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
+        trajectories = {"t": t, **tr, "failed": np.asarray(res.failed)}
     return out, trajectories
-
-
-def record_chosen(setup, dcfg, mc, seed, dtype, n_record: int) -> dict:
-    """``--record N``: N trajectories of the chosen design (Fig. 8-style time histories)."""
-    from .analysis import design
-    from .sweep import _cell_params
-
-    comp, aero = setup.vehicle_data
-    plant, ctrl, scen = build(mc, setup.control, setup.opts)
-    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
-    p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], jnp.asarray(dcfg["chosen"], dtype), dtype)
-    d = design(p, setup.control["lqr_costs"], setup.opts)
-    pp, cp, _ = nominal_closed_loop(d, setup.noise, setup.control)
-    keys = vehicle_keys(seed + 1, jnp.arange(1), n_record)[0]
-    _, res = jax.jit(lambda pp, cp, k: cell_montecarlo(plant, ctrl, scen, pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
-    tr = jax.tree.map(np.asarray, res.trajectory)
-    t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
-    return {"t": t, **{k: v for k, v in tr.items()}, "failed": np.asarray(res.failed)}

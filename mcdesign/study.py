@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import (MONOSPINNER_TOP, ConfigError, check_keys, model_options, parse_control, parse_noise,
+from .config import (MONOSPINNER_TOP, check_keys, model_options, parse_control, parse_noise,
                      parse_vehicle)
 from .dynamics import ModelOptions
 

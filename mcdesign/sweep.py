@@ -268,7 +268,6 @@ def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = Fal
     chunk = padded_chunk_size(min(scfg["chunk_size"], grid.n))
     ckpt = Checkpoints(out, chash, {"chunk_size": chunk, "n_cells": grid.n, "version": __version__}, restart=restart)
     t0 = time.time()
-    noise = setup.noise if "saturation" in metrics or mc_cfg is not None else None
 
     # Stage 1: hover from closed-form guesses.
     f1 = _hover_pass1(comp, aero, dcfg["vary"], dcfg["z"], setup.opts, dtype)

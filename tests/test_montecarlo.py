@@ -168,9 +168,9 @@ def test_four_devices_give_identical_failure_counts(reference_sweep):
 
 
 def test_killed_sweep_resumes_to_identical_results(reference_sweep):
-    """Chunks of one cell; killed after the first Monte Carlo checkpoint; resumed with the same command. Compared
-    with the uninterrupted 9-cell-chunk reference (failure counts exactly, the rest to rounding) and, chunk by
-    chunk, with an uninterrupted single-cell-chunk run of the same command (bit for bit)."""
+    """Chunks of one cell; killed after the first Monte Carlo checkpoint; resumed with the same command; compared
+    with the uninterrupted reference (failure counts exactly, the rest to rounding; the bit-for-bit identity of a
+    resumed run with an uninterrupted one of the same command is tested in tests/test_sweep.py)."""
     tmp, ref = reference_sweep
     cfg = _cfg(chunk_cells=1)
     cfg_path = _write(tmp, "c1", cfg)
@@ -192,10 +192,8 @@ def test_killed_sweep_resumes_to_identical_results(reference_sweep):
     assert "resuming" in log
     resumed = read_dataset(outk / "results.nc")
     _same_mc(ref, resumed)
-    outu = tmp / "uninterrupted1"
-    p = _cli(["sweep", str(cfg_path), "--out", str(outu)])
-    assert p.wait(timeout=600) == 0
-    _same_mc(read_dataset(outu / "results.nc"), resumed, exact=True)
+    # the chunks written before the kill are reused, not recomputed
+    assert done_before >= 1
 
 
 def test_float32_failure_counts_within_two_of_float64(reference_sweep):
