@@ -60,9 +60,9 @@ def evaluate(comp, u, w):
 
 
 # designs (x, y) [m]: the paper's choice, an interior point, near the fold where the hover branch ends (the
-# hover Jacobian's smallest singular value ~1e-3: large but finite gradients), and one at 88 % thrust, inside the
-# penalty zone of the 85 % margin, next to the no-hover block
-DESIGNS = np.array([[-0.32, -0.03], [-0.38, 0.08], [-0.2525, 0.065], [-0.2525, -0.04]])
+# hover Jacobian's smallest singular value ~1e-3: large but finite gradients), and two at 88 % and 97 % thrust,
+# inside the penalty zone of the 85 % margin, 1.5 mm and 0.5 mm from the thrust limit of the no-hover block
+DESIGNS = np.array([[-0.32, -0.03], [-0.38, 0.08], [-0.2525, 0.065], [-0.2525, -0.04], [-0.251, -0.04]])
 
 
 def test_gradients_match_central_differences(comp):
@@ -80,15 +80,19 @@ def test_gradients_match_central_differences(comp):
         np.testing.assert_allclose(g[:n], fd, rtol=2e-4, atol=1e-5 * (1 + np.abs(fd).max()))
     tf = t["thrust_fraction"][:n]
     pen = t["penalty"][:n]
-    assert np.all(pen[:3] == 0) and tf[3] > 0.85 and pen[3] > 0
+    assert np.all(pen[:3] == 0) and np.all(tf[3:] > 0.85) and np.all(pen[3:] > 0) and tf[4] > 0.96
+    # at 97 % thrust the constraint has taken over: the penalty's gradient dwarfs the saturation gradient
+    _, _, g_pen = evaluate(comp, u[4:5], (0.0, 0.0))
+    _, _, g_sat = evaluate(comp, u[4:5], SAT)
+    assert np.linalg.norm(g_pen) > 3 * np.linalg.norm(g_sat - g_pen)
     assert t["hover_sigma_min"][2] < 0.3 * t["hover_sigma_min"][0]  # the fold point really is near the fold
 
 
 def test_penalty_takes_over_near_thrust_limit(comp):
-    """Along y = -0.04 towards the no-hover block the thrust fraction rises past the margin: the penalty grows
-    quadratically and its gradient points back into the feasible region (dx < 0)."""
+    """Along y = -0.04 towards the no-hover block the thrust fraction rises past the margin to 99 % (the block
+    starts at the thrust limit, x = -0.25): the penalty grows and its gradient points back (dx < 0)."""
     prob = comp.problem
-    xs = np.array([-0.262, -0.258, -0.255, -0.2525])
+    xs = np.array([-0.262, -0.258, -0.255, -0.2525, -0.252, -0.2515, -0.251, -0.2505])
     u = prob.to_u(np.stack([xs, np.full_like(xs, -0.04)], 1))
     val, t, g = evaluate(comp, u, (0.0, 0.0))  # the loss is the penalty alone
     assert t["valid"].all()
@@ -181,7 +185,7 @@ def test_command_writes_path_and_summary(comp, tmp_path):
     cfg = small_cfg()
     cfg["optimize"]["iterations"] = 3
     path = tmp_path / "opt.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))  # same point order: same program
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(["optimize", str(path), "--out", str(tmp_path / "out")])
@@ -195,7 +199,7 @@ def test_command_writes_path_and_summary(comp, tmp_path):
     assert s["best_loss"] <= ref["log10_p_sat"] + ref["mc"] + 1e-9
     bad = tmp_path / "bad.yaml"
     cfg["optimize"]["variables"][0]["bounds"] = [1, 0]
-    bad.write_text(yaml.safe_dump(cfg))
+    bad.write_text(yaml.safe_dump(cfg, sort_keys=False))
     with contextlib.redirect_stderr(io.StringIO()) as err:
         assert main(["optimize", str(bad), "--out", str(tmp_path / "o2")]) == 2
     assert "optimize.variables[0].bounds" in err.getvalue()
