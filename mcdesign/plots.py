@@ -19,6 +19,17 @@ def _mpl():
     return plt
 
 
+def _save(plt, fig, path_stem, dpi: int) -> list[Path]:
+    """Write ``path_stem``.png and .svg and close the figure."""
+    out = []
+    for ext in ("png", "svg"):
+        p = Path(f"{path_stem}.{ext}")
+        fig.savefig(p, dpi=dpi)
+        out.append(p)
+    plt.close(fig)
+    return out
+
+
 def _edges(c: np.ndarray) -> np.ndarray:
     if c.size == 1:
         return np.array([c[0] - 0.5, c[0] + 0.5])
@@ -78,13 +89,7 @@ def heatmap(ds, var: str, path_stem: Path, *, title: str, cbar_label: str, log10
     ax.set_ylim(ye[0], ye[-1])
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower left", fontsize=8, framealpha=0.85)
-    out = []
-    for ext in ("png", "svg"):
-        p = Path(f"{path_stem}.{ext}")
-        fig.savefig(p, dpi=150)
-        out.append(p)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path_stem, dpi=150)
 
 
 def _noise_label(ds) -> str:
@@ -139,10 +144,4 @@ def plot_time_history(t, series: dict, path_stem: Path, title: str) -> list[Path
         ax.legend(fontsize=7, loc="upper right", ncol=min(4, len(lines)))
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(title, fontsize=10)
-    out = []
-    for ext in ("png", "svg"):
-        p = Path(f"{path_stem}.{ext}")
-        fig.savefig(p, dpi=130)
-        out.append(p)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path_stem, dpi=130)
