@@ -66,14 +66,21 @@ def check_keys(block: Any, field: str, allowed, required=()) -> dict:
     return block
 
 
-def get_number(block: dict, key: str, field: str, *, default=None, positive=False, nonnegative=False,
-               minimum=None, maximum=None) -> float:
+def _lookup(block: dict, key: str, field: str, default):
+    """``(dotted name, value)``: the configured value, else ``default``; a missing key without default is an error."""
     name = f"{field}.{key}" if field else key
     if key not in block:
         if default is None:
             raise ConfigError(name, "missing required key")
-        return float(default)
-    v = block[key]
+        return name, default
+    return name, block[key]
+
+
+def get_number(block: dict, key: str, field: str, *, default=None, positive=False, nonnegative=False,
+               minimum=None, maximum=None) -> float:
+    name, v = _lookup(block, key, field, default)
+    if key not in block:
+        return float(v)
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ConfigError(name, f"must be a number, got {v!r}")
     v = float(v)
@@ -91,12 +98,9 @@ def get_number(block: dict, key: str, field: str, *, default=None, positive=Fals
 
 
 def get_int(block: dict, key: str, field: str, *, default=None, minimum=None) -> int:
-    name = f"{field}.{key}" if field else key
+    name, v = _lookup(block, key, field, default)
     if key not in block:
-        if default is None:
-            raise ConfigError(name, "missing required key")
-        return int(default)
-    v = block[key]
+        return int(v)
     if isinstance(v, bool) or not isinstance(v, int):
         raise ConfigError(name, f"must be an integer, got {v!r}")
     if minimum is not None and v < minimum:
