@@ -7,6 +7,8 @@ Variants, measured in the same run:
            each RK4 stage is elementwise work that XLA fuses)
   plain    the same vmap + lax.scan rollout with the straightforward dynamics (a batched 3x3 linear solve
            in every RK4 stage), the baseline
+  fused    mcdesign.fused (the same closed loop in one Pallas/Triton kernel, state in registers for all steps;
+           "fused-xla": the same struct-of-arrays step under lax.scan); lanes = cells x vehicles (200 per cell)
   numpy    a per-vehicle numpy loop of the same closed loop (CPU baseline, a few vehicles)
 It also prints the FLOPs per vehicle-step that XLA's cost analysis reports for one control step, and the
 fraction of the device's peak FP32 rate (H100 SXM: 67 TFLOP/s non-tensor) reached.
@@ -78,6 +80,28 @@ def bench_engine(pp, cp, triple, lanes: int, dtype, repeats: int = 2, plain: boo
     return best, compile_s
 
 
+def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_warps: int, vehicles: int = 200,
+                repeats: int = 2):
+    from mcdesign.fused import fused_monte_carlo
+
+    plant, _, scen = triple
+    n_cells = max(1, lanes // vehicles)
+    ppb = jax.tree.map(lambda a: jnp.broadcast_to(a, (n_cells,) + a.shape), pp)
+    cpb = jax.tree.map(lambda a: jnp.broadcast_to(a, (n_cells,) + a.shape), cp)
+    keys = vehicle_keys(0, jnp.arange(n_cells), vehicles)
+    fn = jax.jit(lambda k: fused_monte_carlo(plant, scen, ppb, cpb, k, dtype, impl=impl, block=block,
+                                             num_warps=num_warps).failed)
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(keys))
+    compile_s = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(keys))
+        best = min(best, time.perf_counter() - t0)
+    return best, compile_s, n_cells * vehicles
+
+
 def flops_per_step(pp, cp, triple, dtype):
     plant, ctrl, scen = triple
     ppc, cpc = cast(pp, dtype), cast(cp, dtype)
@@ -139,7 +163,8 @@ def main():
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--substeps", type=int, default=1)
     ap.add_argument("--dtype", nargs="+", default=["float32", "float64"])
-    ap.add_argument("--variants", nargs="+", default=["engine", "plain"], choices=["engine", "plain"])
+    ap.add_argument("--variants", nargs="+", default=["engine", "plain"], choices=["engine", "plain", "fused", "fused-xla"])
+    ap.add_argument("--blocks", nargs="+", default=["64:2"], help="fused kernel lanes-per-program:num_warps")
     ap.add_argument("--numpy", type=int, default=0, help="vehicles in the numpy loop baseline (0: skip)")
     ap.add_argument("--numpy-steps", type=int, default=200)
     args = ap.parse_args()
@@ -154,13 +179,26 @@ def main():
         dtype = jnp.float32 if dt_name == "float32" else jnp.float64
         fl = flops_per_step(pp, cp, triple, dtype)
         for lanes in args.lanes:
-            for variant in args.variants:
-                t, c = bench_engine(pp, cp, triple, lanes, dtype, plain=variant == "plain")
-                rate = lanes * args.steps / t
+            def report(variant, t, c, n_lanes):
+                rate = n_lanes * args.steps / t
                 gf = rate * fl / 1e9
                 pk = f"{100 * gf * 1e9 / peak:7.2f}" if peak and dt_name == "float32" else "      -"
-                print(f"{variant:8} {dt_name:8} {lanes:8d} {args.steps:6d} {t:9.4f} {c:9.2f} {rate:12.3e} {gf:9.1f} "
+                print(f"{variant:8} {dt_name:8} {n_lanes:8d} {args.steps:6d} {t:9.4f} {c:9.2f} {rate:12.3e} {gf:9.1f} "
                       f"{pk}", flush=True)
+
+            for variant in args.variants:
+                if variant.startswith("fused"):
+                    impl = "xla" if variant == "fused-xla" else "pallas"
+                    for bw in (args.blocks if impl == "pallas" else ["64:2"]):
+                        b, w = (int(a) for a in bw.split(":"))
+                        name = variant if impl == "xla" else f"fused{b}"
+                        try:
+                            report(name, *bench_fused(pp, cp, triple, lanes, dtype, impl, b, w))
+                        except Exception as e:  # report and go on with the other variants
+                            print(f"{name:8} {dt_name:8} {lanes:8d} FAILED: {type(e).__name__}: {str(e)[:2000]}",
+                                  flush=True)
+                else:
+                    report(variant, *bench_engine(pp, cp, triple, lanes, dtype, plain=variant == "plain"), lanes)
         print(f"  (XLA cost analysis: {fl:.0f} FLOPs per vehicle-step, {dt_name})")
     if args.numpy:
         t = numpy_loop(pp, cp, triple, args.numpy, args.numpy_steps)
