@@ -236,7 +236,8 @@ def nominal_closed_loop(d, noise: dict, control: dict):
 
 def parse_montecarlo(block, field: str = "montecarlo") -> dict:
     check_keys(block, field, {"vehicles", "duration_s", "substeps", "failure_distance", "scenario", "step",
-                              "launch", "perturbation", "chunk_cells", "precision", "noise", "record_every"})
+                              "launch", "perturbation", "chunk_cells", "precision", "noise", "record_every",
+                              "implementation"})
     scen = block.get("scenario", "hover")
     if scen not in ("hover", "step", "launch"):
         raise ConfigError(f"{field}.scenario", f"must be hover, step or launch, got {scen!r}")
@@ -255,7 +256,11 @@ def parse_montecarlo(block, field: str = "montecarlo") -> dict:
     precision = block.get("precision", "float64")
     if precision not in ("float64", "float32"):
         raise ConfigError(f"{field}.precision", f"must be float64 or float32, got {precision!r}")
+    impl = block.get("implementation", "engine")
+    if impl not in ("engine", "fused"):
+        raise ConfigError(f"{field}.implementation", f"must be engine or fused, got {impl!r}")
     return {
+        "implementation": impl,
         "vehicles": get_int(block, "vehicles", field, default=200, minimum=1),
         "duration_s": get_number(block, "duration_s", field, default=10.0, positive=True),
         "substeps": get_int(block, "substeps", field, default=1, minimum=1),
@@ -307,6 +312,24 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
     return summarize(res, scenario.n_steps), res
 
 
+def _fused_cells(plant, scen, mc_dtype):
+    """Per-cell summaries of :func:`mcdesign.fused.fused_monte_carlo` for a chunk of cells; over several local
+    devices the chunk is split with ``shard_map`` (the kernel is one custom call that XLA cannot partition)."""
+    from .fused import fused_monte_carlo
+
+    def run(pp, cp, keys):
+        res = fused_monte_carlo(plant, scen, pp, cp, keys, mc_dtype)
+        return jax.vmap(lambda r: summarize(r, scen.n_steps))(res)
+
+    devs = jax.local_devices()
+    if len(devs) == 1:
+        return run
+    from jax.sharding import Mesh, PartitionSpec
+
+    return jax.shard_map(run, mesh=Mesh(np.array(devs), ("cells",)), in_specs=PartitionSpec("cells"),
+                         out_specs=PartitionSpec("cells"))
+
+
 def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0, *,
                          simulate=None, stage: str = "montecarlo", label: str = "Monte Carlo"):
     """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed.
@@ -318,14 +341,19 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
     from .sweep import _cell_params, _pad, _shard, padded_chunk_size, run_chunks
 
     comp, aero = setup.vehicle_data
+    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
+    fused = mc.get("implementation", "engine") == "fused"
+    if fused and (simulate is not None or setup.opts != DEFAULT_OPTIONS):
+        raise ConfigError("montecarlo.implementation", "fused runs the native backend with the default model "
+                          "options (norm drag, spin-up torque); use implementation: engine here")
+    plant, ctrl, scen = build(mc, setup.control, setup.opts)
     if simulate is None:
-        plant, ctrl, scen = build(mc, setup.control, setup.opts)
-
         def simulate(pp, cp, keys, mc_dtype, record=False):
             return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
+    if fused:
+        simulate_cells = _fused_cells(plant, scen, mc_dtype)
     else:
-        scen = build(mc, setup.control, setup.opts)[2]
-    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
+        simulate_cells = jax.vmap(lambda pp, cp, keys: simulate(pp, cp, keys, mc_dtype)[0])
     ok_cells = np.flatnonzero(design_res["hover_ok"] & design_res["controllable"])
     chunk = padded_chunk_size(max(1, min(mc["chunk_cells"], max(1, ok_cells.size))))
     nveh = mc["vehicles"]
@@ -338,12 +366,15 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
 
     def cell(xy, guess, cell_index):
         pp, cp, ok = nominal(xy, guess)
-        keys = vehicle_keys(seed, cell_index[None], nveh)[0]
-        s, _ = simulate(pp, cp, keys, mc_dtype)
+        return pp, cp, ok, vehicle_keys(seed, cell_index[None], nveh)[0]
+
+    def cells(xy, guess, cell_index):
+        pp, cp, ok, keys = jax.vmap(cell)(xy, guess, cell_index)
+        s = simulate_cells(pp, cp, keys)
         s["mc_controller_ok"] = ok
         return s
 
-    fn = jax.jit(jax.vmap(cell))
+    fn = jax.jit(cells)
     xy_all = grid.xy
 
     def compute(a, b):

@@ -260,6 +260,9 @@ def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = Fal
         mc_cfg = parse_montecarlo(cfg.get("montecarlo", {}))
     if cfg.get("backend", "native") not in ("native", "mjx"):
         raise ConfigError("backend", f"must be 'native' or 'mjx', got {cfg.get('backend')!r}")
+    if mc_cfg is not None and mc_cfg["implementation"] == "fused" and cfg.get("backend", "native") != "native":
+        raise ConfigError("montecarlo.implementation", "fused is a native-backend kernel; use implementation: "
+                          "engine with backend: mjx")
     dtype = jnp.float32 if scfg["precision"] == "float32" else jnp.float64
     grid = make_grid(dcfg)
     out = Path(out)
