@@ -314,12 +314,16 @@ def _run_xla(st, cell, lanes, keys, dtype):
     return jnp.stack(_outputs(carry), axis=1)
 
 
-def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype):
-    c = _unpack(lambda i: cell_ref[i], CELL_LAYOUT)
+def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype, preload):
+    load = lambda: _unpack(lambda i: cell_ref[i], CELL_LAYOUT)  # noqa: E731  (~430 scalars, shared by the block)
+    c0 = load()
     lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
     k0, k1 = key_ref[0, :], key_ref[1, :]
-    carry = _init(st, c, lane, k0, k1, dtype)
-    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, c, lane, k0, k1, k, cr, dtype), carry)
+    carry = _init(st, c0, lane, k0, k1, dtype)
+    # preload=False re-reads the per-cell constants every step (cached broadcast loads) instead of keeping
+    # them live across the loop, where they would exceed the register file and spill
+    body = lambda k, cr: _step(st, c0 if preload else load(), lane, k0, k1, k, cr, dtype)  # noqa: E731
+    carry = jax.lax.fori_loop(0, st.n_steps, body, carry)
     outs = _outputs(carry)
     for i, a in enumerate(outs):
         out_ref[i, :] = a
@@ -327,11 +331,11 @@ def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype):
         out_ref[i, :] = jnp.zeros_like(outs[0])
 
 
-def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool):
+def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool, preload: bool):
     from jax.experimental import pallas as pl
 
     n_cells, _, V = lanes.shape
-    kern = functools.partial(_kernel, st=st, dtype=dtype)
+    kern = functools.partial(_kernel, st=st, dtype=dtype, preload=preload)
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as plt
@@ -362,14 +366,17 @@ def _lane_keys(key):
 
 
 def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,
-                      block: int = 64, num_warps: int = 2, interpret: bool = False) -> RolloutResult:
+                      block: int = 64, num_warps: int = 2, interpret: bool = False,
+                      preload: bool = False) -> RolloutResult:
     """Rollouts of ``keys.shape[1]`` perturbed copies of each of ``C`` nominal cells.
 
     ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
     vehicle keys (:func:`mcdesign.engine.vehicle_keys`), split as the engine does into a perturbation key and a
     rollout key. Returns a :class:`~mcdesign.engine.RolloutResult` with leaves ``(C, V, ...)`` (no trajectory)
     that :func:`mcdesign.montecarlo.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
-    GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it).
+    GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it);
+    ``num_warps``: Triton warps per program; ``preload``: keep the per-cell constants in registers across the
+    time loop (default: re-read them each step); ``interpret``: run the kernel in Pallas's interpreter (CPU tests).
     """
     st = _static(plant, scenario)
     impl = impl or default_impl()
@@ -393,7 +400,8 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
         Vp = -(-V // block) * block
         pad = ((0, 0), (0, 0), (0, Vp - V))
         lanes_p = jnp.pad(lanes, pad, mode="edge")
-        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret)
+        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret,
+                          preload)
         out = out[:, :, :V]
     else:
         out = _run_xla(st, cell, lanes, lk, dtype)
