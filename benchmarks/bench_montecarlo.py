@@ -126,6 +126,39 @@ def flops_per_step(pp, cp, triple, dtype):
     return float(ca.get("flops", float("nan"))) if ca else float("nan")
 
 
+def fused_flops_per_step(pp, cp, triple, dtype):
+    """Floating-point operations of one fused control step of one lane, counted on its jaxpr (every float
+    add/sub/mul/div/min/max/compare/select and every transcendental counts 1; XLA's cost analysis of this
+    scalar-unrolled code is not meaningful). The hash RNG's integer ops are counted separately."""
+    from mcdesign import fused as F
+
+    plant, _, scen = triple
+    st = F._static(plant, scen)
+    x0 = scen.initial_state(pp, jax.random.PRNGKey(0))[None]
+    cell, lanes = F.pack(pp, cp, jax.tree.map(lambda a: a[None], pp), x0, dtype)
+    c = F._unpack(lambda i: cell[i], F.CELL_LAYOUT)
+    lane = F._unpack(lambda i: lanes[i], F.LANE_LAYOUT)
+    k = jnp.ones(1, jnp.uint32)
+    carry = F._init(st, c, lane, k, k, dtype)
+    jp = jax.make_jaxpr(lambda cr, c, lane: F._step(st, c, lane, k, k, jnp.int32(1), cr, dtype))(carry, c, lane)
+    counts = {"float": 0, "int": 0}
+
+    def walk(jaxpr):
+        for e in jaxpr.eqns:
+            subs = [v for v in e.params.values() if hasattr(v, "jaxpr")]
+            if subs:
+                for sj in subs:
+                    walk(sj.jaxpr)
+                continue
+            if e.primitive.name in ("convert_element_type", "broadcast_in_dim", "reshape", "squeeze"):
+                continue
+            aval = e.outvars[0].aval
+            kind = "float" if jnp.issubdtype(aval.dtype, jnp.floating) else "int"
+            counts[kind] += 1
+    walk(jp.jaxpr)
+    return float(counts["float"]), counts["int"]
+
+
 def numpy_loop(pp, cp, triple, n_vehicles: int, steps: int):
     """Per-vehicle numpy closed loop (same equations, float64), for the CPU baseline."""
     plant, ctrl, scen = triple
@@ -178,10 +211,11 @@ def main():
     for dt_name in args.dtype:
         dtype = jnp.float32 if dt_name == "float32" else jnp.float64
         fl = flops_per_step(pp, cp, triple, dtype)
+        fl_fused, int_fused = fused_flops_per_step(pp, cp, triple, dtype)
         for lanes in args.lanes:
             def report(variant, t, c, n_lanes):
                 rate = n_lanes * args.steps / t
-                gf = rate * fl / 1e9
+                gf = rate * (fl_fused if variant.startswith("fused") else fl) / 1e9
                 pk = f"{100 * gf * 1e9 / peak:7.2f}" if peak and dt_name == "float32" else "      -"
                 print(f"{variant:8} {dt_name:8} {n_lanes:8d} {args.steps:6d} {t:9.4f} {c:9.2f} {rate:12.3e} {gf:9.1f} "
                       f"{pk}", flush=True)
@@ -199,7 +233,8 @@ def main():
                                   flush=True)
                 else:
                     report(variant, *bench_engine(pp, cp, triple, lanes, dtype, plain=variant == "plain"), lanes)
-        print(f"  (XLA cost analysis: {fl:.0f} FLOPs per vehicle-step, {dt_name})")
+        print(f"  (XLA cost analysis: {fl:.0f} FLOPs per vehicle-step (engine), {fl_fused:.0f} float ops + {int_fused} "
+              f"integer/logical ops (fused step, counted on its jaxpr), {dt_name})")
     if args.numpy:
         t = numpy_loop(pp, cp, triple, args.numpy, args.numpy_steps)
         rate = args.numpy * args.numpy_steps / t
