@@ -103,8 +103,9 @@ def test_noise_is_standard_normal_and_independent():
 
 def test_fused_std_of_u_matches_the_closed_form(paper):
     """With noise and no perturbation, the empirical std of the thrust command over 200 vehicles x 10 s is within
-    5 % of the closed form of the saturation module (as for the engine, tests/test_montecarlo.py); a destabilizing
-    gain fails every vehicle without a NaN."""
+    5 % of the closed form of the saturation module (as for the engine, tests/test_montecarlo.py); float32 (the
+    same noise draws) ends within 1 mm of float64 (the float32 error, measured); a destabilizing gain fails every
+    vehicle without a NaN."""
     s, d, pp, cp = paper
     plant, _, scen = _triple(s, vehicles=200, duration_s=10.0, noise=True,
                              perturbation={"inertia": 0.0, "mass": 0.0, "drag": 0.0})
@@ -117,6 +118,10 @@ def test_fused_std_of_u_matches_the_closed_form(paper):
     empirical = float(np.sqrt(np.mean(np.asarray(res.step_stats["u2"]) / scen.n_steps - mean**2)))
     assert abs(empirical / closed - 1) < 0.05, (empirical, closed)
     assert int(jnp.sum(res.failed)) == 0
+    r32 = jax.jit(lambda c: fused_monte_carlo(plant, scen, _cells(pp, 1), _cells(c, 1), keys, jnp.float32,
+                                              impl="xla"))(cp)
+    err = np.abs(np.asarray(r32.final_stats["distance"]) - np.asarray(res.final_stats["distance"]))
+    assert err.max() < 1e-3, err.max()
     bad = f(cp._replace(K_d=-3.0 * cp.K_d))
     assert int(jnp.sum(bad.failed)) == 200
     assert bool(jnp.all(jnp.isfinite(bad.final_state)))
