@@ -62,13 +62,8 @@ def cast(tree, dtype):
     return jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
 
 
-def bench_engine(pp, cp, triple, lanes: int, dtype, repeats: int = 2, plain: bool = False):
-    plant, ctrl, scen = triple
-    if plain:
-        plant = PlainPlant(plant.opts, plant.perturbation, plant.noise)
-    ppc, cpc = cast(pp, dtype), cast(cp, dtype)
-    keys = vehicle_keys(0, jnp.arange(1), lanes)[0]
-    fn = jax.jit(lambda k: monte_carlo(plant, ctrl, scen, ppc, cpc, k).failed)
+def _time(fn, keys, repeats):
+    """(best wall time of ``repeats`` runs, time of the first call: compile + run), seconds."""
     t0 = time.perf_counter()
     jax.block_until_ready(fn(keys))
     compile_s = time.perf_counter() - t0
@@ -78,6 +73,16 @@ def bench_engine(pp, cp, triple, lanes: int, dtype, repeats: int = 2, plain: boo
         jax.block_until_ready(fn(keys))
         best = min(best, time.perf_counter() - t0)
     return best, compile_s
+
+
+def bench_engine(pp, cp, triple, lanes: int, dtype, repeats: int = 2, plain: bool = False):
+    plant, ctrl, scen = triple
+    if plain:
+        plant = PlainPlant(plant.opts, plant.perturbation, plant.noise)
+    ppc, cpc = cast(pp, dtype), cast(cp, dtype)
+    keys = vehicle_keys(0, jnp.arange(1), lanes)[0]
+    fn = jax.jit(lambda k: monte_carlo(plant, ctrl, scen, ppc, cpc, k).failed)
+    return _time(fn, keys, repeats)
 
 
 def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_warps: int, preload: bool = False,
@@ -91,15 +96,7 @@ def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_wa
     keys = vehicle_keys(0, jnp.arange(n_cells), vehicles)
     fn = jax.jit(lambda k: fused_monte_carlo(plant, scen, ppb, cpb, k, dtype, impl=impl, block=block,
                                              num_warps=num_warps, preload=preload).failed)
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(keys))
-    compile_s = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(keys))
-        best = min(best, time.perf_counter() - t0)
-    return best, compile_s, n_cells * vehicles
+    return (*_time(fn, keys, repeats), n_cells * vehicles)
 
 
 def flops_per_step(pp, cp, triple, dtype):

@@ -121,6 +121,18 @@ def paper_design(paper_params, paper_cfg):
 
 
 @pytest.fixture(scope="session")
+def paper_loop(paper_cfg):
+    """``(setup, design, plant params, controller params)`` of the paper vehicle's nominal closed loop."""
+    from mcdesign.montecarlo import nominal_closed_loop
+
+    s = load_setup(paper_cfg)
+    d = jit_design(s.params(), s.control["lqr_costs"], s.opts)
+    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
+    assert bool(ok)
+    return s, d, pp, cp
+
+
+@pytest.fixture(scope="session")
 def paper_json() -> dict:
     """``mcdesign analyze configs/monospinner_paper.yaml --json`` (the shipped config verbatim, through
     ``mcdesign.cli.main`` in-process, stdout captured): one JSON object on one line."""

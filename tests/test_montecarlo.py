@@ -17,13 +17,11 @@ import pytest
 import yaml
 
 import mcdesign  # noqa: F401
-from mcdesign.analysis import design
 from mcdesign.config import load_yaml
 from mcdesign.engine import vehicle_keys
-from mcdesign.montecarlo import build, cell_montecarlo, nominal_closed_loop, parse_montecarlo
+from mcdesign.montecarlo import build, cell_montecarlo, parse_montecarlo
 from mcdesign.results import read_dataset
 from mcdesign.saturation import saturation_of_design
-from mcdesign.study import load_setup
 from mcdesign.sweep import run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,12 +29,8 @@ SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
 
 
 @pytest.fixture(scope="module")
-def paper():
-    s = load_setup(load_yaml(ROOT / "configs" / "monospinner_paper.yaml"))
-    d = jax.jit(design, static_argnums=(2,))(s.params(), s.control["lqr_costs"], s.opts)
-    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
-    assert bool(ok)
-    return s, d, pp, cp
+def paper(paper_loop):
+    return paper_loop
 
 
 def _run(s, pp, cp, mc_block, n, record=False, seed=0):
