@@ -35,11 +35,11 @@ print('chosen log10P', float(ds.log10_p_sat.sel(x=-0.32, y=-0.03, method='neares
 from mcdesign.results import read_dataset; ds = read_dataset('/tmp/fig7/results.nc')
 print('fig7 cells', ds.hover_ok.size, 'elapsed_s', ds.attrs['elapsed_s'], 'chosen failures', int(ds.failures.sel(x=-0.32, y=-0.03, method='nearest')))";;
     mcb) python3 benchmarks/bench_montecarlo.py --lanes 45000 100000 200000 --steps 1000 --dtype float32;;
-    fusedb) timeout 240 python3 benchmarks/bench_montecarlo.py --lanes 100000 --steps 1000 --dtype float32 \
-              --variants fused engine plain --blocks 64:2 128:4 32:1 64:2:p;;
+    fusedb) timeout 200 python3 benchmarks/bench_montecarlo.py --lanes 100000 --steps 1000 --dtype float32 \
+              --variants fused engine plain --blocks 64:2 128:4 32:1;;
     fused64) timeout 200 python3 benchmarks/bench_montecarlo.py --lanes 45000 200000 --steps 1000 --dtype float32 float64 \
               --variants engine fused --blocks 64:2;;
-    mjx) timeout 200 python3 benchmarks/bench_mjx.py --batch 4096 32768 --duration 0.2 --repeats 1;;
+    mjx) timeout 170 python3 benchmarks/bench_mjx.py --batch 4096 32768 --duration 0.2 --repeats 1;;
     *) python3 $step;;
   esac
 done
