@@ -42,12 +42,14 @@ def _triple(s, **mc):
     return build(parse_montecarlo(mc), s.control, s.opts)
 
 
-@pytest.mark.parametrize("scenario", ["hover", "launch"])
+@pytest.mark.parametrize("scenario", ["hover", "launch", "step"])
 def test_noise_free_fused_equals_engine(paper, scenario):
-    """Same perturbed vehicles, same initial states (launch: random per vehicle), no noise: the fused loop and
-    the engine integrate the same equations, so they agree to rounding over 0.4 s."""
+    """Same perturbed vehicles, same initial states (launch: random per vehicle), same reference (step: a ramp
+    from 0.1 s), no noise: the fused loop and the engine integrate the same equations, so they agree to rounding
+    over 0.4 s."""
     s, d, pp, cp = paper
     plant, ctrl, scen = _triple(s, vehicles=4, duration_s=0.4, noise=False, scenario=scenario,
+                                step={"time_s": 0.1, "ramp_s": 0.2},
                                 perturbation={"inertia": 0.1, "mass": 0.1, "drag": 0.3, "inertia_axes_deg": 10})
     keys = vehicle_keys(3, jnp.arange(2), 4)
     ref = jax.jit(jax.vmap(lambda k: monte_carlo(plant, ctrl, scen, pp, cp, k)))(keys)
