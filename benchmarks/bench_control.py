@@ -18,14 +18,12 @@ import time
 
 import numpy as np
 import scipy.linalg as sl
+import scipy.signal
 
 
 def _zoh(A, B, dt):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A * dt, B * dt
-    E = sl.expm(M)
-    return E[:n, :n], E[:n, n:]
+    """Zero-order-hold discretization (scipy's, the independent reference)."""
+    return scipy.signal.cont2discrete((A, B, np.eye(len(A)), 0), dt, method="zoh")[:2]
 
 
 def make_dare(batch, rng, n=12, dt=1e-3):
@@ -66,6 +64,24 @@ def make_dlyap(batch, rng, n=24):
     W = rng.standard_normal((batch, n, n))
     Q = W @ np.swapaxes(W, -1, -2) / n + 1e-3 * np.eye(n)
     return A, Q
+
+
+def _problem(make, batch, rng, dtype):
+    """A batch of problems on the host (numpy, float64) and on the device (``dtype``)."""
+    import jax
+    import jax.numpy as jnp
+
+    host = make(batch, rng)
+    return host, [jax.device_put(jnp.asarray(x, dtype)) for x in host]
+
+
+def _first(f, args):
+    """(result, seconds) of the first call: compile + run."""
+    import jax
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(f(*args))
+    return out, time.perf_counter() - t0
 
 
 def _time(fn, reps):
@@ -109,11 +125,8 @@ def main(argv=None):
     for prob in args.problems:
         for batch in args.batch:
             if prob == "dare":
-                host = make_dare(batch, rng)
-                dev_args = [jax.device_put(jnp.asarray(x, dt)) for x in host]
-                t0 = time.perf_counter()
-                out = jax.block_until_ready(f_dare(*dev_args))
-                t_compile = time.perf_counter() - t0
+                host, dev_args = _problem(make_dare, batch, rng, dt)
+                out, t_compile = _first(f_dare, dev_args)
                 t_jax = _time(lambda: jax.block_until_ready(f_dare(*dev_args)), args.reps)
                 t_jax_x = _time(lambda: jax.block_until_ready(f_dare_x(*dev_args)), args.reps)
                 conv = float(np.mean(np.asarray(out[3].converged)))
@@ -125,11 +138,8 @@ def main(argv=None):
                 err = np.nanmedian(np.linalg.norm(X - Xs, axis=(1, 2)) / np.linalg.norm(Xs, axis=(1, 2)))
                 rows.append((f"dare n=12 m=1", batch, t_compile, t_jax, t_jax_x, t_sp, conv, err))
             else:
-                host = make_dlyap(batch, rng)
-                dev_args = [jax.device_put(jnp.asarray(x, dt)) for x in host]
-                t0 = time.perf_counter()
-                out = jax.block_until_ready(f_dlyap(*dev_args))
-                t_compile = time.perf_counter() - t0
+                host, dev_args = _problem(make_dlyap, batch, rng, dt)
+                out, t_compile = _first(f_dlyap, dev_args)
                 t_jax = _time(lambda: jax.block_until_ready(f_dlyap(*dev_args)), args.reps)
                 conv = float(np.mean(np.asarray(out[1].converged)))
                 k = min(batch, args.scipy_max)

@@ -85,8 +85,8 @@ def bench_engine(pp, cp, triple, lanes: int, dtype, repeats: int = 2, plain: boo
     return _time(fn, keys, repeats)
 
 
-def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_warps: int, preload: bool = False,
-                vehicles: int = 200, repeats: int = 2):
+def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_warps: int, vehicles: int = 200,
+                repeats: int = 2):
     from mcdesign.fused import fused_monte_carlo
 
     plant, _, scen = triple
@@ -95,7 +95,7 @@ def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_wa
     cpb = jax.tree.map(lambda a: jnp.broadcast_to(a, (n_cells,) + a.shape), cp)
     keys = vehicle_keys(0, jnp.arange(n_cells), vehicles)
     fn = jax.jit(lambda k: fused_monte_carlo(plant, scen, ppb, cpb, k, dtype, impl=impl, block=block,
-                                             num_warps=num_warps, preload=preload).failed)
+                                             num_warps=num_warps).failed)
     return (*_time(fn, keys, repeats), n_cells * vehicles)
 
 
@@ -194,7 +194,7 @@ def main():
     ap.add_argument("--substeps", type=int, default=1)
     ap.add_argument("--dtype", nargs="+", default=["float32", "float64"])
     ap.add_argument("--variants", nargs="+", default=["engine", "plain"], choices=["engine", "plain", "fused", "fused-xla"])
-    ap.add_argument("--blocks", nargs="+", default=["64:2"], help="fused kernel lanes-per-program:num_warps[:p] (p: preload the per-cell constants)")
+    ap.add_argument("--blocks", nargs="+", default=["64:2"], help="fused kernel lanes-per-program:num_warps")
     ap.add_argument("--numpy", type=int, default=0, help="vehicles in the numpy loop baseline (0: skip)")
     ap.add_argument("--numpy-steps", type=int, default=200)
     args = ap.parse_args()
@@ -221,10 +221,10 @@ def main():
                 if variant.startswith("fused"):
                     impl = "xla" if variant == "fused-xla" else "pallas"
                     for bw in (args.blocks if impl == "pallas" else ["64:2"]):
-                        b, w, *pre = bw.split(":")
-                        name = variant if impl == "xla" else f"fused{b}/{w}{'p' if pre else ''}"
+                        b, w = bw.split(":")
+                        name = variant if impl == "xla" else f"fused{b}/{w}"
                         try:
-                            report(name, *bench_fused(pp, cp, triple, lanes, dtype, impl, int(b), int(w), bool(pre)))
+                            report(name, *bench_fused(pp, cp, triple, lanes, dtype, impl, int(b), int(w)))
                         except Exception as e:  # report and go on with the other variants
                             print(f"{name:8} {dt_name:8} {lanes:8d} FAILED: {type(e).__name__}: {str(e)[:2000]}",
                                   flush=True)

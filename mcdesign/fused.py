@@ -304,38 +304,38 @@ def _outputs(carry):
 # drivers
 # ------------------------------------------------------------------------------------------------------------
 
+def _simulate(st, load, lane, k0, k1, dtype):
+    """The whole rollout of the lanes ``lane`` (struct of arrays): the output rows of :data:`OUT_ROWS`.
+    ``load()`` gives the per-cell constants; the kernel calls it inside the time loop, so they are re-read
+    (cached broadcast loads) each step instead of being kept live across the loop, beyond the register file."""
+    carry = _init(st, load(), lane, k0, k1, dtype)
+    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, load(), lane, k0, k1, k, cr, dtype), carry)
+    return _outputs(carry)
+
+
 def _run_xla(st, cell, lanes, keys, dtype):
     """``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``, ``keys (C, 2, V)`` -> ``(C, OUT_ROWS, V)``."""
-    c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)
+    c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
     lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
-    k0, k1 = keys[:, 0, :], keys[:, 1, :]
-    carry = _init(st, c, lane, k0, k1, dtype)
-    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, c, lane, k0, k1, k, cr, dtype), carry)
-    return jnp.stack(_outputs(carry), axis=1)
+    load = lambda: c  # noqa: E731
+    return jnp.stack(_simulate(st, load, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
 
 
-def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype, preload):
-    load = lambda: _unpack(lambda i: cell_ref[i], CELL_LAYOUT)  # noqa: E731  (~430 scalars, shared by the block)
-    c0 = load()
+def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype):
+    load = lambda: _unpack(lambda i: cell_ref[i], CELL_LAYOUT)  # noqa: E731  (~320 scalars, shared by the block)
     lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
-    k0, k1 = key_ref[0, :], key_ref[1, :]
-    carry = _init(st, c0, lane, k0, k1, dtype)
-    # preload=False re-reads the per-cell constants every step (cached broadcast loads) instead of keeping
-    # them live across the loop, where they would exceed the register file and spill
-    body = lambda k, cr: _step(st, c0 if preload else load(), lane, k0, k1, k, cr, dtype)  # noqa: E731
-    carry = jax.lax.fori_loop(0, st.n_steps, body, carry)
-    outs = _outputs(carry)
+    outs = _simulate(st, load, lane, key_ref[0, :], key_ref[1, :], dtype)
     for i, a in enumerate(outs):
         out_ref[i, :] = a
     for i in range(len(outs), OUT_WIDTH):
         out_ref[i, :] = jnp.zeros_like(outs[0])
 
 
-def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool, preload: bool):
+def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool):
     from jax.experimental import pallas as pl
 
     n_cells, _, V = lanes.shape
-    kern = functools.partial(_kernel, st=st, dtype=dtype, preload=preload)
+    kern = functools.partial(_kernel, st=st, dtype=dtype)
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as plt
@@ -366,8 +366,7 @@ def _lane_keys(key):
 
 
 def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,
-                      block: int = 64, num_warps: int = 2, interpret: bool = False,
-                      preload: bool = False) -> RolloutResult:
+                      block: int = 64, num_warps: int = 2, interpret: bool = False) -> RolloutResult:
     """Rollouts of ``keys.shape[1]`` perturbed copies of each of ``C`` nominal cells.
 
     ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
@@ -375,8 +374,7 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
     rollout key. Returns a :class:`~mcdesign.engine.RolloutResult` with leaves ``(C, V, ...)`` (no trajectory)
     that :func:`mcdesign.montecarlo.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
     GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it);
-    ``num_warps``: Triton warps per program; ``preload``: keep the per-cell constants in registers across the
-    time loop (default: re-read them each step); ``interpret``: run the kernel in Pallas's interpreter (CPU tests).
+    ``num_warps``: Triton warps per program; ``interpret``: run the kernel in Pallas's interpreter (CPU tests).
     """
     st = _static(plant, scenario)
     impl = impl or default_impl()
@@ -387,21 +385,19 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
     n_cells, V = keys.shape[:2]
 
     def per_cell(ppc, cpc, kc):
-        split = jax.vmap(jax.random.split)(kc)
-        kp, kr = split[:, 0], split[:, 1]
+        kp, kr = jnp.moveaxis(jax.vmap(jax.random.split)(kc), 1, 0)
         lane_pp = jax.vmap(plant.perturb, in_axes=(None, 0))(ppc, kp)
-        init_keys = jax.vmap(lambda k: jax.random.split(k)[0])(kr)
-        x0 = jax.vmap(scenario.initial_state)(lane_pp, init_keys)
+        init_key, noise_key = jnp.moveaxis(jax.vmap(jax.random.split)(kr), 1, 0)  # as engine.rollout splits
+        x0 = jax.vmap(scenario.initial_state)(lane_pp, init_key)
         cell, lanes = pack(ppc, cpc, lane_pp, x0, dtype)
-        return cell, lanes, _lane_keys(jax.vmap(lambda k: jax.random.split(k)[1])(kr)).T
+        return cell, lanes, _lane_keys(noise_key).T
 
     cell, lanes, lk = jax.vmap(per_cell)(pp, cp, keys)
     if impl == "pallas":
         Vp = -(-V // block) * block
         pad = ((0, 0), (0, 0), (0, Vp - V))
         lanes_p = jnp.pad(lanes, pad, mode="edge")
-        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret,
-                          preload)
+        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret)
         out = out[:, :, :V]
     else:
         out = _run_xla(st, cell, lanes, lk, dtype)

@@ -8,6 +8,7 @@ vmapped call.
 import numpy as np
 import pytest
 import scipy.linalg as sl
+import scipy.signal
 
 import mcdesign  # noqa: F401  (enables x64)
 import jax
@@ -35,11 +36,8 @@ B_MONO = np.array([[0, 0, 0, 0, 0, 0, 13.33]]).T
 
 
 def zoh(A, B, dt):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A * dt, B * dt
-    E = sl.expm(M)
-    return E[:n, :n], E[:n, n:]
+    """Zero-order-hold discretization (scipy's, the independent reference)."""
+    return scipy.signal.cont2discrete((A, B, np.eye(len(A)), 0), dt, method="zoh")[:2]
 
 
 # ---------------------------------------------------------------------------------------------------------
