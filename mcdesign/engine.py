@@ -2,37 +2,22 @@
 
 Every vehicle/controller pair of the project (the Monospinner with its LQG controller, a quadrotor with a
 thrust-direction tracker, a tilted hexarotor with a zero-moment-direction controller) is three small, static
-objects plus parameter pytrees. The engine only ever calls the methods below, so a new pair plugs in without
-touching this file.
+objects that satisfy the Protocols below, plus parameter pytrees. The engine only ever calls these methods, so
+a new pair plugs in without touching this file.
 
-Plant (a hashable, static object; numbers that vary per vehicle live in ``params``, a pytree)
-    ``dynamics(params, x, u) -> x_dot``           continuous-time dynamics, input ``u`` held constant
-    ``actuate(params, command, key) -> u``        the input the plant really receives for one control
-                                                  period (actuator noise, clipping, quantization ...)
-    ``measure(params, x, key) -> y``              the (noisy) measurement the controller sees
-    ``perturb(params, key) -> params``            a randomly perturbed vehicle (Monte Carlo)
+Time: control step ``k`` happens at ``t = k * dt`` (s). The measurement is taken from the state at ``t``; the
+command computed from it is applied (zero-order hold) over ``[t, t + dt)`` and integrated with ``substeps``
+classical RK4 steps (:func:`mcdesign.integrate.rk4_step`). The time is an explicit argument of every method that
+needs it, so no plant carries a clock in its state.
 
-Controller (hashable, static)
-    ``init(params, y0, ref0) -> state``           controller state at the first control instant
-    ``step(params, state, y, ref, t) -> (state, command)``
+Initial states: by default ``scenario.initial_state(plant_params, key)``; :func:`rollout` and
+:func:`monte_carlo` also take explicit initial states ``x0`` (one per lane), for studies that start each lane
+from a given attitude or error.
 
-Scenario (hashable, static; a frozen dataclass is ideal)
-    fields ``dt`` (control period, s), ``n_steps`` (control steps), ``substeps`` (RK4 steps per period),
-    ``record_every`` (control steps between recorded samples)
-    ``initial_state(plant_params, key) -> x0``
-    ``reference(t) -> ref``                       any pytree; handed to the controller and the tests below
-    ``step_stats(plant_params, x, command, u) -> pytree of scalars``   summed over the control steps
-    ``final_stats(plant_params, x, ref) -> dict``  must contain ``"failed"`` (bool)
-    ``diverged(plant_params, x) -> bool``         a lane that diverges is frozen and counted as failed
-    ``record(plant_params, x, command) -> pytree``  what a recorded trajectory keeps
-
-Time: control step ``k`` happens at ``t = k * dt``; the measurement is taken from the state at ``t``, the
-command computed from it is applied (zero-order hold) over ``[t, t + dt)``, integrated with ``substeps``
-classical RK4 steps.
-
-Randomness: ``rollout`` takes one key. Per control step the engine derives ``fold_in(noise_key, k)`` and
-splits it into a measurement and an actuation key, so a lane's noise depends only on its own key: results
-do not depend on batch layout, chunking or device count.
+Randomness: ``rollout`` takes one key. Per control step the engine derives ``fold_in(noise_key, k)`` and splits
+it into a measurement and an actuation key, so a lane's noise depends only on its own key: results do not
+depend on batch layout, chunking or device count. :func:`vehicle_keys` derives the per-vehicle keys of a sweep
+from the seed and global (cell, vehicle) indices.
 
 Non-finite or diverged lanes are frozen at their last finite state and reported failed: a NaN never leaves
 its lane.
@@ -40,34 +25,90 @@ its lane.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, PRNGKeyArray
+
+from .integrate import rk4
 
 PyTree = Any
+State = PyTree  # the plant's continuous state (a pytree of arrays)
+Time = Float[Array, ""]  # s
 
-__all__ = ["RolloutResult", "rk4_step", "rollout", "vehicle_keys", "monte_carlo"]
+__all__ = ["Plant", "Controller", "Scenario", "RolloutResult", "rollout", "vehicle_keys", "monte_carlo"]
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """A vehicle: hashable and static; the numbers that vary per vehicle live in ``params`` (a pytree)."""
+
+    def dynamics(self, params: PyTree, x: State, u: PyTree) -> State:
+        """Continuous-time dynamics ``x_dot`` (SI units per second) with the input ``u`` held constant."""
+
+    def actuate(self, params: PyTree, command: PyTree, key: PRNGKeyArray) -> PyTree:
+        """The input the plant really receives for one control period (noise, clipping, quantization)."""
+
+    def measure(self, params: PyTree, x: State, key: PRNGKeyArray) -> PyTree:
+        """The (noisy) measurement the controller sees."""
+
+    def perturb(self, params: PyTree, key: PRNGKeyArray) -> PyTree:
+        """A randomly perturbed vehicle (Monte Carlo)."""
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A feedback law: hashable and static; gains live in ``params``."""
+
+    def init(self, params: PyTree, y0: PyTree, ref0: PyTree) -> PyTree:
+        """The controller state at the first control instant."""
+
+    def step(self, params: PyTree, state: PyTree, y: PyTree, ref: PyTree, t: Time) -> tuple[PyTree, PyTree]:
+        """``(new state, command)`` from the measurement ``y`` at time ``t``."""
+
+
+@runtime_checkable
+class Scenario(Protocol):
+    """What is simulated and how it is judged; hashable and static (a frozen dataclass is ideal).
+
+    Fields: ``dt`` (control period, s), ``n_steps`` (control steps), ``substeps`` (RK4 steps per period),
+    ``record_every`` (control steps between recorded samples).
+    """
+
+    dt: float
+    n_steps: int
+    substeps: int
+    record_every: int
+
+    def initial_state(self, plant_params: PyTree, key: PRNGKeyArray) -> State:
+        """The initial state when no explicit ``x0`` is given."""
+
+    def reference(self, t: Time) -> PyTree:
+        """The reference at time ``t``, handed to the controller and to the tests below."""
+
+    def step_stats(self, plant_params: PyTree, x: State, command: PyTree, u: PyTree, t: Time) -> PyTree:
+        """Scalars summed over the control steps (of a live lane)."""
+
+    def final_stats(self, plant_params: PyTree, x: State, ref: PyTree) -> dict:
+        """Numbers of the final state; must contain ``"failed"`` (bool)."""
+
+    def diverged(self, plant_params: PyTree, x: State) -> Bool[Array, ""]:
+        """A lane that diverges is frozen and counted as failed."""
+
+    def record(self, plant_params: PyTree, x: State, command: PyTree, t: Time) -> PyTree:
+        """What a recorded trajectory keeps every ``record_every`` steps."""
 
 
 class RolloutResult(NamedTuple):
     """What one rollout returns (leaves get leading batch axes under vmap)."""
 
-    final_state: PyTree
-    failed: jax.Array  # bool: diverged, non-finite, or the scenario's final failure test
-    finite: jax.Array  # bool: the lane stayed finite and did not diverge
+    final_state: State
+    failed: Bool[Array, ""]  # diverged, non-finite, or the scenario's final failure test
+    finite: Bool[Array, ""]  # the lane stayed finite and did not diverge
     step_stats: PyTree  # sums over the control steps of ``scenario.step_stats``
     final_stats: PyTree  # ``scenario.final_stats`` of the final state
     trajectory: PyTree  # ``scenario.record`` every ``record_every`` steps, or None
-
-
-def rk4_step(f, x, dt):
-    """One classical Runge-Kutta 4 step of ``x_dot = f(x)`` (x any pytree)."""
-    k1 = f(x)
-    k2 = f(jax.tree.map(lambda a, b: a + 0.5 * dt * b, x, k1))
-    k3 = f(jax.tree.map(lambda a, b: a + 0.5 * dt * b, x, k2))
-    k4 = f(jax.tree.map(lambda a, b: a + dt * b, x, k3))
-    return jax.tree.map(lambda a, b1, b2, b3, b4: a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4), x, k1, k2, k3, k4)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -75,20 +116,24 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
 
 
-def rollout(plant, controller, scenario, plant_params, controller_params, key, *, record: bool = False):
+def rollout(plant: Plant, controller: Controller, scenario: Scenario, plant_params: PyTree,
+            controller_params: PyTree, key: PRNGKeyArray, *, x0: State | None = None,
+            record: bool = False) -> RolloutResult:
     """Simulate one closed loop for ``scenario.n_steps`` control steps.
 
     ``plant``, ``controller``, ``scenario`` are static (close over them or mark them static under jit);
-    ``plant_params``, ``controller_params`` and ``key`` are traced, so ``jax.vmap`` over them gives a
-    Monte Carlo batch.
+    ``plant_params``, ``controller_params``, ``key`` and ``x0`` are traced, so ``jax.vmap`` over them gives a
+    Monte Carlo batch. ``x0`` (optional) replaces ``scenario.initial_state``.
     """
     init_key, noise_key = jax.random.split(key)
     dt = scenario.dt
     h = dt / scenario.substeps
-    x0 = scenario.initial_state(plant_params, init_key)
+    if x0 is None:
+        x0 = scenario.initial_state(plant_params, init_key)
     k0m, _ = jax.random.split(jax.random.fold_in(noise_key, 0))
+    t0 = jnp.zeros(())
     y0 = plant.measure(plant_params, x0, k0m)
-    c0 = controller.init(controller_params, y0, scenario.reference(jnp.zeros(())))
+    c0 = controller.init(controller_params, y0, scenario.reference(t0))
     stats0 = _zero_stats(plant, controller, scenario, plant_params, controller_params, x0, c0, y0, k0m)
 
     def one_step(carry, k):
@@ -99,15 +144,14 @@ def rollout(plant, controller, scenario, plant_params, controller_params, key, *
         ref = scenario.reference(t)
         c_new, command = controller.step(controller_params, c, y, ref, t)
         u = plant.actuate(plant_params, command, ka)
-        f = lambda s: plant.dynamics(plant_params, s, u)  # noqa: E731
-        x_new = jax.lax.fori_loop(0, scenario.substeps, lambda _, s: rk4_step(f, s, h), x)
+        x_new = rk4(lambda s: plant.dynamics(plant_params, s, u), x, h, scenario.substeps)
         ok = alive & _all_finite(x_new) & _all_finite(c_new) & ~scenario.diverged(plant_params, x_new)
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         x_new = jax.tree.map(keep, x_new, x)
         c_new = jax.tree.map(keep, c_new, c)
-        st = scenario.step_stats(plant_params, x, command, u)
+        st = scenario.step_stats(plant_params, x, command, u, t)
         stats = jax.tree.map(lambda a, b: a + jnp.where(alive, b, jnp.zeros_like(b)), stats, st)
-        out = scenario.record(plant_params, x, command) if record else None
+        out = scenario.record(plant_params, x, command, t) if record else None
         return (x_new, c_new, ok, stats), out
 
     carry0 = (x0, c0, jnp.array(True), stats0)
@@ -134,7 +178,7 @@ def _zero_stats(plant, controller, scenario, plant_params, controller_params, x0
     t0 = jnp.zeros(())
     cmd = zeros(jax.eval_shape(lambda: controller.step(controller_params, c0, y0, scenario.reference(t0), t0)[1]))
     u = zeros(jax.eval_shape(lambda: plant.actuate(plant_params, cmd, key)))
-    return zeros(jax.eval_shape(lambda: scenario.step_stats(plant_params, x0, cmd, u)))
+    return zeros(jax.eval_shape(lambda: scenario.step_stats(plant_params, x0, cmd, u, t0)))
 
 
 def vehicle_keys(seed: int | jax.Array, cell_index: jax.Array, n_vehicles: int) -> jax.Array:
@@ -148,17 +192,21 @@ def vehicle_keys(seed: int | jax.Array, cell_index: jax.Array, n_vehicles: int) 
     return jax.vmap(lambda kc: jax.vmap(lambda v: jax.random.fold_in(kc, v))(jnp.arange(n_vehicles)))(per_cell)
 
 
-def monte_carlo(plant, controller, scenario, nominal_params, controller_params, keys, *, perturb: bool = True,
-                record: bool = False):
-    """Rollouts of perturbed copies of one nominal vehicle: ``keys`` has shape ``(n_vehicles, 2)``.
+def monte_carlo(plant: Plant, controller: Controller, scenario: Scenario, nominal_params: PyTree,
+                controller_params: PyTree, keys: PRNGKeyArray, *, x0: State | None = None, perturb: bool = True,
+                record: bool = False) -> RolloutResult:
+    """Rollouts of perturbed copies of one nominal vehicle: ``keys`` has shape ``(n_vehicles, 2)``; ``x0``
+    (optional) holds one initial state per vehicle (leading axis ``n_vehicles``).
 
     Each key is split into a perturbation key (``plant.perturb``) and a rollout key. vmap this over
     candidates (nominal_params, controller_params and keys with a leading cell axis) for a sweep.
     """
 
-    def one(key):
+    def one(key, x0_lane):
         kp, kr = jax.random.split(key)
         params = plant.perturb(nominal_params, kp) if perturb else nominal_params
-        return rollout(plant, controller, scenario, params, controller_params, kr, record=record)
+        return rollout(plant, controller, scenario, params, controller_params, kr, x0=x0_lane, record=record)
 
-    return jax.vmap(one)(keys)
+    if x0 is None:
+        return jax.vmap(lambda k: one(k, None))(keys)
+    return jax.vmap(one)(keys, x0)

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .engine import RolloutResult
+from .integrate import rk4_step
 from .saturation import MEASURED
 
 __all__ = ["pack", "fused_monte_carlo", "default_impl"]
@@ -278,11 +279,7 @@ def _step(st, c, lane, k0, k1, k, carry, dtype):
     h = st.dt / st.substeps
     xn = x
     for _ in range(st.substeps):
-        k1_ = _dynamics(c, lane, xn, applied, tiny)
-        k2_ = _dynamics(c, lane, [a + 0.5 * h * b for a, b in zip(xn, k1_)], applied, tiny)
-        k3_ = _dynamics(c, lane, [a + 0.5 * h * b for a, b in zip(xn, k2_)], applied, tiny)
-        k4_ = _dynamics(c, lane, [a + h * b for a, b in zip(xn, k3_)], applied, tiny)
-        xn = [a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(xn, k1_, k2_, k3_, k4_)]
+        xn = rk4_step(lambda s: _dynamics(c, lane, s, applied, tiny), xn, h)
     s2 = xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2]
     w2 = xn[10] * xn[10] + xn[11] * xn[11] + xn[12] * xn[12]
     ok = (alive > 0.5) & _finite(xn + xh_new + [up_new]) & (s2 <= 1e8) & (w2 <= 1e8)

@@ -621,8 +621,8 @@ class MjxScenario:
     def reference(self, t):
         return self.base.reference(t)
 
-    def step_stats(self, params, x, command, u):
-        return self.base.step_stats(params.pp, state_from_mujoco(x), command, u)
+    def step_stats(self, params, x, command, u, t):
+        return self.base.step_stats(params.pp, state_from_mujoco(x), command, u, t)
 
     def final_stats(self, params, x, ref):
         return self.base.final_stats(params.pp, state_from_mujoco(x), ref)
@@ -630,8 +630,8 @@ class MjxScenario:
     def diverged(self, params, x):
         return self.base.diverged(params.pp, state_from_mujoco(x))
 
-    def record(self, params, x, command):
-        return self.base.record(params.pp, state_from_mujoco(x), command)
+    def record(self, params, x, command, t):
+        return self.base.record(params.pp, state_from_mujoco(x), command, t)
 
 
 def mjx_closed_loop(plant: MjxPlant, controller, scenario, pp, cp, keys, *, perturb: bool = True,

@@ -195,7 +195,7 @@ class MonospinnerScenario:
             return jnp.asarray(self.step_size) * on
         return jnp.zeros(3)
 
-    def step_stats(self, params: PlantParams, x, command, u):
+    def step_stats(self, params: PlantParams, x, command, u, t):
         sat = (u >= params.vehicle.max_thrust) | (u <= 0)  # the applied thrust command was clipped
         du = u - params.x_bar[11]  # u_true of (50), N
         return {"saturated": sat.astype(x.dtype), "u": du, "u2": du * du}
@@ -207,7 +207,7 @@ class MonospinnerScenario:
     def diverged(self, params: PlantParams, x):
         return (jnp.linalg.norm(x[0:3]) > 1e4) | (jnp.linalg.norm(x[10:13]) > 1e4)
 
-    def record(self, params: PlantParams, x, command):
+    def record(self, params: PlantParams, x, command, t):
         R = quat_to_rotmat(x[6:10])  # R^EB
         roll = jnp.arctan2(-R[1, 2], R[2, 2])  # Euler (1,2,3) angles from E to B (Fig. 8)
         pitch = jnp.arcsin(jnp.clip(R[0, 2], -1, 1))

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mcdesign  # noqa: F401  (float64)
+from mcdesign.integrate import rk4_step
 from mcdesign.plants.multirotor import HZ, MultirotorPlant, quat_conj, quat_mul, quat_to_rot
 
 __all__ = ["AssumptionError", "ZeroMomentAnalysis", "analyze", "null_space", "controller_params",
@@ -244,12 +245,7 @@ class ZeroMomentController:
         u, aux = self.law(params, y, q_d, f, ref)
         rhs = lambda s: self.controller_rhs(params, y["p"], y["v"], y["q"], s[0], s[1], ref)  # noqa: E731
         h = self.dt
-        k1 = rhs((q_d, f))
-        k2 = rhs((q_d + 0.5 * h * k1[0], f + 0.5 * h * k1[1]))
-        k3 = rhs((q_d + 0.5 * h * k2[0], f + 0.5 * h * k2[1]))
-        k4 = rhs((q_d + h * k3[0], f + h * k3[1]))
-        q_new = q_d + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        f_new = f + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        q_new, f_new = rk4_step(lambda s: tuple(rhs(s)), (q_d, f), h)
         new = {"q_d": q_new / jnp.linalg.norm(q_new), "f": f_new}
         return new, {"u": u, "f": f, "q_d": q_d, "omega_d": aux["omega_d"], "omega_dd": aux["omega_dd"]}
 
