@@ -6,7 +6,7 @@ measurement and actuator noise on, perturbed vehicles (the default perturbation)
 period. A vehicle-step is one control period of one vehicle.
 
 * native: ``mcdesign.engine.monte_carlo`` (jit + vmap) on the default JAX device;
-* mjx: the same engine with :class:`mcdesign.mjx.MjxPlant` (``mjx.forward`` at each RK4 stage);
+* mjx: the same engine with :class:`mcdesign.monospinner.mjx.MjxPlant` (``mjx.forward`` at each RK4 stage);
 * rollout: MuJoCo C, ``mujoco.rollout`` with ``--threads`` threads, one call per control period (controller and
   force law held over the period, evaluated with JAX/numpy on the host in between); plus ``rollout-open``: the
   same models stepped open loop in a single ``rollout`` call (the C physics alone, no controller);
@@ -72,13 +72,13 @@ def main(argv=None):
     import numpy as np
 
     import mcdesign  # noqa: F401  (float64)
-    from mcdesign import mjx as M
-    from mcdesign.analysis import design
+    from mcdesign.monospinner import mjx as M
+    from mcdesign.monospinner.analysis import design
     from mcdesign.config import load_yaml
-    from mcdesign.dynamics import inertial_dynamics
+    from mcdesign.monospinner.dynamics import inertial_dynamics
     from mcdesign.engine import monte_carlo
-    from mcdesign.montecarlo import build, nominal_closed_loop, parse_montecarlo
-    from mcdesign.study import load_setup
+    from mcdesign.monospinner.loop import build, nominal_closed_loop, parse_montecarlo
+    from mcdesign.monospinner.analyze import load_setup
 
     dtype = jnp.float32 if args.precision == "float32" else jnp.float64
     setup = load_setup(load_yaml(REPO / "configs" / "monospinner_paper.yaml"))

@@ -7,7 +7,7 @@ Variants, measured in the same run:
            each RK4 stage is elementwise work that XLA fuses)
   plain    the same vmap + lax.scan rollout with the straightforward dynamics (a batched 3x3 linear solve
            in every RK4 stage), the baseline
-  fused    mcdesign.fused (the same closed loop in one Pallas/Triton kernel, state in registers for all steps;
+  fused    mcdesign.monospinner.fused (the same closed loop in one Pallas/Triton kernel, state in registers for all steps;
            "fused-xla": the same struct-of-arrays step under lax.scan); lanes = cells x vehicles (200 per cell)
   numpy    a per-vehicle numpy loop of the same closed loop (CPU baseline, a few vehicles)
 It also prints the FLOPs per vehicle-step that XLA's cost analysis reports for one control step, and the
@@ -26,11 +26,11 @@ import mcdesign  # noqa: F401  (float64 on)
 import jax
 import jax.numpy as jnp
 
-from mcdesign.analysis import design
+from mcdesign.monospinner.analysis import design
 from mcdesign.config import load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.montecarlo import build, nominal_closed_loop, parse_montecarlo
-from mcdesign.study import load_setup
+from mcdesign.monospinner.loop import build, nominal_closed_loop, parse_montecarlo
+from mcdesign.monospinner.analyze import load_setup
 
 ROOT = Path(__file__).resolve().parents[1]
 PEAK_FP32 = {"H100": 67e12, "H200": 67e12}
@@ -48,8 +48,8 @@ def setup_loop(steps: int, substeps: int):
 
 import dataclasses
 
-from mcdesign.dynamics import inertial_dynamics
-from mcdesign.montecarlo import MonospinnerPlant
+from mcdesign.monospinner.dynamics import inertial_dynamics
+from mcdesign.monospinner.loop import MonospinnerPlant
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +87,7 @@ def bench_engine(pp, cp, triple, lanes: int, dtype, repeats: int = 2, plain: boo
 
 def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_warps: int, vehicles: int = 200,
                 repeats: int = 2):
-    from mcdesign.fused import fused_monte_carlo
+    from mcdesign.monospinner.fused import fused_monte_carlo
 
     plant, _, scen = triple
     n_cells = max(1, lanes // vehicles)
@@ -102,7 +102,7 @@ def bench_fused(pp, cp, triple, lanes: int, dtype, impl: str, block: int, num_wa
 def flops_per_step(pp, cp, triple, dtype):
     plant, ctrl, scen = triple
     ppc, cpc = cast(pp, dtype), cast(cp, dtype)
-    from mcdesign.engine import rk4_step
+    from mcdesign.integrate import rk4_step
 
     def step(x, c, key):
         km, ka = jax.random.split(key)
@@ -127,7 +127,7 @@ def fused_flops_per_step(pp, cp, triple, dtype):
     """Floating-point operations of one fused control step of one lane, counted on its jaxpr (every float
     add/sub/mul/div/min/max/compare/select and every transcendental counts 1; XLA's cost analysis of this
     scalar-unrolled code is not meaningful). The hash RNG's integer ops are counted separately."""
-    from mcdesign import fused as F
+    from mcdesign.monospinner import fused as F
 
     plant, _, scen = triple
     st = F._static(plant, scen)

@@ -23,9 +23,10 @@ import mcdesign  # noqa: F401
 import jax
 import jax.numpy as jnp
 
-from mcdesign.config import load_yaml, parse_design
-from mcdesign.study import load_setup
-from mcdesign.sweep import _design_fn, make_grid
+from mcdesign.config import load_yaml
+from mcdesign.monospinner.schema import parse_design
+from mcdesign.monospinner.analyze import load_setup
+from mcdesign.monospinner.study import _design_fn, make_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,8 +98,8 @@ def main():
         print(f"{'mcdesign':9} {dt_name:8} {n:8d} {chunk:6d} {t:9.3f} {comp_s:9.2f} {n / t:10.3e}   "
               f"(hover ok {ok.mean():.2f}, finite log10P {np.isfinite(lp).mean():.2f})", flush=True)
     if args.sample:
-        from mcdesign.analysis import design
-        from mcdesign.sweep import _cell_params
+        from mcdesign.monospinner.analysis import design
+        from mcdesign.monospinner.study import _cell_params
 
         single = jax.jit(lambda xy: design(_cell_params(comp, aero, dcfg["vary"], dcfg["z"], xy, jnp.float64),
                                            s.control["lqr_costs"], s.opts))

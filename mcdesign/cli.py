@@ -29,7 +29,7 @@ def _study(cfg: dict):
 
 
 def cmd_analyze(args) -> int:
-    from .study import analyze_config
+    from .monospinner.analyze import analyze_config
 
     cfg = load_yaml(args.config)
     if _model(cfg) != "monospinner":
@@ -38,7 +38,7 @@ def cmd_analyze(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        from .study import format_report
+        from .monospinner.analyze import format_report
 
         print(format_report(out))
     return 0
@@ -71,7 +71,7 @@ def cmd_sweep(args) -> int:
     cfg = load_yaml(args.config)
     init_distributed(args)
     if _model(cfg) == "monospinner":
-        from .sweep import run_sweep
+        from .monospinner.study import run_sweep
 
         path = run_sweep(cfg, Path(args.out), resume=args.resume, restart=args.restart, config_path=args.config,
                          record=args.record)
@@ -84,7 +84,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_results
+    from .monospinner.plots import plot_results
 
     for p in plot_results(Path(args.dir)):
         print(p)
@@ -94,7 +94,7 @@ def cmd_plot(args) -> int:
 def cmd_simulate(args) -> int:
     cfg = load_yaml(args.config)
     if _model(cfg) == "monospinner":
-        from .study import simulate_config
+        from .monospinner.analyze import simulate_config
 
         summary = simulate_config(cfg, Path(args.out))
     else:
@@ -106,7 +106,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_optimize(args) -> int:
-    from .optimize import run_optimize
+    from .monospinner.optimize import run_optimize
 
     summary = run_optimize(load_yaml(args.config), Path(args.out))
     print(json.dumps({k: summary[k] for k in ("best", "best_loss", "evaluations") if k in summary}, default=str))

@@ -29,15 +29,15 @@ _CACHE = _os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _os.path.join(_temp
 _os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
-from mcdesign.analysis import design
+from mcdesign.monospinner.analysis import design
 from mcdesign.cli import main
 from mcdesign.config import load_yaml
-from mcdesign.controllability import structured_tests
-from mcdesign.dynamics import ModelOptions
-from mcdesign.hover import equilibrium, solve_hover
-from mcdesign.linear import linearize
-from mcdesign.study import load_setup
-from mcdesign.vehicle import VehicleParams, vehicle_from_dict
+from mcdesign.monospinner.controllability import structured_tests
+from mcdesign.monospinner.dynamics import ModelOptions
+from mcdesign.monospinner.hover import equilibrium, solve_hover
+from mcdesign.monospinner.linear import linearize
+from mcdesign.monospinner.analyze import load_setup
+from mcdesign.monospinner.vehicle import VehicleParams, vehicle_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = REPO / "configs" / "monospinner_paper.yaml"
@@ -123,7 +123,7 @@ def paper_design(paper_params, paper_cfg):
 @pytest.fixture(scope="session")
 def paper_loop(paper_cfg):
     """``(setup, design, plant params, controller params)`` of the paper vehicle's nominal closed loop."""
-    from mcdesign.montecarlo import nominal_closed_loop
+    from mcdesign.monospinner.loop import nominal_closed_loop
 
     s = load_setup(paper_cfg)
     d = jit_design(s.params(), s.control["lqr_costs"], s.opts)

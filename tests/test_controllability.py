@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mcdesign.controllability import U_s, controllability_matrix, pbh_test
-from mcdesign.linear import reduce_yaw
+from mcdesign.monospinner.controllability import U_s, controllability_matrix, pbh_test
+from mcdesign.monospinner.linear import reduce_yaw
 from tests.conftest import hover_chain, make_vehicle
 
 M, G, KAPPA = 0.208, 9.81, 0.0165

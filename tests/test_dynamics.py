@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mcdesign.dynamics import (ModelOptions, cl_dynamics, cl_to_inertial, drag_torque, inertial_dynamics,
+from mcdesign.monospinner.dynamics import (ModelOptions, cl_dynamics, cl_to_inertial, drag_torque, inertial_dynamics,
                                inertial_to_cl, propeller_speed, thrust_from_speed)
-from mcdesign.engine import rk4_step
+from mcdesign.integrate import rk4_step
 from tests.conftest import make_vehicle
 
 

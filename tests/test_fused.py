@@ -1,4 +1,4 @@
-"""Fused Monte Carlo kernel (mcdesign.fused): the same closed loop as the engine, checked against it (noise-free,
+"""Fused Monte Carlo kernel (mcdesign.monospinner.fused): the same closed loop as the engine, checked against it (noise-free,
 to rounding), the Pallas kernel (interpret mode on CPU) against its lax.scan driver, its noise against the
 normal distribution and the closed-form std(u), and its sweeps against the engine's failure counts."""
 
@@ -19,11 +19,11 @@ import scipy.stats
 import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.fused import _normals, fused_monte_carlo
-from mcdesign.montecarlo import build, parse_montecarlo
+from mcdesign.monospinner.fused import _normals, fused_monte_carlo
+from mcdesign.monospinner.loop import build, parse_montecarlo
 from mcdesign.results import read_dataset
-from mcdesign.saturation import saturation_of_design
-from mcdesign.sweep import run_sweep
+from mcdesign.monospinner.saturation import saturation_of_design
+from mcdesign.monospinner.study import run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from mcdesign.hover import HOVER_REASONS, equilibrium, hover_residual, solve_hover
+from mcdesign.monospinner.hover import HOVER_REASONS, equilibrium, hover_residual, solve_hover
 
 # ----------------------------------------------------------------------------------------------------------
 # An independent statement of (11)-(12) in numpy

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mcdesign.linear import REDUCED, YAW, lqr_weights, motor_augment, reduce_yaw
+from mcdesign.monospinner.linear import REDUCED, YAW, lqr_weights, motor_augment, reduce_yaw
 
 
 def skew(a):

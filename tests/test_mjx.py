@@ -17,15 +17,16 @@ pytest.importorskip("mujoco")
 pytest.importorskip("mujoco.mjx")
 
 import mcdesign  # noqa: E402,F401  (float64)
-from mcdesign import mjx as M  # noqa: E402
-from mcdesign.analysis import design  # noqa: E402
-from mcdesign.config import load_yaml, parse_design  # noqa: E402
-from mcdesign.dynamics import cl_to_inertial, inertial_dynamics  # noqa: E402
-from mcdesign.engine import rk4_step, rollout  # noqa: E402
-from mcdesign.montecarlo import build, nominal_closed_loop, parse_montecarlo  # noqa: E402
+from mcdesign.monospinner import mjx as M  # noqa: E402
+from mcdesign.monospinner.analysis import design  # noqa: E402
+from mcdesign.config import load_yaml  # noqa: E402
+from mcdesign.monospinner.schema import parse_design  # noqa: E402
+from mcdesign.monospinner.dynamics import cl_to_inertial, inertial_dynamics  # noqa: E402
+from mcdesign.integrate import rk4_step, rollout  # noqa: E402
+from mcdesign.monospinner.loop import build, nominal_closed_loop, parse_montecarlo  # noqa: E402
 from mcdesign.rotations import quat_to_rotmat  # noqa: E402
-from mcdesign.study import load_setup  # noqa: E402
-from mcdesign.vehicle import mass_properties, vehicle_from_components  # noqa: E402
+from mcdesign.monospinner.analyze import load_setup  # noqa: E402
+from mcdesign.monospinner.vehicle import mass_properties, vehicle_from_components  # noqa: E402
 
 from .conftest import PAPER_CONFIG, PAPER_COSTS, REPO, jit_design  # noqa: E402
 
@@ -71,7 +72,7 @@ def _native_open_loop(p, x0, f_com, h):
 
 
 def test_core_does_not_import_mujoco():
-    code = ("import sys, mcdesign.montecarlo, mcdesign.sweep, mcdesign.mjx; "
+    code = ("import sys, mcdesign.monospinner.loop, mcdesign.monospinner.study, mcdesign.monospinner.mjx; "
             "assert not [m for m in sys.modules if m.split('.')[0] == 'mujoco'], 'mujoco imported'")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
 
@@ -192,11 +193,11 @@ def test_mjx_batched_fields_match_per_candidate_models(paper):
 
 def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6, tmp_path):
     """The backend hook: run_montecarlo_stage on MJX vs the native engine on the same cells, keys and nominal
-    controllers (cell_montecarlo, as mcdesign.montecarlo's stage evaluates a cell): failure counts within 2
+    controllers (cell_montecarlo, as mcdesign.monospinner.loop's stage evaluates a cell): failure counts within 2
     per cell (measured: identical), final distances and std(u) equal to 1e-6."""
     from mcdesign.engine import vehicle_keys
-    from mcdesign.montecarlo import cell_montecarlo
-    from mcdesign.sweep import Checkpoints, make_grid
+    from mcdesign.monospinner.loop import cell_montecarlo
+    from mcdesign.monospinner.study import Checkpoints, make_grid
 
     s, comp, aero = fig6
     assert s.control["lqr_costs"] == PAPER_COSTS

@@ -20,7 +20,7 @@ import pytest
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.cli import main
 from mcdesign.config import ConfigError, load_yaml
-from mcdesign.optimize import Compiled, closed_form, draw_starts, make_problem, optimize, parse_optimize
+from mcdesign.monospinner.optimize import Compiled, closed_form, draw_starts, make_problem, optimize, parse_optimize
 
 from .conftest import REPO
 
@@ -144,7 +144,7 @@ def test_variables_arm_and_mass_rebuild_the_config(comp):
         {"kind": "arm_length", "point": "motor", "pivot": "hub", "bounds": [0.12, 0.2]},
         {"kind": "mass", "point": "electronics", "bounds": [0.02, 0.08]}]}
     ocfg = {**prob.ocfg, **parse_optimize(block, names)}
-    from mcdesign.optimize import Problem
+    from mcdesign.monospinner.optimize import Problem
 
     p2 = Problem(setup, ocfg, use_montecarlo=False)
     x0 = p2.config_values()

@@ -31,12 +31,12 @@ import scipy.signal
 import yaml
 from scipy.stats import norm
 
-from mcdesign.analysis import design
+from mcdesign.monospinner.analysis import design
 from mcdesign.cli import main
 from mcdesign.config import load_yaml
-from mcdesign.saturation import discrete_controller, extended_system, saturation_of_design
-from mcdesign.study import load_setup
-from mcdesign.sweep import _cell_params
+from mcdesign.monospinner.saturation import discrete_controller, extended_system, saturation_of_design
+from mcdesign.monospinner.analyze import load_setup
+from mcdesign.monospinner.study import _cell_params
 from tests.conftest import PAPER_CONFIG, REPO
 
 FIG6_CONFIG = REPO / "configs" / "fig6_saturation.yaml"

@@ -25,7 +25,7 @@ import yaml
 from scipy import ndimage
 
 import mcdesign
-from mcdesign import sweep
+from mcdesign.monospinner import study as sweep
 from mcdesign.cli import main
 from mcdesign.config import load_yaml
 from mcdesign.results import load_npz, read_dataset, save_npz

@@ -12,9 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mcdesign.config import parse_vehicle
-from mcdesign import vehicle as V
-from mcdesign.vehicle import PAPER_KEYS, Components, VehicleParams
+from mcdesign.monospinner.schema import parse_vehicle
+from mcdesign.monospinner import vehicle as V
+from mcdesign.monospinner.vehicle import PAPER_KEYS, Components, VehicleParams
 
 # jitted once per components structure (eager op-by-op dispatch is slower than one compilation here)
 mass_properties = jax.jit(V.mass_properties)

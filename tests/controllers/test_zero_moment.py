@@ -12,7 +12,7 @@ from jax.flatten_util import ravel_pytree
 import mcdesign  # noqa: F401
 from mcdesign.controllers.zero_moment import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
                                               analyze, controller_params, ideal_closed_loop_rhs)
-from mcdesign.engine import rk4_step
+from mcdesign.integrate import rk4_step
 from mcdesign.plants.multirotor import allocation_matrices, nominal_params, quat_from_rpy, star_geometry
 
 SIGMA6 = np.array([1, -1, 1, -1, 1, -1.0])

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import mcdesign  # noqa: F401
-from mcdesign.engine import rk4_step
+from mcdesign.integrate import rk4_step
 from mcdesign.plants.multirotor import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
                                         quat_from_rpy, quat_mul, quat_to_rot, rpy_from_quat, star_geometry)
 

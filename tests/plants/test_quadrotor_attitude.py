@@ -10,7 +10,7 @@ import scipy.linalg
 import scipy.stats
 
 import mcdesign  # noqa: F401  (float64)
-from mcdesign.engine import rk4_step
+from mcdesign.integrate import rk4_step
 from mcdesign.plants.quadrotor_attitude import (QuadrotorAttitude, hat, nominal_params, rotation_from_rotvec,
                                                 rotation_to_direction, uniform_rotation)
 

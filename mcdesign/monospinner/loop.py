@@ -25,10 +25,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import ConfigError, check_keys, get_bool, get_int, get_number
+from ..config import ConfigError, check_keys, get_bool, get_int, get_number
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
-from .engine import monte_carlo, vehicle_keys
-from .rotations import inv3, quat_to_rotmat
+from ..engine import monte_carlo, vehicle_keys
+from ..rotations import inv3, quat_to_rotmat
 from .saturation import MEASURED, DiscreteController, discrete_controller
 from .vehicle import VehicleParams
 
@@ -97,7 +97,7 @@ class Perturbation:
 
 @dataclasses.dataclass(frozen=True)
 class MonospinnerPlant:
-    """Nonlinear plant (1)-(8) + motor (42); state: inertial 14-vector of :mod:`mcdesign.dynamics`."""
+    """Nonlinear plant (1)-(8) + motor (42); state: inertial 14-vector of :mod:`mcdesign.monospinner.dynamics`."""
 
     opts: ModelOptions = DEFAULT_OPTIONS
     perturbation: Perturbation = Perturbation()
@@ -216,7 +216,7 @@ class MonospinnerScenario:
 
 
 def nominal_closed_loop(d, noise: dict, control: dict):
-    """Plant and controller parameters of a :class:`mcdesign.analysis.NominalDesign` (jittable)."""
+    """Plant and controller parameters of a :class:`mcdesign.monospinner.analysis.NominalDesign` (jittable)."""
     dtype = d.lin.A_c.dtype
     dc: DiscreteController = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / control["rate_hz"], control["lqr_costs"],
                                                  jnp.asarray(noise["measurement"], dtype),
@@ -313,7 +313,7 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
 
 
 def _fused_cells(plant, scen, mc_dtype):
-    """Per-cell summaries of :func:`mcdesign.fused.fused_monte_carlo` for a chunk of cells; over several local
+    """Per-cell summaries of :func:`mcdesign.monospinner.fused.fused_monte_carlo` for a chunk of cells; over several local
     devices the chunk is split with ``shard_map`` (the kernel is one custom call that XLA cannot partition)."""
     from .fused import fused_monte_carlo
 
@@ -335,10 +335,10 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
     """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed.
 
     ``simulate(pp, cp, keys, mc_dtype, record) -> (summary, rollouts)`` runs the vehicles of one cell; the
-    default is the native engine (:func:`cell_montecarlo`); :mod:`mcdesign.mjx` passes its MJX simulator.
+    default is the native engine (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
     """
     from .analysis import design
-    from .sweep import _cell_params, _pad, _shard, padded_chunk_size, run_chunks
+    from .study import _cell_params, _pad, _shard, padded_chunk_size, run_chunks
 
     comp, aero = setup.vehicle_data
     mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64

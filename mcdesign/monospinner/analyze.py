@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import (MONOSPINNER_TOP, check_keys, model_options, parse_control, parse_noise,
+from .schema import (MONOSPINNER_TOP, check_keys, model_options, parse_control, parse_noise,
                      parse_vehicle)
 from .dynamics import ModelOptions
 
@@ -53,7 +53,7 @@ def load_setup(cfg: dict) -> Setup:
 
 
 def analyze_config(cfg: dict) -> dict:
-    """``mcdesign analyze --json``: the report of :func:`mcdesign.analysis.report` (+ ``saturation``)."""
+    """``mcdesign analyze --json``: the report of :func:`mcdesign.monospinner.analysis.report` (+ ``saturation``)."""
     import jax
 
     from .analysis import design, report

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import ConfigError, check_keys, get_bool, get_int, get_number
+from ..config import ConfigError, check_keys, get_bool, get_int, get_number
 
 __all__ = ["Variable", "parse_optimize", "Problem", "make_problem", "optimize", "run_optimize", "OPTIMIZE_KEYS"]
 
@@ -203,8 +203,8 @@ class Problem:
     """A design space and its objective terms for one components config (all methods are pure JAX)."""
 
     def __init__(self, setup, ocfg: dict, *, use_montecarlo: bool):
-        from .engine import vehicle_keys
-        from .montecarlo import build, parse_montecarlo
+        from ..engine import vehicle_keys
+        from .loop import build, parse_montecarlo
 
         self.setup = setup
         self.ocfg = ocfg
@@ -305,8 +305,8 @@ class Problem:
                     "spectral_radius": r.spectral_radius, "f_bar": h.f, "omega_bar": h.omega})
         valid = valid & r.ok
         if self.use_montecarlo:
-            from .engine import monte_carlo
-            from .montecarlo import nominal_closed_loop
+            from ..engine import monte_carlo
+            from .loop import nominal_closed_loop
 
             pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
             res = monte_carlo(self.plant, self.controller, self.scenario, pp, cp, self.mc_keys)
@@ -373,7 +373,7 @@ class Compiled:
 
 def make_problem(cfg: dict):
     """(setup, parsed optimize block, Problem) of a config with an ``optimize:`` block."""
-    from .study import load_setup
+    from .analyze import load_setup
 
     if "optimize" not in cfg:
         raise ConfigError("optimize", "missing required block (design variables and objective)")
@@ -481,7 +481,7 @@ def optimize(comp: Compiled, u0, weights, iterations: int, *, verbose: bool = Fa
 def fresh_montecarlo_fn(prob: Problem, ecfg: dict):
     """Jitted ``(x, keys) -> summary`` of the full Monte Carlo test (Section 5.2.2) at design values ``x``."""
     from .analysis import design
-    from .montecarlo import build, cell_montecarlo, nominal_closed_loop, parse_montecarlo
+    from .loop import build, cell_montecarlo, nominal_closed_loop, parse_montecarlo
 
     s = prob.setup
     mc = parse_montecarlo({"vehicles": ecfg["vehicles"], "duration_s": ecfg["duration_s"],
@@ -528,8 +528,8 @@ def _electronics_axes(prob: Problem, vary: str):
 
 def saturation_map(prob: Problem, dcfg: dict, x_slice, resolution: float, chunk: int = 512) -> dict:
     """A Fig. 6 map (log10 P(sat)) over the design grid of ``design:`` at ``resolution``, the other variables at
-    ``x_slice``, through :mod:`mcdesign.sweep`'s per-cell function (chunked with one compiled size)."""
-    from .sweep import Grid, _design_fn, _pad
+    ``x_slice``, through :mod:`mcdesign.monospinner.study`'s per-cell function (chunked with one compiled size)."""
+    from .study import Grid, _design_fn, _pad
 
     xs = dcfg["x"][0] + resolution * np.arange(int(np.floor((dcfg["x"][-1] - dcfg["x"][0]) / resolution + 1e-9)) + 1)
     ys = dcfg["y"][0] + resolution * np.arange(int(np.floor((dcfg["y"][-1] - dcfg["y"][0]) / resolution + 1e-9)) + 1)
@@ -640,9 +640,9 @@ def _jsonable(v):
 def run_optimize(cfg: dict, out: Path, *, verbose: bool = True) -> dict:
     """``mcdesign optimize CONFIG --out DIR``: optimize, re-evaluate, save the path, plot. Returns the summary
     (also written to ``DIR/optimize.json``)."""
-    from .config import parse_design
-    from .engine import vehicle_keys
-    from .results import atomic_write_bytes, save_npz
+    from .schema import parse_design
+    from ..engine import vehicle_keys
+    from ..results import atomic_write_bytes, save_npz
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -693,7 +693,7 @@ def run_optimize(cfg: dict, out: Path, *, verbose: bool = True) -> dict:
         x_slice = x_best if hm["slice"] == "best" else x_ref
         th = time.time()
         if hm["results"]:
-            from .results import read_dataset
+            from ..results import read_dataset
 
             ds = read_dataset(hm["results"])
             sat = {"x": ds["x"].values, "y": ds["y"].values, "log10_p_sat": ds["log10_p_sat"].values,
@@ -710,7 +710,7 @@ def run_optimize(cfg: dict, out: Path, *, verbose: bool = True) -> dict:
                    "label": "log10 P(f_bar + u_true > max thrust)", "cmap": "viridis",
                    "title": f"Fig. 6 map, {sat['cells']} cells at {summary['grid']['resolution']:g} m"}]
         if hm["montecarlo_results"]:
-            from .results import read_dataset
+            from ..results import read_dataset
 
             ds = read_dataset(hm["montecarlo_results"])
             nveh = json.loads(ds.attrs.get("montecarlo", "{}")).get("vehicles", "?")

@@ -4,7 +4,7 @@ The engine (:mod:`mcdesign.engine`) is the general seam: ``vmap`` + ``lax.scan``
 On a GPU that formulation runs several kernels per control step and moves every lane's state through HBM at each
 step; at 1e5 lanes it reaches ~1.6e8 vehicle-steps/s on an H100 (benchmarks/RESULTS.md), far from the arithmetic
 rate. This module specializes the one workload that sweeps spend their time on, the Monospinner with its LQG
-controller (:class:`mcdesign.montecarlo.MonospinnerPlant`, ``LQGController``, ``MonospinnerScenario``), and
+controller (:class:`mcdesign.monospinner.loop.MonospinnerPlant`, ``LQGController``, ``MonospinnerScenario``), and
 writes one control step in *struct-of-arrays* form: every scalar of the state is a vector over lanes, so a step
 is pure elementwise arithmetic. Two drivers run that same step function:
 
@@ -34,8 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .engine import RolloutResult
-from .integrate import rk4_step
+from ..engine import RolloutResult
+from ..integrate import rk4_step
 from .saturation import MEASURED
 
 __all__ = ["pack", "fused_monte_carlo", "default_impl"]
@@ -92,7 +92,7 @@ def _sym(m):
 def pack(pp, cp, lane_pp, x0, dtype):
     """Packed arrays of one cell: ``(cell (CELL_WIDTH,), lanes (LANE_WIDTH, V))``.
 
-    ``pp``, ``cp``: the nominal :class:`~mcdesign.montecarlo.PlantParams` / ``ControllerParams`` of the cell
+    ``pp``, ``cp``: the nominal :class:`~mcdesign.monospinner.loop.PlantParams` / ``ControllerParams`` of the cell
     (float64 preferred: the products ``(I - K_f C) A_d`` are formed before the cast to ``dtype``);
     ``lane_pp``: the perturbed PlantParams with a leading vehicle axis; ``x0``: initial states ``(V, 14)``.
     """
@@ -156,7 +156,7 @@ def _cross(a, b):
 
 
 def _dynamics(c, lane, x, u, tiny):
-    """(1)-(8) + (42), as :func:`mcdesign.dynamics.inertial_dynamics` (norm drag, spin-up torque)."""
+    """(1)-(8) + (42), as :func:`mcdesign.monospinner.dynamics.inertial_dynamics` (norm drag, spin-up torque)."""
     v, q, w, f = x[3:6], x[6:10], x[10:13], x[13]
     n = c["n"]
     R = _rotmat(*q)
@@ -369,7 +369,7 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
     ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
     vehicle keys (:func:`mcdesign.engine.vehicle_keys`), split as the engine does into a perturbation key and a
     rollout key. Returns a :class:`~mcdesign.engine.RolloutResult` with leaves ``(C, V, ...)`` (no trajectory)
-    that :func:`mcdesign.montecarlo.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
+    that :func:`mcdesign.monospinner.loop.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
     GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it);
     ``num_warps``: Triton warps per program; ``interpret``: run the kernel in Pallas's interpreter (CPU tests).
     """

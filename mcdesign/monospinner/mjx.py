@@ -4,9 +4,9 @@ Every ``mujoco`` import is inside a function of this module, so the rest of mcde
 
 The MuJoCo model (MJCF written by :func:`vehicle_xml`)
 ------------------------------------------------------
-* ``airframe``: a free body. From :class:`~mcdesign.vehicle.VehicleParams` it carries an explicit
+* ``airframe``: a free body. From :class:`~mcdesign.monospinner.vehicle.VehicleParams` it carries an explicit
   ``<inertial>`` (mass m, full inertia I_B at the body origin = the CoM); from
-  :class:`~mcdesign.vehicle.Components` it carries one geom per component instead (tiny spheres with the
+  :class:`~mcdesign.monospinner.vehicle.Components` it carries one geom per component instead (tiny spheres with the
   point masses, thin cylinders with the rod masses rho L, radius 1e-6 m) and MuJoCo's compiler computes mass,
   CoM and inertia from them. Its frame is B (components: the design frame D, whose axes are B's).
 * ``propeller``: a child body at r_P (components: at the propeller point), z axis along n_P, on a hinge whose
@@ -50,7 +50,7 @@ Three ways to run it
   and the controller are evaluated once per control period in numpy and held over it (``control_spec`` CTRL
   | QFRC_APPLIED), an approximation whose error is measured, not assumed.
 
-:func:`run_montecarlo_stage` has the signature of :func:`mcdesign.montecarlo.run_montecarlo_stage` (the hook
+:func:`run_montecarlo_stage` has the signature of :func:`mcdesign.monospinner.loop.run_montecarlo_stage` (the hook
 for ``backend: mjx``).
 """
 
@@ -67,8 +67,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
-from .engine import monte_carlo
-from .rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
+from ..engine import monte_carlo
+from ..rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
 from .vehicle import Components, VehicleParams
 
 __all__ = ["vehicle_xml", "model_from_vehicle", "model_from_components", "compiled_mass_properties",
@@ -142,7 +142,7 @@ def _principal(inertia):
 def vehicle_xml(p: VehicleParams, *, components: Components | None = None, timestep: float = 1e-3,
                 integrator: str = "RK4") -> str:
     """MJCF of one vehicle (see the module docstring). With ``components``, the airframe is built from geoms
-    in the design frame and ``p`` (e.g. :func:`mcdesign.vehicle.vehicle_from_components`) only supplies the
+    in the design frame and ``p`` (e.g. :func:`mcdesign.monospinner.vehicle.vehicle_from_components`) only supplies the
     propeller, motor and aerodynamic numbers."""
     v = jax.tree.map(np.asarray, p)
     n = v.n_P_B / np.linalg.norm(v.n_P_B)
@@ -504,7 +504,7 @@ def set_model_fields(m, fields: dict):
 # ------------------------------------------------------------------------------------------------------------
 
 class MjxParams(NamedTuple):
-    pp: Any  # mcdesign.montecarlo.PlantParams
+    pp: Any  # mcdesign.monospinner.loop.PlantParams
     fields: dict  # model_fields of pp.vehicle
 
 
@@ -536,7 +536,7 @@ def _smooth_forward(m, d):
 
 class MjxPlant:
     """The Monospinner plant with MJX doing the rigid-body dynamics; state: the MuJoCo 16-vector
-    ``(qpos, qvel, act)``. Wraps a :class:`mcdesign.montecarlo.MonospinnerPlant` for measurement,
+    ``(qpos, qvel, act)``. Wraps a :class:`mcdesign.monospinner.loop.MonospinnerPlant` for measurement,
     actuation and perturbation (so noise, clipping and the perturbed vehicles are the native engine's)."""
 
     def __init__(self, base, nominal_vehicle: VehicleParams, *, timestep: float = 1e-3,
@@ -579,7 +579,7 @@ class MjxPlant:
         else:
             qacc, d = _smooth_forward(model, d)
         q = x[3:7]
-        q_dot = quat_derivative(q, w) + 0.5 * (1.0 - q @ q) * q  # as mcdesign.dynamics: keeps |q| = 1
+        q_dot = quat_derivative(q, w) + 0.5 * (1.0 - q @ q) * q  # as mcdesign.monospinner.dynamics: keeps |q| = 1
         return jnp.concatenate([x[8:11], q_dot, x[14:15], qacc, d.act_dot])
 
     def actuate(self, params: MjxParams, command, key):
@@ -595,7 +595,7 @@ class MjxPlant:
 
 @dataclasses.dataclass(frozen=True)
 class MjxScenario:
-    """A :class:`mcdesign.montecarlo.MonospinnerScenario` seen through the MuJoCo state."""
+    """A :class:`mcdesign.monospinner.loop.MonospinnerScenario` seen through the MuJoCo state."""
 
     base: Any
 
@@ -750,7 +750,7 @@ def rollout_closed_loop(plant, controller, scenario, pp, cp, keys, *, n_threads:
 # ------------------------------------------------------------------------------------------------------------
 
 def _plant_for(setup, mc, dtype):
-    from .montecarlo import build
+    from .loop import build
 
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nominal = setup.params(jnp.float64)
@@ -758,7 +758,7 @@ def _plant_for(setup, mc, dtype):
 
 
 def _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=False):
-    from .montecarlo import LQGController, summarize
+    from .loop import LQGController, summarize
 
     cast = lambda t: jax.tree.map(  # noqa: E731
         lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
@@ -768,9 +768,9 @@ def _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=False):
 
 
 def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0):
-    """Sweep stage 3 on MJX: :func:`mcdesign.montecarlo.run_montecarlo_stage` (same keys, cells, chunking and
+    """Sweep stage 3 on MJX: :func:`mcdesign.monospinner.loop.run_montecarlo_stage` (same keys, cells, chunking and
     outputs) with the MJX simulator per cell (checkpoint stage name ``montecarlo_mjx``)."""
-    from .montecarlo import run_montecarlo_stage as native_stage
+    from .loop import run_montecarlo_stage as native_stage
 
     mplant, _, scen = _plant_for(setup, mc, dtype)
 

@@ -159,7 +159,7 @@ def vehicle_from_dict(d: dict, dtype=jnp.float64) -> VehicleParams:
 
 def validate_vehicle(p: VehicleParams, field: str = "vehicle", *, unit_tol: float = 1e-6) -> None:
     """Physical sanity checks; raises :class:`mcdesign.config.ConfigError` naming the field."""
-    from .config import ConfigError
+    from ..config import ConfigError
 
     v = jax.tree.map(np.asarray, p)
     if not np.isfinite(v.mass) or v.mass <= 0:

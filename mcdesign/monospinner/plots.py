@@ -105,8 +105,8 @@ def _noise_label(ds) -> str:
 
 def plot_results(out_dir: Path) -> list[Path]:
     """Draw every heatmap the results file of ``out_dir`` supports (``mcdesign plot DIR``)."""
-    from .config import ConfigError
-    from .results import read_dataset
+    from ..config import ConfigError
+    from ..results import read_dataset
 
     out_dir = Path(out_dir)
     path = out_dir / "results.nc"

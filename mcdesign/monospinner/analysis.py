@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .control import lqr
+from ..control import lqr
 from .controllability import pbh_test, structured_tests
 from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .hover import HOVER_REASONS, Equilibrium, HoverSolution, equilibrium, solve_hover

@@ -7,7 +7,7 @@ Stages (each checkpointed per chunk under ``OUT/checkpoints``):
 2. ``design``: hover again with the pass-1 solutions of the four neighbouring cells as extra starts
    (continuation: the lowest-thrust physical solution wins, so the map shows no spurious branch jumps), then
    the linear model, controllability and the saturation probability (46)-(54);
-3. ``montecarlo`` (if requested): the nonlinear Monte Carlo test of Section 5.2.2 (:mod:`mcdesign.montecarlo`).
+3. ``montecarlo`` (if requested): the nonlinear Monte Carlo test of Section 5.2.2 (:mod:`mcdesign.monospinner.loop`).
 
 Every chunk has the same padded size, so a resumed sweep computes exactly what an uninterrupted one would; a
 manifest records the config hash and refuses checkpoints of another config. Randomness: one seed per sweep,
@@ -32,9 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from . import __version__
-from .config import ConfigError, parse_design, parse_sweep
-from .results import load_npz, save_npz, write_dataset
+from .. import __version__
+from ..config import ConfigError
+from .schema import parse_design, parse_sweep
+from ..results import load_npz, save_npz, write_dataset
 
 __all__ = ["run_sweep", "Grid", "make_grid", "evaluate_design_cells"]
 
@@ -176,7 +177,7 @@ class Checkpoints:
                     shutil.rmtree(self.dir)
                 _barrier("ckpt-clean")
         if pid == 0 and not self.manifest.exists():
-            from .results import atomic_write_bytes
+            from ..results import atomic_write_bytes
 
             atomic_write_bytes(self.manifest, json.dumps({"config_hash": config_hash, **meta}, indent=1).encode())
         _barrier("ckpt-manifest")
@@ -236,7 +237,7 @@ def config_hash(cfg: dict) -> str:
 def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = False, config_path=None,
               record: int = 0) -> Path:
     """``mcdesign sweep``: evaluate every cell of the configured grid; returns the results file path."""
-    from .study import load_setup
+    from .analyze import load_setup
 
     setup = load_setup(cfg)
     if setup.vehicle_kind != "components":
@@ -253,7 +254,7 @@ def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = Fal
         raise ConfigError("noise", "the saturation metric needs a noise block")
     mc_cfg = None
     if "montecarlo" in metrics:
-        from .montecarlo import parse_montecarlo
+        from .loop import parse_montecarlo
 
         if setup.noise is None:
             raise ConfigError("noise", "the montecarlo metric needs a noise block")
@@ -307,9 +308,9 @@ def run_sweep(cfg: dict, out: Path, *, resume: bool = False, restart: bool = Fal
     if mc_cfg is not None:
         backend = cfg.get("backend", "native")
         if backend == "mjx":
-            from .mjx import run_montecarlo_stage  # MuJoCo imports stay inside mcdesign.mjx
+            from .mjx import run_montecarlo_stage  # MuJoCo imports stay inside mcdesign.monospinner.mjx
         else:
-            from .montecarlo import run_montecarlo_stage
+            from .loop import run_montecarlo_stage
 
         mc, trajectories = run_montecarlo_stage(setup, dcfg, mc_cfg, grid, res, ckpt, scfg["seed"], dtype,
                                                 record=record)
@@ -357,7 +358,7 @@ def to_dataset(grid: Grid, res: dict, cfg, dcfg, setup, scfg, mc_cfg, elapsed: f
         "chosen_x": float(dcfg["chosen"][0]) if dcfg["chosen"] is not None else float("nan"),
         "chosen_y": float(dcfg["chosen"][1]) if dcfg["chosen"] is not None else float("nan"),
         "elapsed_s": float(elapsed),
-        "hover_codes": json.dumps({str(k): v for k, v in __import__("mcdesign.hover", fromlist=["x"]).HOVER_REASONS.items()}),
+        "hover_codes": json.dumps({str(k): v for k, v in __import__("mcdesign.monospinner.hover", fromlist=["x"]).HOVER_REASONS.items()}),
     })
     if mc_cfg is not None:
         ds.attrs["montecarlo"] = json.dumps({k: v for k, v in mc_cfg.items() if not k.startswith("_")}, default=str)

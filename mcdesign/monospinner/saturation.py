@@ -1,6 +1,6 @@
 """Closed-form probability of input saturation through the Kalman filter + LQR loop (Section 5.2.1, (46)-(54)).
 
-For one nominal design (hover, A_c, B_c of :mod:`mcdesign.analysis`) at control period ``dt``:
+For one nominal design (hover, A_c, B_c of :mod:`mcdesign.monospinner.analysis`) at control period ``dt``:
 
 * (46) ZOH discretization ``A_d, B_d`` of ``(A_c, B_c)``;
 * (47)-(48) measurements: every state of (58) but the velocity, ``C_d = [[I3, 0, 0], [0, 0, I6]]`` (9 x 12);
@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import log_ndtr
 
-from .control import dare, discretize_zoh, dlyap
+from ..control import dare, discretize_zoh, dlyap
 from .linear import lqr_weights
 
 __all__ = ["MEASURED", "measurement_matrix", "DiscreteController", "discrete_controller", "SaturationResult",
@@ -144,7 +144,7 @@ def saturation(f_bar, max_thrust, A_c, B_c, dt, costs, meas_std, act_std, extra_
 
 
 def saturation_of_design(d, noise: dict, control: dict) -> SaturationResult:
-    """:func:`saturation` of a :class:`mcdesign.analysis.NominalDesign` with parsed noise/control blocks."""
+    """:func:`saturation` of a :class:`mcdesign.monospinner.analysis.NominalDesign` with parsed noise/control blocks."""
     dtype = d.lin.A_c.dtype
     return saturation(d.hover.f, d.params.max_thrust, d.lin.A_c, d.lin.B_c, 1.0 / control["rate_hz"],
                       control["lqr_costs"], jnp.asarray(noise["measurement"], dtype), jnp.asarray(noise["actuator"], dtype),

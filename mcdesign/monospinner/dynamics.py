@@ -28,7 +28,7 @@ import dataclasses
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .rotations import (euler_rates_matrix, euler_ypr_to_rotmat, quat_derivative, quat_normalize,
+from ..rotations import (euler_rates_matrix, euler_ypr_to_rotmat, quat_derivative, quat_normalize,
                         quat_to_rotmat, rot_z, rotmat_to_quat)
 from .vehicle import VehicleParams
 
