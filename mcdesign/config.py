@@ -1,19 +1,25 @@
-"""Config loading and validation helpers shared by all studies.
+"""Config machinery shared by every model: YAML loading, ``--set`` overrides, typed frozen config models
+and one-line located errors.
 
-A malformed config raises :class:`ConfigError` naming the offending field; the CLI prints its one-line
-message and exits with status 2.
+Each model declares its schema as :class:`ConfigModel` subclasses (pydantic v2, unknown keys rejected, frozen,
+strict numbers: ``true`` or ``"1.5"`` is not a number). :func:`validate_config` turns the first validation
+error into a :class:`ConfigError` whose ``field`` is the dotted path of the offending key
+(``vehicle.components.rods[1]``); the CLI prints ``mcdesign: config error: FIELD: MESSAGE`` and exits with 2.
 """
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
+import copy
+from typing import Any, Iterable, Mapping, TypeVar
 
 import numpy as np
+import pydantic
 import yaml
 
-__all__ = ["ConfigError", "load_yaml", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
+__all__ = ["ConfigError", "ConfigModel", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
+           "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
 
 
 class ConfigError(ValueError):
@@ -131,3 +137,108 @@ def get_array(block: dict, key: str, field: str, shape: tuple, *, default=None) 
     if not np.all(np.isfinite(a)):
         raise ConfigError(name, "must be finite")
     return a
+
+
+# ----------------------------------------------------------------------------------------------------------
+# typed configs and --set overrides
+# ----------------------------------------------------------------------------------------------------------
+
+class ConfigModel(pydantic.BaseModel):
+    """Base of every config block: unknown keys are errors, instances are frozen, numbers are strict."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, strict=True, arbitrary_types_allowed=True)
+
+    def to_dict(self) -> dict:
+        """The resolved config (defaults filled in) as plain YAML-able data."""
+        return self.model_dump(mode="json", by_alias=True)
+
+
+M = TypeVar("M", bound=pydantic.BaseModel)
+
+
+def field_name(loc: Iterable, prefix: str = "") -> str:
+    """A pydantic error location as a dotted path, list indices in brackets: ``vehicle.components.rods[1]``."""
+    out = prefix
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif str(part).startswith(("function-", "union[", "tagged-union[")) or part in ("list", "dict"):
+            continue  # pydantic's names of validator/union branches are not config keys
+        else:
+            out = f"{out}.{part}" if out else str(part)
+    return out
+
+
+def _message(err: dict) -> str:
+    kind, msg = err["type"], err["msg"]
+    if kind == "missing":
+        return "missing required key"
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind in ("value_error", "assertion_error"):
+        return msg.removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    got = err.get("input")
+    if isinstance(got, (str, int, float, bool, type(None))) or (isinstance(got, list) and len(got) < 10):
+        return f"{msg[:1].lower()}{msg[1:]}, got {got!r}"
+    return f"{msg[:1].lower()}{msg[1:]}"
+
+
+def validate_config(model: type[M], data: Any, prefix: str = "") -> M:
+    """``model.model_validate(data)``, with the first error raised as a :class:`ConfigError` naming its field.
+
+    A :class:`ConfigError` raised inside a validator (a check that needs several fields) passes through."""
+    try:
+        return model.model_validate(data)
+    except pydantic.ValidationError as e:
+        err = e.errors(include_url=False)[0]
+        ctx = err.get("ctx", {})
+        inner = ctx.get("error")
+        if isinstance(inner, ConfigError):
+            raise ConfigError(field_name(err["loc"], prefix) + ("." + inner.field if inner.field else ""),
+                              inner.message) from None
+        name = field_name(err["loc"], prefix) or prefix or model.__name__
+        raise ConfigError(name, _message(err)) from None
+
+
+def parse_scalar(text: str) -> Any:
+    """A ``--set`` value read as a YAML scalar (or flow sequence/mapping): ``1e-3`` and ``0.2`` are floats,
+    ``true`` a bool, ``[1, 2]`` a list, anything else a string."""
+    try:
+        return yaml.load(text, Loader=_Loader) if text.strip() else ""
+    except yaml.YAMLError as e:
+        raise ConfigError(text, f"not a valid YAML value ({str(e).splitlines()[0]})") from None
+
+
+def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
+    """A copy of ``cfg`` with each ``dotted.key=value`` set (``--set``). Integer parts index lists
+    (``vehicle.components.points.electronics.position.0=-0.3``); missing mappings are created, so the schema
+    then names any unknown key; an index outside its list, or a path through a scalar, is an error naming it."""
+    out = copy.deepcopy(dict(cfg))
+    for item in overrides:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key or any(not p for p in key.split(".")):
+            raise ConfigError(item, "--set needs the form dotted.key=value")
+        parts = key.split(".")
+        node: Any = out
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            here = ".".join(parts[: i + 1])
+            if isinstance(node, list):
+                if not part.lstrip("-").isdigit() or not -len(node) <= int(part) < len(node):
+                    raise ConfigError(here, f"no list entry {part!r} (the list has {len(node)} entries)")
+                idx = int(part)
+                if last:
+                    node[idx] = parse_scalar(text)
+                else:
+                    node = node[idx]
+            elif isinstance(node, dict):
+                if last:
+                    node[part] = parse_scalar(text)
+                else:
+                    if node.get(part) is None:
+                        node[part] = {}
+                    node = node[part]
+            else:
+                raise ConfigError(".".join(parts[:i]), f"is a value ({node!r}), it has no key {part!r}")
+    return out
