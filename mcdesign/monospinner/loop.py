@@ -30,10 +30,13 @@ from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dy
 from ..engine import monte_carlo, vehicle_keys
 from ..rotations import inv3, quat_to_rotmat
 from .saturation import MEASURED, DiscreteController, discrete_controller
-from .vehicle import VehicleParams
+from .analysis import design
+from .fused import fused_monte_carlo
+from .vehicle import VehicleParams, vehicle_with_point
+from ..sweeps import Stage, shard
 
 __all__ = ["PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
-           "Perturbation", "nominal_closed_loop", "parse_montecarlo", "cell_montecarlo", "run_montecarlo_stage"]
+           "Perturbation", "nominal_closed_loop", "parse_montecarlo", "cell_montecarlo", "montecarlo_stage"]
 
 
 class PlantParams(NamedTuple):
@@ -315,8 +318,6 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
 def _fused_cells(plant, scen, mc_dtype):
     """Per-cell summaries of :func:`mcdesign.monospinner.fused.fused_monte_carlo` for a chunk of cells; over several local
     devices the chunk is split with ``shard_map`` (the kernel is one custom call that XLA cannot partition)."""
-    from .fused import fused_monte_carlo
-
     def run(pp, cp, keys):
         res = fused_monte_carlo(plant, scen, pp, cp, keys, mc_dtype)
         return jax.vmap(lambda r: summarize(r, scen.n_steps))(res)
@@ -330,16 +331,15 @@ def _fused_cells(plant, scen, mc_dtype):
                          out_specs=PartitionSpec("cells"))
 
 
-def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0, *,
-                         simulate=None, stage: str = "montecarlo", label: str = "Monte Carlo"):
-    """Sweep stage 3: Monte Carlo of every cell with a hover solution, chunked over cells and checkpointed.
+def montecarlo_stage(setup, dcfg: dict, mc: dict, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
+                     name: str = "montecarlo", label: str = "Monte Carlo"):
+    """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
+    controllable linear model, and ``record(n) -> dict`` recording ``n`` closed loops of ``design.chosen``.
 
-    ``simulate(pp, cp, keys, mc_dtype, record) -> (summary, rollouts)`` runs the vehicles of one cell; the
-    default is the native engine (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
+    ``xy_all`` (n_cells, 2) holds every cell's position (m). ``simulate(pp, cp, keys, mc_dtype, record) ->
+    (summary, rollouts)`` runs the vehicles of one cell; the default is the native engine
+    (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
     """
-    from .analysis import design
-    from .study import _cell_params, _pad, _shard, padded_chunk_size, run_chunks
-
     comp, aero = setup.vehicle_data
     mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
     fused = mc.get("implementation", "engine") == "fused"
@@ -354,12 +354,11 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
         simulate_cells = _fused_cells(plant, scen, mc_dtype)
     else:
         simulate_cells = jax.vmap(lambda pp, cp, keys: simulate(pp, cp, keys, mc_dtype)[0])
-    ok_cells = np.flatnonzero(design_res["hover_ok"] & design_res["controllable"])
-    chunk = padded_chunk_size(max(1, min(mc["chunk_cells"], max(1, ok_cells.size))))
     nveh = mc["vehicles"]
 
     def nominal(xy, guess):
-        p = _cell_params(comp, aero, dcfg["vary"], dcfg["z"], xy, dtype)
+        p = vehicle_with_point(comp, aero, dcfg["vary"], jnp.stack([xy[0], xy[1], jnp.asarray(dcfg["z"], xy.dtype)]),
+                               dtype)
         d = design(p, setup.control["lqr_costs"], setup.opts, omega_guess=guess)
         pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
         return pp, cp, ok & d.hover.ok
@@ -368,40 +367,31 @@ def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, se
         pp, cp, ok = nominal(xy, guess)
         return pp, cp, ok, vehicle_keys(seed, cell_index[None], nveh)[0]
 
-    def cells(xy, guess, cell_index):
+    def cells_fn(xy, guess, cell_index):
         pp, cp, ok, keys = jax.vmap(cell)(xy, guess, cell_index)
         s = simulate_cells(pp, cp, keys)
         s["mc_controller_ok"] = ok
         return s
 
-    fn = jax.jit(cells)
-    xy_all = grid.xy
+    fn = jax.jit(cells_fn)
 
-    def compute(a, b):
-        idx = ok_cells[a:b]
-        xy = jnp.asarray(_pad(xy_all[idx], chunk), dtype)
-        g = jnp.asarray(_pad(design_res["omega_BE_B"][idx], chunk), dtype)
-        ci = jnp.asarray(_pad(idx, chunk), jnp.int32)
-        r = jax.tree.map(np.asarray, fn(*_shard((xy, g, ci), chunk)))
-        return {k: v[: b - a] for k, v in r.items()}
+    def compute(cells, done):
+        xy = jnp.asarray(xy_all[cells], dtype)
+        g = jnp.asarray(done["omega_BE_B"][cells], dtype)
+        return jax.tree.map(np.asarray, fn(*shard((xy, g, jnp.asarray(cells, jnp.int32)))))
 
-    r = {}
-    if ok_cells.size:
-        r = run_chunks(stage, ok_cells.size, chunk, ckpt, compute,
-                       f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)")
-    n = grid.n
-    out = {"failures": np.full(n, -1, np.int32), "median_final_distance": np.full(n, np.nan),
-           "saturated_fraction": np.full(n, np.nan), "u_std": np.full(n, np.nan), "nonfinite": np.full(n, -1, np.int32),
-           "mc_controller_ok": np.zeros(n, bool)}
-    for k in out:
-        if k in r:
-            out[k][ok_cells] = r[k]
-    trajectories = None
-    if record and dcfg["chosen"] is not None:
+    def select(done):
+        return np.flatnonzero(done["hover_ok"] & done["controllable"])
+
+    stage = Stage(name, f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)", mc["chunk_cells"], compute,
+                  select=select)
+
+    def record(n: int) -> dict:
         pp, cp, _ = nominal(jnp.asarray(dcfg["chosen"], dtype), None)
-        keys = vehicle_keys(seed + 1, jnp.arange(1), record)[0]
+        keys = vehicle_keys(seed + 1, jnp.arange(1), n)[0]
         _, res = jax.jit(lambda pp, cp, k: simulate(pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)
         t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
-        trajectories = {"t": t, **tr, "failed": np.asarray(res.failed)}
-    return out, trajectories
+        return {"t": t, **tr, "failed": np.asarray(res.failed)}
+
+    return stage, record

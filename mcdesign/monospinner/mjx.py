@@ -50,8 +50,8 @@ Three ways to run it
   and the controller are evaluated once per control period in numpy and held over it (``control_spec`` CTRL
   | QFRC_APPLIED), an approximation whose error is measured, not assumed.
 
-:func:`run_montecarlo_stage` has the signature of :func:`mcdesign.monospinner.loop.run_montecarlo_stage` (the hook
-for ``backend: mjx``).
+:func:`montecarlo_simulator` is the per-cell simulator that :func:`mcdesign.monospinner.loop.montecarlo_stage` takes
+for ``backend: mjx``.
 """
 
 from __future__ import annotations
@@ -59,7 +59,10 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import importlib.metadata
 import math
+import os
+import time
 from typing import Any, NamedTuple
 
 import jax
@@ -69,12 +72,13 @@ import numpy as np
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
 from ..engine import monte_carlo
 from ..rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
+from .loop import LQGController, build, summarize
 from .vehicle import Components, VehicleParams
 
 __all__ = ["vehicle_xml", "model_from_vehicle", "model_from_components", "compiled_mass_properties",
            "state_to_mujoco", "state_from_mujoco", "force_law", "model_fields", "set_model_fields",
            "simulate_open_loop_c", "closed_loop_c", "MjxParams", "MjxPlant", "MjxScenario", "mjx_closed_loop",
-           "rollout_closed_loop", "run_montecarlo_stage", "versions"]
+           "rollout_closed_loop", "montecarlo_simulator", "versions"]
 
 SPIN_TIME_CONSTANT = 0.005  # s: the drift-removing propeller speed servo (zero on the exact manifold)
 _GEOM_RADIUS = 1e-6  # m: thin rods as cylinder geoms (inertia error ~ m r^2, below 1e-10 relative)
@@ -96,12 +100,10 @@ def _mjx():
 
 def versions() -> dict:
     """The MuJoCo / MJX versions in use."""
-    import importlib.metadata as md
-
     out = {"mujoco": _mujoco().__version__}
     try:
-        out["mujoco-mjx"] = md.version("mujoco-mjx")
-    except md.PackageNotFoundError:  # pragma: no cover
+        out["mujoco-mjx"] = importlib.metadata.version("mujoco-mjx")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover
         out["mujoco-mjx"] = None
     return out
 
@@ -654,8 +656,6 @@ def rollout_closed_loop(plant, controller, scenario, pp, cp, keys, *, n_threads:
     the drag are evaluated at the start of each control period and held over it (zero-order hold, unlike the
     per-stage force law of the other two paths). Returns ``(final 14-states (n, 14), failed (n,))``; ``timing``
     (a dict) collects seconds spent in the controller, the force law and ``rollout`` itself."""
-    import os
-    import time
 
     mujoco = _mujoco()
     from mujoco import rollout as mj_rollout
@@ -750,7 +750,6 @@ def rollout_closed_loop(plant, controller, scenario, pp, cp, keys, *, n_threads:
 # ------------------------------------------------------------------------------------------------------------
 
 def _plant_for(setup, mc, dtype):
-    from .loop import build
 
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nominal = setup.params(jnp.float64)
@@ -758,7 +757,6 @@ def _plant_for(setup, mc, dtype):
 
 
 def _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=False):
-    from .loop import LQGController, summarize
 
     cast = lambda t: jax.tree.map(  # noqa: E731
         lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
@@ -767,15 +765,12 @@ def _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=False):
     return summarize(res, scen.n_steps), res
 
 
-def run_montecarlo_stage(setup, dcfg, mc: dict, grid, design_res: dict, ckpt, seed: int, dtype, record: int = 0):
-    """Sweep stage 3 on MJX: :func:`mcdesign.monospinner.loop.run_montecarlo_stage` (same keys, cells, chunking and
-    outputs) with the MJX simulator per cell (checkpoint stage name ``montecarlo_mjx``)."""
-    from .loop import run_montecarlo_stage as native_stage
-
+def montecarlo_simulator(setup, mc: dict, dtype):
+    """The per-cell simulator of :func:`mcdesign.monospinner.loop.montecarlo_stage` on MJX (same keys, cells,
+    chunking and outputs as the native engine; the sweep names the stage ``montecarlo_mjx``)."""
     mplant, _, scen = _plant_for(setup, mc, dtype)
 
     def simulate(pp, cp, keys, mc_dtype, record=False):
         return _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=record)
 
-    return native_stage(setup, dcfg, mc, grid, design_res, ckpt, seed, dtype, record, simulate=simulate,
-                        stage="montecarlo_mjx", label="Monte Carlo on MJX")
+    return simulate

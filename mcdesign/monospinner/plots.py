@@ -7,52 +7,27 @@ from pathlib import Path
 
 import numpy as np
 
+from ..plots import cell_edges, new_figure, save_figure
+
 __all__ = ["plot_results", "heatmap", "plot_time_history"]
 
 
-def _mpl():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(plt, fig, path_stem, dpi: int) -> list[Path]:
-    """Write ``path_stem``.png and .svg and close the figure."""
-    out = []
-    for ext in ("png", "svg"):
-        p = Path(f"{path_stem}.{ext}")
-        fig.savefig(p, dpi=dpi)
-        out.append(p)
-    plt.close(fig)
-    return out
-
-
-def _edges(c: np.ndarray) -> np.ndarray:
-    if c.size == 1:
-        return np.array([c[0] - 0.5, c[0] + 0.5])
-    d = np.diff(c)
-    return np.concatenate([[c[0] - d[0] / 2], c[:-1] + d / 2, [c[-1] + d[-1] / 2]])
-
-
-def heatmap(ds, var: str, path_stem: Path, *, title: str, cbar_label: str, log10_values: bool = False,
-            vmin=None, vmax=None, cmap="viridis", paths=None):
-    """One heatmap over (x, y): hatched cells without hover, the chosen design marked; PNG and SVG.
+def heatmap(ds, var: str, *, title: str, cbar_label: str, log10_values: bool = False, vmin=None, vmax=None,
+            cmap="viridis", ax=None):
+    """One heatmap of ``ds[var]`` over (x, y) (m): hatched cells without hover, the chosen design marked.
+    Returns the Figure (drawn into ``ax`` when given).
 
     ``log10_values``: the variable already holds log10 of the quantity; the colour bar is labelled in powers
     of ten (a logarithmic colour scale).
     """
-    plt = _mpl()
     from matplotlib import colors
 
     x, y = ds["x"].values, ds["y"].values
     z = np.asarray(ds[var].values, dtype=float)
     hover = np.asarray(ds["hover_ok"].values).astype(bool)
     z = np.where(hover, z, np.nan)
-    fig, ax = plt.subplots(figsize=(7.0, 6.0), constrained_layout=True)
-    xe, ye = _edges(x), _edges(y)
+    fig, ax = new_figure(ax, figsize=(7.0, 6.0), constrained_layout=True)
+    xe, ye = cell_edges(x), cell_edges(y)
     finite = z[np.isfinite(z)]
     if finite.size:
         lo = np.nanmin(finite) if vmin is None else vmin
@@ -89,7 +64,7 @@ def heatmap(ds, var: str, path_stem: Path, *, title: str, cbar_label: str, log10
     ax.set_ylim(ye[0], ye[-1])
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower left", fontsize=8, framealpha=0.85)
-    return _save(plt, fig, path_stem, dpi=150)
+    return fig
 
 
 def _noise_label(ds) -> str:
@@ -103,37 +78,32 @@ def _noise_label(ds) -> str:
     return ""
 
 
-def plot_results(out_dir: Path) -> list[Path]:
-    """Draw every heatmap the results file of ``out_dir`` supports (``mcdesign plot DIR``)."""
-    from ..config import ConfigError
-    from ..results import read_dataset
-
+def plot_results(ds, out_dir: Path) -> list[Path]:
+    """Write every heatmap that the sweep results ``ds`` support into ``out_dir`` (Figs. 6 and 7)."""
     out_dir = Path(out_dir)
-    path = out_dir / "results.nc"
-    if not path.exists():
-        raise ConfigError(str(out_dir), "no results.nc in this folder (run mcdesign sweep first)")
-    ds = read_dataset(path)
     rate = ds.attrs.get("control_rate_hz", "?")
     noise = _noise_label(ds)
     res = float(np.diff(ds["x"].values[:2])[0]) if ds["x"].size > 1 else float("nan")
     made = []
     if "log10_p_sat" in ds:
-        made += heatmap(ds, "log10_p_sat", out_dir / "fig6_saturation",
-                        title=f"Probability of input saturation per control step (Fig. 6)\n{noise}; "
-                              f"{rate} Hz; grid {res:g} m", cbar_label="P(f_bar + u_true > max thrust)",
-                        log10_values=True, cmap="viridis")
+        fig = heatmap(ds, "log10_p_sat", title=f"Probability of input saturation per control step (Fig. 6)\n{noise}; "
+                      f"{rate} Hz; grid {res:g} m", cbar_label="P(f_bar + u_true > max thrust)", log10_values=True,
+                      cmap="viridis")
+        made += save_figure(fig, out_dir / "fig6_saturation", dpi=150)
     if "failures" in ds:
         nveh = json.loads(ds.attrs.get("montecarlo", "{}")).get("vehicles", None)
-        made += heatmap(ds, "failures", out_dir / "fig7_montecarlo",
-                        title=f"Monte Carlo failures of {nveh} perturbed vehicles (Fig. 7)\n{noise}; {rate} Hz; "
-                              f"grid {res:g} m", cbar_label=f"failures (final distance > 5 m) of {nveh}",
-                        vmin=0, vmax=nveh, cmap="magma_r")
+        fig = heatmap(ds, "failures", title=f"Monte Carlo failures of {nveh} perturbed vehicles (Fig. 7)\n{noise}; "
+                      f"{rate} Hz; grid {res:g} m", cbar_label=f"failures (final distance > 5 m) of {nveh}",
+                      vmin=0, vmax=nveh, cmap="magma_r")
+        made += save_figure(fig, out_dir / "fig7_montecarlo", dpi=150)
     return made
 
 
-def plot_time_history(t, series: dict, path_stem: Path, title: str) -> list[Path]:
-    """Stacked time histories (Fig. 8 style): ``series`` maps a panel label to ``{line label: values}``."""
-    plt = _mpl()
+def plot_time_history(t, series: dict, title: str):
+    """Stacked time histories (Figs. 8-9 style) against ``t`` (s): ``series`` maps a panel label to
+    ``{line label: values}``. Returns the Figure."""
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(len(series), 1, figsize=(8, 2.2 * len(series)), sharex=True, constrained_layout=True)
     axes = np.atleast_1d(axes)
     for ax, (label, lines) in zip(axes, series.items()):
@@ -144,4 +114,4 @@ def plot_time_history(t, series: dict, path_stem: Path, title: str) -> list[Path
         ax.legend(fontsize=7, loc="upper right", ncol=min(4, len(lines)))
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(title, fontsize=10)
-    return _save(plt, fig, path_stem, dpi=130)
+    return fig

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-__all__ = ["VehicleParams", "Components", "vehicle_from_components", "mass_properties", "PAPER_KEYS",
+__all__ = ["VehicleParams", "Components", "vehicle_from_components", "vehicle_with_point", "mass_properties", "PAPER_KEYS",
            "AERO_KEYS", "vehicle_from_dict", "validate_vehicle"]
 
 
@@ -148,6 +148,12 @@ def vehicle_from_components(c: Components, aero: dict) -> VehicleParams:
         max_thrust=jnp.asarray(aero["max_thrust"], dt),
         gravity=jnp.asarray(aero["gravity"], dt),
     )
+
+
+def vehicle_with_point(c: Components, aero: dict, point: str, position, dtype) -> VehicleParams:
+    """VehicleParams of the components model with the named point moved to ``position`` (m, design frame)
+    and cast to ``dtype``: one candidate of a design sweep (Section 5.2)."""
+    return vehicle_from_components(c.with_point(point, position), aero).astype(dtype)
 
 
 def vehicle_from_dict(d: dict, dtype=jnp.float64) -> VehicleParams:

@@ -1,0 +1,107 @@
+"""The Python API: every command of the CLI as a function that takes a config and returns data.
+
+A config argument may be a path to a YAML file, a mapping, or a config already returned by
+:func:`load_config`; ``overrides`` are ``dotted.key=value`` strings applied before validation (the CLI's
+``--set``). Nothing is written unless ``out`` is given.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from .config import ConfigError, ConfigModel, apply_overrides, load_yaml, validate_config
+from .models import ModelSpec
+from .registry import model_of, model_spec
+from .results import read_dataset
+from .sweeps import run_sweep
+
+__all__ = ["load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot"]
+
+ConfigLike = str | os.PathLike | Mapping | ConfigModel
+
+
+def load_config(source: ConfigLike, overrides: Iterable[str] = ()) -> ConfigModel:
+    """The validated, frozen config of ``source`` (a YAML path or a mapping) with ``overrides`` applied.
+
+    Raises :class:`mcdesign.config.ConfigError` naming the first bad field."""
+    if isinstance(source, ConfigModel):
+        if not overrides:
+            return source
+        source = source.to_dict()
+    data = load_yaml(source) if isinstance(source, (str, os.PathLike)) else dict(source)
+    data = apply_overrides(data, overrides)
+    spec = model_of(data)
+    return validate_config(spec.schema, data)
+
+
+def _resolve(config: ConfigLike, overrides: Iterable[str]) -> tuple[ModelSpec, ConfigModel]:
+    cfg = load_config(config, overrides)
+    return model_spec(cfg.model), cfg
+
+
+def _offered(spec: ModelSpec, command: str):
+    fn = getattr(spec, command)
+    if fn is None:
+        offered = [c for c in ("analyze", "sweep", "simulate", "optimize")
+                   if getattr(spec, "study" if c == "sweep" else c) is not None]
+        raise ConfigError("model", f"{spec.name} has no {command} command (it offers: {', '.join(offered)})")
+    return fn
+
+
+def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
+    """One design's report (Monospinner: hover (11)-(12), equilibrium (27), A_c/B_c (43), eigenvalues,
+    controllability (35)-(39), LQR gain (44) and, with a ``noise`` block, the saturation probability
+    (46)-(54)), as JSON-able data."""
+    spec, cfg = _resolve(config, overrides)
+    return _offered(spec, "analyze")(cfg)
+
+
+def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
+          resume: bool = True, record: int = 0, progress: bool = True):
+    """Evaluate the config's grid study and return its ``xarray.Dataset``.
+
+    With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; ``resume=False`` discards them),
+    ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``."""
+    spec, cfg = _resolve(config, overrides)
+    if record < 0:
+        raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
+    study = _offered(spec, "study")(cfg)
+    return run_sweep(study, out, restart=not resume, record=record, progress=progress)
+
+
+def simulate(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
+    """The model's closed-loop scenarios (Monospinner: the Fig. 8 reference step and the Fig. 9 hand launch);
+    returns a JSON-able summary; time-history figures go to ``out`` when given."""
+    spec, cfg = _resolve(config, overrides)
+    return _offered(spec, "simulate")(cfg, None if out is None else Path(out))
+
+
+def optimize(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
+    """Gradient-based design optimization (optax) of the config's ``optimize:`` variables; returns the summary."""
+    spec, cfg = _resolve(config, overrides)
+    return _offered(spec, "optimize")(cfg, None if out is None else Path(out))
+
+
+def open_results(path: str | os.PathLike):
+    """A sweep's results (``DIR`` or ``DIR/results.nc``) as an ``xarray.Dataset``."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.nc"
+    if not p.is_file():
+        raise ConfigError(str(path), "no sweep results here (expected a results.nc written by mcdesign sweep)")
+    return read_dataset(p)
+
+
+def plot(results: Any, out: str | os.PathLike | None = None) -> list[Path]:
+    """Redraw the figures of a sweep (a results folder, file or Dataset) into ``out`` (default: the folder)."""
+    if isinstance(results, (str, os.PathLike)):
+        ds = open_results(results)
+        folder = Path(results) if Path(results).is_dir() else Path(results).parent
+    else:
+        ds, folder = results, None
+    target = Path(out) if out is not None else folder
+    if target is None:
+        raise ConfigError("out", "plotting a Dataset needs an output folder")
+    return model_spec(ds.attrs.get("model", "monospinner")).plot(ds, target)
