@@ -1,8 +1,19 @@
 """mcdesign: Monte Carlo robustness design of highly underactuated flying vehicles, in JAX.
 
+The Python API (each function takes a config: a YAML path, a mapping, or the result of :func:`load_config`):
+
+* :func:`load_config` ``(source, overrides=()) -> config``: the validated, frozen config (``--set`` overrides);
+* :func:`analyze` ``(config) -> dict``: one design's report (Monospinner: hover (11)-(12), equilibrium (27),
+  A_c/B_c (43), controllability (35)-(39), LQR (44), saturation probability (46)-(54));
+* :func:`sweep` ``(config, *, out=None, overrides=(), resume=True) -> xarray.Dataset``: the grid study
+  (Figs. 6-7: closed-form saturation map and Monte Carlo failure counts of Section 5.2.2);
+* :func:`simulate` ``(config, *, out=None) -> dict``: closed-loop scenarios (Figs. 8-9 for the Monospinner);
+* :func:`optimize` ``(config, *, out=None) -> dict``: gradient-based design optimization (optax);
+* :func:`open_results` ``(path) -> xarray.Dataset`` and :func:`plot` ``(results, out=None) -> list[Path]``.
+
 Importing the package turns on JAX's float64 mode (the reference precision of every computation here);
 set the environment variable ``MCDESIGN_X64=0`` before import to keep JAX's float32 default. Float32 fast
-paths are selected explicitly (``dtype=`` arguments / ``precision: float32`` in configs).
+paths are selected explicitly (``precision: float32`` in configs).
 """
 
 import os as _os
@@ -20,4 +31,8 @@ import jax as _jax  # noqa: E402
 if _os.environ.get("MCDESIGN_X64", "1") != "0":
     _jax.config.update("jax_enable_x64", True)
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: E402
+from .config import ConfigError  # noqa: E402
+
+__all__ = ["__version__", "load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot",
+           "ConfigError"]

@@ -1,46 +1,38 @@
-"""Command-line interface: ``mcdesign analyze | sweep | plot | simulate``.
+"""Command-line interface: a thin layer over :mod:`mcdesign.api`.
 
-Exit codes: 0 success (a design without hover is a result, not an error), 2 malformed config or arguments
-(one line naming the field), 1 unexpected failure.
+``mcdesign analyze | sweep | plot | simulate | optimize | config show | config schema``; every command that
+takes a config also takes ``--set dotted.key=value`` (repeatable). Exit codes: 0 success (a design without hover
+is a result, not an error), 2 bad input (one line naming the field), 1 an internal error (one line; ``-v``
+shows the traceback), 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
+import traceback
 from pathlib import Path
 
-from .config import ConfigError, load_yaml
+import yaml
 
-OTHER_MODELS = {"quadrotor_fritsch": "mcdesign.studies.quadrotor", "hexarotor_michieletto": "mcdesign.studies.hexarotor"}
+from . import api
+from .version import __version__
+from .config import ConfigError
+from .metrics import to_jsonable
+from .registry import MODELS, model_spec
 
-
-def _model(cfg: dict) -> str:
-    m = cfg.get("model", "monospinner")
-    if m != "monospinner" and m not in OTHER_MODELS:
-        raise ConfigError("model", f"unknown model {m!r} (known: monospinner, {', '.join(OTHER_MODELS)})")
-    return m
-
-
-def _study(cfg: dict):
-    return importlib.import_module(OTHER_MODELS[_model(cfg)])
+__all__ = ["main", "build_parser"]
 
 
 def cmd_analyze(args) -> int:
-    from .monospinner.analyze import analyze_config
-
-    cfg = load_yaml(args.config)
-    if _model(cfg) != "monospinner":
-        raise ConfigError("model", "analyze is for the Monospinner; use simulate/sweep for other models")
-    out = analyze_config(cfg)
+    cfg = api.load_config(args.config, args.set)
+    spec = model_spec(cfg.model)
+    out = api.analyze(cfg)
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(to_jsonable(out)))
     else:
-        from .monospinner.analyze import format_report
-
-        print(format_report(out))
+        print(spec.format_report(out) if spec.format_report else json.dumps(to_jsonable(out), indent=1))
     return 0
 
 
@@ -55,10 +47,9 @@ def init_distributed(args) -> None:
 
     if not (args.distributed or args.num_processes):
         return
-    # gloo for CPU barriers/collectives (only affects the CPU backend; set before any backend starts)
     try:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    except Exception:  # noqa: BLE001 - a JAX without the option keeps its default
+    except (AttributeError, KeyError, ValueError):  # a JAX without the option keeps its default
         pass
     kw = {}
     if args.coordinator:
@@ -68,80 +59,91 @@ def init_distributed(args) -> None:
 
 
 def cmd_sweep(args) -> int:
-    cfg = load_yaml(args.config)
+    cfg = api.load_config(args.config, args.set)
     init_distributed(args)
-    if _model(cfg) == "monospinner":
-        from .monospinner.study import run_sweep
-
-        path = run_sweep(cfg, Path(args.out), resume=args.resume, restart=args.restart, config_path=args.config,
-                         record=args.record)
-    else:
-        mod = _study(cfg)
-        mod.validate(cfg)
-        path = mod.sweep(cfg, Path(args.out), resume=args.resume)
-    print(f"results: {path}")
+    api.sweep(cfg, out=args.out, resume=not args.restart, record=args.record)
+    print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
 
 def cmd_plot(args) -> int:
-    from .monospinner.plots import plot_results
-
-    for p in plot_results(Path(args.dir)):
+    for p in api.plot(args.dir):
         print(p)
     return 0
 
 
 def cmd_simulate(args) -> int:
-    cfg = load_yaml(args.config)
-    if _model(cfg) == "monospinner":
-        from .monospinner.analyze import simulate_config
-
-        summary = simulate_config(cfg, Path(args.out))
-    else:
-        mod = _study(cfg)
-        mod.validate(cfg)
-        summary = mod.simulate(cfg, Path(args.out))
-    print(json.dumps(summary, indent=1, default=str))
+    summary = api.simulate(args.config, out=args.out, overrides=args.set)
+    print(json.dumps(to_jsonable(summary), indent=1))
     return 0
 
 
 def cmd_optimize(args) -> int:
-    from .monospinner.optimize import run_optimize
-
-    summary = run_optimize(load_yaml(args.config), Path(args.out))
-    print(json.dumps({k: summary[k] for k in ("best", "best_loss", "evaluations") if k in summary}, default=str))
+    summary = api.optimize(args.config, out=args.out, overrides=args.set)
+    print(json.dumps(to_jsonable({k: summary[k] for k in ("best", "best_loss", "evaluations") if k in summary})))
     return 0
+
+
+def cmd_config_show(args) -> int:
+    print(yaml.safe_dump(api.load_config(args.config, args.set).to_dict(), sort_keys=False), end="")
+    return 0
+
+
+def cmd_config_schema(args) -> int:
+    print(json.dumps(model_spec(args.model).schema.model_json_schema(), indent=1))
+    return 0
+
+
+def _with_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (dotted key, YAML value); repeatable")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mcdesign", description=__doc__.splitlines()[0])
+    ap.add_argument("--version", action="version", version=f"mcdesign {__version__}")
+    ap.add_argument("-v", "--verbose", action="store_true", help="show tracebacks of internal errors")
     sub = ap.add_subparsers(dest="command", required=True)
-    a = sub.add_parser("analyze", help="hover, linear model, controllability, LQR (and saturation) of one design")
+    a = sub.add_parser("analyze", help="one design: hover, linear model, controllability, LQR, saturation")
     a.add_argument("config")
     a.add_argument("--json", action="store_true", help="print one JSON object")
+    _with_set(a)
     a.set_defaults(func=cmd_analyze)
-    s = sub.add_parser("sweep", help="evaluate a grid of designs; writes DIR/results.nc and heatmaps")
+    s = sub.add_parser("sweep", help="evaluate the config's grid; writes DIR/results.nc and figures")
     s.add_argument("config")
     s.add_argument("--out", required=True)
-    s.add_argument("--resume", action="store_true", help="continue from the checkpoints in --out")
-    s.add_argument("--record", type=int, default=0, help="keep N Monte Carlo trajectories of the chosen design")
+    s.add_argument("--resume", action="store_true",
+                   help="continue from the checkpoints in --out (the default: rerunning always continues)")
     s.add_argument("--restart", action="store_true", help="discard existing checkpoints in --out")
+    s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
     s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (auto-detects SLURM)")
     s.add_argument("--coordinator", help="HOST:PORT of process 0 for jax.distributed")
     s.add_argument("--num-processes", type=int, default=0)
     s.add_argument("--process-id", type=int, default=0)
+    _with_set(s)
     s.set_defaults(func=cmd_sweep)
-    p = sub.add_parser("plot", help="draw the heatmaps of a results folder")
+    p = sub.add_parser("plot", help="redraw the figures of a results folder")
     p.add_argument("dir")
     p.set_defaults(func=cmd_plot)
-    m = sub.add_parser("simulate", help="closed-loop scenarios of one design (time histories)")
+    m = sub.add_parser("simulate", help="closed-loop scenarios of one design (time histories + summary)")
     m.add_argument("config")
     m.add_argument("--out", required=True)
+    _with_set(m)
     m.set_defaults(func=cmd_simulate)
     o = sub.add_parser("optimize", help="gradient-based design optimization (optax) of the variables in optimize:")
     o.add_argument("config")
     o.add_argument("--out", required=True)
+    _with_set(o)
     o.set_defaults(func=cmd_optimize)
+    c = sub.add_parser("config", help="show a resolved config or a model's schema")
+    csub = c.add_subparsers(dest="config_command", required=True)
+    cs = csub.add_parser("show", help="print the config with every default filled in (YAML)")
+    cs.add_argument("config")
+    _with_set(cs)
+    cs.set_defaults(func=cmd_config_show)
+    cc = csub.add_parser("schema", help="print a model's config schema (JSON Schema)")
+    cc.add_argument("model", choices=sorted(MODELS))
+    cc.set_defaults(func=cmd_config_schema)
     return ap
 
 
@@ -153,8 +155,16 @@ def main(argv=None) -> int:
         print(f"mcdesign: config error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("mcdesign: interrupted (completed chunks are checkpointed; rerun with --resume)", file=sys.stderr)
+        print("mcdesign: interrupted (completed chunks are checkpointed; rerun the same command to continue)",
+              file=sys.stderr)
         return 130
+    except Exception as e:  # noqa: BLE001 - the one place that turns an internal error into one line
+        if args.verbose:
+            traceback.print_exc()
+        first = str(e).splitlines()[0] if str(e) else ""
+        print(f"mcdesign: internal error: {type(e).__name__}: {first} (rerun with -v for the traceback and "
+              f"please report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

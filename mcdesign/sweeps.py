@@ -30,10 +30,10 @@ import jax
 import numpy as np
 import yaml
 
-from . import __version__
+from .version import __version__
 from .results import atomic_write_bytes, load_npz, save_npz, write_dataset
 
-__all__ = ["Axis", "Grid", "Stage", "Study", "run_sweep", "shard", "pad_rows", "padded_chunk_size",
+__all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "run_sweep", "shard", "pad_rows", "padded_chunk_size",
            "config_hash"]
 
 Arrays = Mapping[str, np.ndarray]
@@ -169,7 +169,7 @@ def config_hash(config: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-class _Store:
+class CheckpointStore:
     """Per-chunk results of one sweep: files under ``OUT/checkpoints`` or, without ``out``, memory."""
 
     def __init__(self, out: Path | None, chash: str, restart: bool):
@@ -216,7 +216,7 @@ def _default_fill(a: np.ndarray):
     return np.nan
 
 
-def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: _Store, progress: bool) -> dict:
+def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, progress: bool) -> dict:
     from tqdm.auto import tqdm
 
     cells = np.arange(grid.n) if stage.select is None else np.asarray(stage.select(done), dtype=np.int64)
@@ -269,7 +269,7 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     grid = Grid(study.axes())
-    store = _Store(out, config_hash(study.config), restart)
+    store = CheckpointStore(out, config_hash(study.config), restart)
     results: dict[str, np.ndarray] = {}
     for stage in study.stages(grid):
         results.update(_run_stage(stage, grid, results, store, progress))
