@@ -14,6 +14,7 @@ import sys
 import traceback
 from pathlib import Path
 
+import jax
 import yaml
 
 from . import api
@@ -43,8 +44,6 @@ def init_distributed(args) -> None:
     --num-processes N --process-id I`` starts it explicitly. On CPU-only machines the processes use gloo
     collectives for their barriers.
     """
-    import jax
-
     if not (args.distributed or args.num_processes):
         return
     try:

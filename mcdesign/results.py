@@ -6,12 +6,14 @@ process leaves either the old file or the new one, never half of one.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
 
 __all__ = ["atomic_write_bytes", "write_dataset", "read_dataset", "save_npz", "load_npz"]
 
@@ -58,8 +60,6 @@ def write_dataset(ds, path: str | os.PathLike) -> None:
 
 def read_dataset(path: str | os.PathLike):
     """Open a results file written by :func:`write_dataset` (restores bool variables)."""
-    import xarray as xr
-
     ds = xr.open_dataset(path, engine="scipy").load()
     for name, var in list(ds.variables.items()):
         if var.attrs.get("dtype") == "bool":
@@ -69,8 +69,6 @@ def read_dataset(path: str | os.PathLike):
 
 def save_npz(path: str | os.PathLike, **arrays) -> None:
     """Atomically save arrays (checkpoints)."""
-    import io
-
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     atomic_write_bytes(path, buf.getvalue())

@@ -29,6 +29,9 @@ from typing import Any, Callable, Mapping, NamedTuple, Protocol, Sequence, runti
 import jax
 import numpy as np
 import yaml
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm.auto import tqdm
 
 from .version import __version__
 from .results import atomic_write_bytes, load_npz, save_npz, write_dataset
@@ -140,16 +143,12 @@ def shard(tree):
     devs = jax.local_devices()
     if len(devs) == 1:
         return tree
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     sh = NamedSharding(Mesh(np.array(devs), ("cells",)), PartitionSpec("cells"))
     return jax.tree.map(lambda a: jax.device_put(a, sh), tree)
 
 
 def _barrier(name: str) -> None:
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices(name)
 
 
@@ -217,8 +216,6 @@ def _default_fill(a: np.ndarray):
 
 
 def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, progress: bool) -> dict:
-    from tqdm.auto import tqdm
-
     cells = np.arange(grid.n) if stage.select is None else np.asarray(stage.select(done), dtype=np.int64)
     if cells.size == 0:
         return {}

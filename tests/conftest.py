@@ -30,7 +30,6 @@ _os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 from mcdesign.monospinner.analysis import design
-from mcdesign.cli import main
 from mcdesign.config import load_yaml
 from mcdesign.monospinner.controllability import structured_tests
 from mcdesign.monospinner.dynamics import ModelOptions
@@ -136,6 +135,8 @@ def paper_loop(paper_cfg):
 def paper_json() -> dict:
     """``mcdesign analyze configs/monospinner_paper.yaml --json`` (the shipped config verbatim, through
     ``mcdesign.cli.main`` in-process, stdout captured): one JSON object on one line."""
+    from mcdesign.cli import main
+
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(["analyze", str(PAPER_CONFIG), "--json"])

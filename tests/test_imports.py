@@ -1,0 +1,98 @@
+"""The package's import graph, parsed from the source (no import executed): no cycles, no module taking another
+module's private (``_name``) object, and imports inside function bodies only for optional dependencies."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import mcdesign
+
+ROOT = Path(mcdesign.__file__).resolve().parent
+OPTIONAL = ("matplotlib", "mujoco", "jax.experimental.pallas")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for p in ROOT.rglob("*.py"):
+        rel = p.relative_to(ROOT.parent).with_suffix("")
+        name = ".".join(rel.parts).removesuffix(".__init__")
+        out[name] = p
+    return out
+
+
+MODULES = _modules()
+
+
+def _imports(name: str, path: Path):
+    """``(target module, imported name or None, inside a function?)`` for every import of ``name``."""
+    pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    tree = ast.parse(path.read_text())
+    in_function = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            for sub in ast.walk(node):
+                if sub is not node:
+                    in_function.add(id(sub))
+    for node in ast.walk(tree):
+        inside = id(node) in in_function
+        if isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            for a in node.names:
+                full = f"{base}.{a.name}"
+                yield (full if full in MODULES else base), (None if full in MODULES else a.name), inside, base
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, None, inside, a.name
+
+
+def _graph():
+    graph = {m: set() for m in MODULES}
+    for m, p in MODULES.items():
+        for target, _, _, _ in _imports(m, p):
+            if target in MODULES and target != m:
+                graph[m].add(target)
+    return graph
+
+
+def test_no_import_cycles():
+    graph = _graph()
+    state, cycles = {}, []
+
+    def visit(v, stack):
+        state[v] = 1
+        stack.append(v)
+        for w in graph[v]:
+            if state.get(w) == 1:
+                cycles.append(stack[stack.index(w):] + [w])
+            elif w not in state:
+                visit(w, stack)
+        stack.pop()
+        state[v] = 2
+
+    for v in sorted(graph):
+        if v not in state:
+            visit(v, [])
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_no_private_names_across_modules():
+    bad = [f"{m} imports {n} from {t}" for m, p in MODULES.items() for t, n, _, _ in _imports(m, p)
+           if n and n.startswith("_") and not n.startswith("__") and t in MODULES and t != m]
+    assert not bad, bad
+
+
+def test_imports_inside_functions_are_optional_dependencies_only():
+    bad = [f"{m}: {base}" for m, p in MODULES.items() for _, _, inside, base in _imports(m, p)
+           if inside and not base.startswith(OPTIONAL)]
+    assert not bad, bad
+
+
+def test_the_graph_is_not_empty():
+    """The parser sees the package (a guard against the tests above passing on nothing)."""
+    graph = _graph()
+    assert len(MODULES) > 20 and sum(map(len, graph.values())) > 40
+    assert "mcdesign.engine" in graph["mcdesign.monospinner.loop"]
