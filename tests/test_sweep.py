@@ -4,7 +4,7 @@ kill, stale checkpoints, and bad input.
 One coarse sweep (``configs/fig6_saturation.yaml`` at 0.02 m over the paper's extent, 19 x 21 cells, chunks of
 16) runs once through ``mcdesign.cli.main`` in-process; the other sweeps of this module rerun it into other
 folders. ``run_sweep`` builds (and jits) its per-cell functions on every call; to pay the compilation once per
-module, :func:`shared_compilation` memoizes ``sweep._hover_pass1`` / ``sweep._design_fn`` on the *content* of
+module, :func:`shared_compilation` memoizes ``study.hover_cells_fn`` / ``study.design_cells_fn`` on the *content* of
 their arguments (same components, aero, options, control, noise -> the same compiled function), which is what
 a second identical process would compile anyway.
 """
@@ -29,6 +29,7 @@ from mcdesign.monospinner import study as sweep
 from mcdesign.cli import main
 from mcdesign.config import load_yaml
 from mcdesign.results import load_npz, read_dataset, save_npz
+from mcdesign.sweeps import CheckpointStore, config_hash
 from tests.conftest import PAPER_CONFIG, REPO
 from tests.test_saturation import scipy_reference
 
@@ -81,8 +82,8 @@ def shared_compilation():
         return wrapper
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(sweep, "_hover_pass1", memo("hover1", sweep._hover_pass1))
-        mp.setattr(sweep, "_design_fn", memo("design", sweep._design_fn))
+        mp.setattr(sweep, "hover_cells_fn", memo("hover1", sweep.hover_cells_fn))
+        mp.setattr(sweep, "design_cells_fn", memo("design", sweep.design_cells_fn))
         yield caches
 
 
@@ -292,7 +293,7 @@ def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
     leave), then run it to the end: results.nc equals the uninterrupted run's bit for bit."""
     path, _, _, ref, _ = coarse
     out = tmp_path / "run"
-    real_save = sweep.Checkpoints.save
+    real_save = CheckpointStore.save
     budget = {"n": 0}
 
     def save_then_maybe_die(self, stage, i, arrays):
@@ -302,7 +303,7 @@ def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
         budget["n"] -= 1
 
     ck = out / "checkpoints"
-    monkeypatch.setattr(sweep.Checkpoints, "save", save_then_maybe_die)
+    monkeypatch.setattr(CheckpointStore, "save", save_then_maybe_die)
     budget["n"] = 10
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 130 and "interrupted" in err
@@ -314,7 +315,7 @@ def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
     assert rc == 130 and f"hover1: resuming, 10/{N_CHUNKS} chunks already done" in err
     assert len(list(ck.glob("hover1_*.npz"))) == N_CHUNKS and len(list(ck.glob("design_*.npz"))) == 5
     assert not (out / "results.nc").exists()
-    monkeypatch.setattr(sweep.Checkpoints, "save", real_save)
+    monkeypatch.setattr(CheckpointStore, "save", real_save)
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 0, err
     assert f"design: resuming, 5/{N_CHUNKS} chunks already done" in err
@@ -346,7 +347,7 @@ def test_changed_config_discards_stale_checkpoints(coarse, tmp_path):
     for name in ref.data_vars:
         assert np.array_equal(fresh[name].values, ref[name].values, equal_nan=True), name
     manifest = json.loads((out / "checkpoints" / "manifest.json").read_text())
-    assert manifest["config_hash"] == sweep.config_hash(load_yaml(tmp_path / "seed1.yaml"))
+    assert manifest["config_hash"] == config_hash(mcdesign.load_config(tmp_path / "seed1.yaml"))
 
 
 # ----------------------------------------------------------------------------------------------------------
