@@ -191,43 +191,46 @@ def test_mjx_batched_fields_match_per_candidate_models(paper):
                                    tensor(m0.body_inertia[b], m0.body_iquat[b]), rtol=0, atol=1e-15)
 
 
-def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6, tmp_path):
-    """The backend hook: run_montecarlo_stage on MJX vs the native engine on the same cells, keys and nominal
-    controllers (cell_montecarlo, as mcdesign.monospinner.loop's stage evaluates a cell): failure counts within 2
-    per cell (measured: identical), final distances and std(u) equal to 1e-6."""
+def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
+    """The backend hook: the sweep's Monte Carlo stage with the MJX simulator vs the native engine on the same
+    cells, keys and nominal controllers (cell_montecarlo, as mcdesign.monospinner.loop's stage evaluates a cell):
+    failure counts within 2 per cell (measured: identical), final distances and std(u) equal to 1e-6."""
     from mcdesign.engine import vehicle_keys
-    from mcdesign.monospinner.loop import cell_montecarlo
-    from mcdesign.monospinner.study import Checkpoints, make_grid
+    from mcdesign.monospinner.loop import cell_montecarlo, montecarlo_stage
 
     s, comp, aero = fig6
     assert s.control["lqr_costs"] == PAPER_COSTS
     dcfg = parse_design({"vary": "electronics", "x": [-0.44, -0.08], "y": [-0.24, 0.16], "resolution": 0.12,
                          "chosen": [-0.32, -0.03]})
-    grid = make_grid(dcfg)
+    X, Y = np.meshgrid(dcfg["x"], dcfg["y"])
+    xy = np.stack([X.ravel(), Y.ravel()], axis=1)  # the sweep's cell order: row-major over (y, x)
     designs = [jit_design(vehicle_from_components(comp.with_point("electronics", jnp.array([x, y, 0.0])), aero),
-                          dict(PAPER_COSTS), s.opts) for x, y in grid.xy]  # the session's compiled design
+                          dict(PAPER_COSTS), s.opts) for x, y in xy]  # the session's compiled design
     res = {"hover_ok": np.array([bool(d.hover.ok) for d in designs]),
            "controllable": np.array([bool(d.controllable) for d in designs]),
            "omega_BE_B": np.array([np.asarray(d.hover.omega_BE_B) for d in designs])}
     ok = res["hover_ok"] & res["controllable"]
-    assert 3 <= int(ok.sum()) < grid.n
+    assert 3 <= int(ok.sum()) < xy.shape[0]
     mc = parse_montecarlo({"vehicles": 3, "duration_s": 0.3, "failure_distance": 0.01, "chunk_cells": 16,
                            "record_every": 10})
     seed = 5
-    b, _ = M.run_montecarlo_stage(s, dcfg, mc, grid, res, Checkpoints(tmp_path, "h", {}), seed, jnp.float64)
-    np.testing.assert_array_equal(b["failures"] >= 0, ok)
+    stage, _ = montecarlo_stage(s, dcfg, mc, xy, seed, jnp.float64, simulate=M.montecarlo_simulator(s, mc, jnp.float64),
+                                name="montecarlo_mjx")
+    cells = stage.select(res)
+    np.testing.assert_array_equal(cells, np.flatnonzero(ok))
+    b = stage.compute(cells, res)
     plant, ctrl, scen = build(mc, s.control, s.opts)
     native = jax.jit(lambda pp, cp, keys: cell_montecarlo(plant, ctrl, scen, pp, cp, keys, jnp.float64)[0])
     a = {k: [] for k in ("failures", "median_final_distance", "u_std")}
-    for i in np.flatnonzero(ok):
+    for i in cells:
         pp, cp, _ = nominal_closed_loop(designs[i], s.noise, s.control)
         r = native(pp, cp, vehicle_keys(seed, jnp.array([i]), mc["vehicles"])[0])
         for k in a:
             a[k].append(np.asarray(r[k]))
     a = {k: np.array(v) for k, v in a.items()}
-    assert np.all(np.abs(a["failures"] - b["failures"][ok]) <= 2)
+    assert np.all(np.abs(a["failures"] - b["failures"]) <= 2)
     assert 0 < a["failures"].sum() < 3 * ok.sum(), a["failures"]  # the threshold makes the cells differ
-    np.testing.assert_array_equal(a["failures"], b["failures"][ok])
-    np.testing.assert_allclose(b["median_final_distance"][ok], a["median_final_distance"], rtol=1e-6)
-    np.testing.assert_allclose(b["u_std"][ok], a["u_std"], rtol=1e-6)
+    np.testing.assert_array_equal(a["failures"], b["failures"])
+    np.testing.assert_allclose(b["median_final_distance"], a["median_final_distance"], rtol=1e-6)
+    np.testing.assert_allclose(b["u_std"], a["u_std"], rtol=1e-6)
     assert np.all(b["mc_controller_ok"] == ok)
