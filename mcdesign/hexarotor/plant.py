@@ -18,7 +18,7 @@ Realistic effects of Section 7 (each switchable; all numbers live in ``params``)
 * rotor-rate noise (Section 7: "rotational velocity dependent Gaussian noise"; Table 2 gives no number):
   ``Omega_eff = Omega (1 + rotor_rel n)``, ``n ~ N(0, 1)`` drawn once per control period;
 * noisy feedback (Table 2) in :meth:`MultirotorPlant.measure`. Delay and sampling are a controller wrapper
-  (:class:`mcdesign.controllers.zero_moment.DelayedSampledFeedback`) because they need memory across steps.
+  (:class:`mcdesign.hexarotor.controller.DelayedSampledFeedback`) because they need memory across steps.
 
 Conventions: quaternions are ``[eta, eps]`` (scalar first), ``q`` rotates body to world; world ``z`` points up.
 

@@ -37,10 +37,10 @@ import yaml
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.config import ConfigError, check_keys, get_bool, get_int, get_number
-from mcdesign.controllers.zero_moment import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
+from .controller import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
                                               analyze, controller_params)
 from mcdesign.engine import monte_carlo, rollout, vehicle_keys
-from mcdesign.plants.multirotor import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
+from .plant import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
                                         quat_conj, quat_from_rpy, quat_mul, quat_to_rot, rpy_from_quat,
                                         star_geometry)
 from mcdesign.results import load_npz, save_npz, write_dataset

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 import mcdesign  # noqa: F401
 from mcdesign.integrate import rk4_step
-from mcdesign.plants.multirotor import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
+from mcdesign.hexarotor.plant import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
                                         quat_from_rpy, quat_mul, quat_to_rot, rpy_from_quat, star_geometry)
 
 ALPHA = np.radians([30, -30, 30, -30, 30, -30])

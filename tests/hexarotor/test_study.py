@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError
 from mcdesign.results import read_dataset
-from mcdesign.studies import hexarotor as hx
+from mcdesign.hexarotor import study as hx
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -36,7 +36,7 @@ import numpy as np
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.integrate import rk4_step
-from mcdesign.plants.multirotor import HZ, MultirotorPlant, quat_conj, quat_mul, quat_to_rot
+from .plant import HZ, MultirotorPlant, quat_conj, quat_mul, quat_to_rot
 
 __all__ = ["AssumptionError", "ZeroMomentAnalysis", "analyze", "null_space", "controller_params",
            "ZeroMomentController", "DelayedSampledFeedback", "ideal_closed_loop_rhs"]

@@ -10,10 +10,10 @@ import scipy.linalg
 from jax.flatten_util import ravel_pytree
 
 import mcdesign  # noqa: F401
-from mcdesign.controllers.zero_moment import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
+from mcdesign.hexarotor.controller import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
                                               analyze, controller_params, ideal_closed_loop_rhs)
 from mcdesign.integrate import rk4_step
-from mcdesign.plants.multirotor import allocation_matrices, nominal_params, quat_from_rpy, star_geometry
+from mcdesign.hexarotor.plant import allocation_matrices, nominal_params, quat_from_rpy, star_geometry
 
 SIGMA6 = np.array([1, -1, 1, -1, 1, -1.0])
 ALPHA = np.radians([30, -30, 30, -30, 30, -30])
