@@ -1,0 +1,106 @@
+"""The Python API and the CLI are one code path: ``mcdesign.sweep`` returns the Dataset that ``mcdesign sweep``
+writes, ``--set`` is ``overrides``, errors name their field, and every command behaves the same for every model."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+import mcdesign
+from mcdesign.cli import main
+from mcdesign.registry import MODELS
+from mcdesign.results import read_dataset
+from tests.conftest import REPO
+
+SMOKE = REPO / "tests" / "configs" / "smoke_sat.yaml"
+
+
+def run_cli(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in argv])
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def test_api_sweep_equals_the_cli_results_file(tmp_path):
+    overrides = ["sweep.seed=3", "control.lqr_costs.position=2.0"]
+    ds = mcdesign.sweep(SMOKE, overrides=overrides, progress=False)
+    rc, out, err = run_cli(["sweep", SMOKE, "--out", tmp_path, *sum((["--set", o] for o in overrides), [])])
+    assert rc == 0, err
+    cli = read_dataset(tmp_path / "results.nc")
+    assert set(ds.variables) == set(cli.variables)
+    for name in ds.variables:
+        np.testing.assert_array_equal(ds[name].values, cli[name].values, err_msg=name)
+    assert {k: v for k, v in ds.attrs.items() if k != "elapsed_s"} == \
+        {k: v for k, v in cli.attrs.items() if k != "elapsed_s"}
+    assert yaml.safe_load(cli.attrs["config_yaml"])["control"]["lqr_costs"]["position"] == 2.0
+    # the override changed the numbers (the LQR weights enter the saturation probability (46)-(54))
+    base = mcdesign.sweep(SMOKE, progress=False)
+    assert not np.allclose(base["log10_p_sat"].values, ds["log10_p_sat"].values, equal_nan=True)
+
+
+def test_load_config_fills_defaults_and_is_frozen():
+    cfg = mcdesign.load_config(SMOKE, overrides=["sweep.seed=11"])
+    assert cfg.model == "monospinner" and cfg.sweep.seed == 11
+    with pytest.raises(Exception):
+        cfg.sweep.seed = 3  # frozen
+    assert mcdesign.load_config(cfg) is cfg
+
+
+@pytest.mark.parametrize("override,field", [
+    ("sweep.sede=3", "sweep.sede"),
+    ("sweep.seed=abc", "sweep.seed"),
+    ("vehicle.components.points.electronics.position.7=0.1", "vehicle.components.points.electronics.position.7"),
+    ("noise.actuator=-1", "noise.actuator"),
+    ("nonsense", "nonsense"),
+])
+def test_set_errors_exit_2_naming_the_key(override, field, tmp_path):
+    rc, out, err = run_cli(["analyze", SMOKE, "--json", "--set", override])
+    assert rc == 2 and out == ""
+    line = _one_error_line(err)
+    assert line.startswith("mcdesign: config error: ") and field in line, line
+
+
+def test_set_reaches_list_entries():
+    cfg = mcdesign.load_config(SMOKE, overrides=["vehicle.components.points.electronics.position.0=-0.3"])
+    assert cfg.to_dict()["vehicle"]["components"]["points"]["electronics"]["position"][0] == -0.3
+
+
+def test_version_and_config_commands():
+    with pytest.raises(SystemExit) as e, contextlib.redirect_stdout(io.StringIO()) as out:
+        main(["--version"])
+    assert e.value.code == 0 and out.getvalue().strip() == f"mcdesign {mcdesign.__version__}"
+    rc, out, err = run_cli(["config", "show", SMOKE, "--set", "sweep.seed=5"])
+    assert rc == 0, err
+    shown = yaml.safe_load(out)
+    assert shown["sweep"]["seed"] == 5 and "chunk_size" in shown["sweep"]  # defaults filled in
+    assert mcdesign.load_config(shown).to_dict() == shown  # the shown config is itself valid and complete
+    for name in MODELS:
+        rc, out, err = run_cli(["config", "schema", name])
+        assert rc == 0, err
+        schema = json.loads(out)
+        assert schema["type"] == "object" and "model" in schema["properties"]
+
+
+def test_command_a_model_does_not_offer_is_a_config_error(tmp_path):
+    rc, out, err = run_cli(["analyze", REPO / "configs" / "quadrotor_sweep.yaml"])
+    assert rc == 2
+    assert _one_error_line(err).startswith("mcdesign: config error: model: quadrotor_fritsch has no analyze")
+
+
+def test_unknown_model(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("model: tricopter\n")
+    rc, _, err = run_cli(["sweep", p, "--out", tmp_path / "o"])
+    assert rc == 2 and "config error: model:" in _one_error_line(err)
