@@ -100,15 +100,23 @@ def plot_results(ds, out_dir: Path) -> list[Path]:
 
 
 def plot_time_history(t, series: dict, title: str):
-    """Stacked time histories (Figs. 8-9 style) against ``t`` (s): ``series`` maps a panel label to
-    ``{line label: values}``. Returns the Figure."""
+    """Stacked time histories (Figs. 8-9 style) against ``t`` (s): ``series`` maps a panel label (with its unit)
+    to ``{line label: values}``. A line's values are an array ``(n_t,)``, or ``(k, n_t)`` for ``k`` lines
+    sharing one legend entry; or a dict ``{"values": array, **matplotlib line keywords}`` (colour, width...).
+    Returns the Figure."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(series), 1, figsize=(8, 2.2 * len(series)), sharex=True, constrained_layout=True)
     axes = np.atleast_1d(axes)
     for ax, (label, lines) in zip(axes, series.items()):
         for name, v in lines.items():
-            ax.plot(t, v, label=name, lw=1.0)
+            kw = {"lw": 1.0}
+            if isinstance(v, dict):
+                kw.update({k: a for k, a in v.items() if k != "values"})
+                v = v["values"]
+            v = np.asarray(v)
+            for i, row in enumerate(np.atleast_2d(v)):
+                ax.plot(t, row, label=name if i == 0 else "_nolegend_", **kw)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right", ncol=min(4, len(lines)))
