@@ -30,17 +30,28 @@ _os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 from mcdesign.monospinner.analysis import design
-from mcdesign.config import load_yaml
+from mcdesign.config import load_yaml, validate_config
 from mcdesign.monospinner.controllability import structured_tests
 from mcdesign.monospinner.dynamics import ModelOptions
 from mcdesign.monospinner.hover import equilibrium, solve_hover
 from mcdesign.monospinner.linear import linearize
-from mcdesign.monospinner.analyze import load_setup
+from mcdesign.monospinner.analyze import Setup
+from mcdesign.monospinner.schema import MonospinnerConfig
 from mcdesign.monospinner.vehicle import VehicleParams, vehicle_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CONFIG = REPO / "configs" / "monospinner_paper.yaml"
 DATA_FILE = Path(mcdesign.__file__).resolve().parent / "data" / "monospinner.yaml"
+
+
+def monospinner_config(cfg: dict) -> MonospinnerConfig:
+    """The typed config of a Monospinner config mapping (a :class:`mcdesign.config.ConfigError` if invalid)."""
+    return validate_config(MonospinnerConfig, cfg)
+
+
+def load_setup(cfg: dict) -> Setup:
+    """The resolved :class:`Setup` of a Monospinner config mapping."""
+    return Setup.of(monospinner_config(cfg))
 
 # One jitted design function for the whole session (the CLI jits the same function with the same static
 # argument, so its compilation is shared with the in-process CLI tests).

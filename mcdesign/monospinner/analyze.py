@@ -1,70 +1,69 @@
-"""The Monospinner design study's config -> objects layer (validated once, then pure functions take over)."""
+"""The Monospinner config -> objects layer: a validated :class:`MonospinnerConfig` resolved once into the
+numbers the pure functions take (:class:`Setup`), and the ``analyze`` report."""
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
+import jax
 import numpy as np
 
-from .schema import (MONOSPINNER_TOP, check_keys, model_options, parse_control, parse_noise,
-                     parse_vehicle)
+from .analysis import design, report
 from .dynamics import ModelOptions
+from .saturation import saturation_report
+from .schema import MonospinnerConfig
 
-__all__ = ["Setup", "load_setup", "analyze_config", "format_report"]
+__all__ = ["Setup", "analyze_config", "format_report"]
 
 
 @dataclasses.dataclass(frozen=True)
 class Setup:
-    """A validated Monospinner config."""
+    """A Monospinner config resolved for the numerical code.
 
-    raw: dict
-    vehicle_kind: str  # "explicit" | "components"
-    vehicle_data: Any  # dict (explicit) or (Components, aero)
+    ``config``: the typed config; ``opts``: the model options (drag (7) or (41), spin-up torque);
+    ``control``: ``{"rate_hz", "lqr_costs", "estimator_input"}``; ``noise``: ``{"measurement" (9,),
+    "actuator", "extra_rate_process_noise"}`` or ``None`` without a noise block;
+    ``components``/``aero``: the components model and its aerodynamic parameters (``None`` for an explicit
+    vehicle)."""
+
+    config: MonospinnerConfig
     opts: ModelOptions
     control: dict
     noise: dict | None
+    components: object = None
+    aero: dict | None = None
+
+    @classmethod
+    def of(cls, config: MonospinnerConfig) -> "Setup":
+        v = config.vehicle
+        comp = v.components.components() if v.components is not None else None
+        return cls(config, v.model_options(), config.control.as_dict(),
+                   config.noise.as_dict() if config.noise is not None else None, comp,
+                   v.aero() if comp is not None else None)
+
+    @property
+    def vehicle_kind(self) -> str:
+        """``"explicit"`` or ``"components"``."""
+        return self.config.vehicle.kind
+
+    @property
+    def vehicle_data(self):
+        """``(Components, aero)`` of a components vehicle."""
+        return self.components, self.aero
 
     def params(self, dtype=None):
-        """Nominal VehicleParams (components: at the configured positions)."""
-        import jax.numpy as jnp
-
-        from .vehicle import vehicle_from_components, vehicle_from_dict
-
-        dtype = dtype or jnp.float64
-        if self.vehicle_kind == "explicit":
-            return vehicle_from_dict(self.vehicle_data, dtype)
-        comp, aero = self.vehicle_data
-        return vehicle_from_components(comp, aero).astype(dtype)
+        """Nominal VehicleParams (components: at the configured positions), default float64."""
+        return self.config.vehicle.params(dtype)
 
 
-def load_setup(cfg: dict) -> Setup:
-    check_keys(cfg, "", MONOSPINNER_TOP, required=("vehicle",))
-    kind, data = parse_vehicle(cfg["vehicle"])
-    opts = model_options(cfg["vehicle"])
-    control = parse_control(cfg.get("control", {}))
-    noise = parse_noise(cfg["noise"]) if "noise" in cfg else None
-    setup = Setup(cfg, kind, data, opts, control, noise)
-    if kind == "components":
-        from .vehicle import validate_vehicle
-
-        validate_vehicle(setup.params(), "vehicle")
-    return setup
-
-
-def analyze_config(cfg: dict) -> dict:
-    """``mcdesign analyze --json``: the report of :func:`mcdesign.monospinner.analysis.report` (+ ``saturation``)."""
-    import jax
-
-    from .analysis import design, report
-
-    s = load_setup(cfg)
-    p = s.params()
-    d = jax.jit(design, static_argnums=(2,))(p, s.control["lqr_costs"], s.opts)
+def analyze_config(config: MonospinnerConfig) -> dict:
+    """One design's report (:func:`mcdesign.monospinner.analysis.report`: hover (11)-(12), equilibrium (27),
+    A_c/B_c (43), eigenvalues, controllability (35)-(39), LQR gain (44)) plus, with a noise block and a hover
+    solution, ``saturation`` (46)-(54)."""
+    s = Setup.of(config)
+    d = jax.jit(design, static_argnums=(2,))(s.params(), s.control["lqr_costs"], s.opts)
     out = report(d)
     if s.noise is not None and out["hover_ok"]:
-        from .saturation import saturation_report
-
         out["saturation"] = saturation_report(d, s.noise, s.control)
     return out
 

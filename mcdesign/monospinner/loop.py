@@ -24,8 +24,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
-from ..config import ConfigError, check_keys, get_bool, get_int, get_number
+from ..config import ConfigError
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from ..engine import monte_carlo, vehicle_keys
 from ..rotations import inv3, quat_to_rotmat
@@ -34,9 +35,10 @@ from .analysis import design
 from .fused import fused_monte_carlo
 from .vehicle import VehicleParams, vehicle_with_point
 from ..sweeps import Stage, shard
+from .schema import ControlConfig, DesignConfig, MonteCarloConfig
 
 __all__ = ["PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
-           "Perturbation", "nominal_closed_loop", "parse_montecarlo", "cell_montecarlo", "montecarlo_stage"]
+           "Perturbation", "nominal_closed_loop", "build", "summarize", "cell_montecarlo", "montecarlo_stage"]
 
 
 class PlantParams(NamedTuple):
@@ -237,53 +239,13 @@ def nominal_closed_loop(d, noise: dict, control: dict):
 # config and sweep stage
 # ------------------------------------------------------------------------------------------------------------
 
-def parse_montecarlo(block, field: str = "montecarlo") -> dict:
-    check_keys(block, field, {"vehicles", "duration_s", "substeps", "failure_distance", "scenario", "step",
-                              "launch", "perturbation", "chunk_cells", "precision", "noise", "record_every",
-                              "implementation"})
-    scen = block.get("scenario", "hover")
-    if scen not in ("hover", "step", "launch"):
-        raise ConfigError(f"{field}.scenario", f"must be hover, step or launch, got {scen!r}")
-    pert = check_keys(block.get("perturbation", {}), f"{field}.perturbation",
-                      {"inertia", "inertia_axes_deg", "mass", "drag"})
-    pf = f"{field}.perturbation"
-    p = Perturbation(inertia=get_number(pert, "inertia", pf, default=0.03, minimum=0, maximum=0.5),
-                     inertia_axes_deg=get_number(pert, "inertia_axes_deg", pf, default=0.0, minimum=0, maximum=90),
-                     mass=get_number(pert, "mass", pf, default=0.05, minimum=0, maximum=0.5),
-                     drag=get_number(pert, "drag", pf, default=0.2, minimum=0, maximum=0.9))
-    step = check_keys(block.get("step", {}), f"{field}.step", {"time_s", "size_m", "ramp_s"})
-    launch = check_keys(block.get("launch", {}), f"{field}.launch", {"rate_fraction", "roll_pitch_deg"})
-    size = step.get("size_m", [0.0, 1.0, 0.0])
-    if not (isinstance(size, list) and len(size) == 3):
-        raise ConfigError(f"{field}.step.size_m", "must be a list of 3 numbers (m, E frame)")
-    precision = block.get("precision", "float64")
-    if precision not in ("float64", "float32"):
-        raise ConfigError(f"{field}.precision", f"must be float64 or float32, got {precision!r}")
-    impl = block.get("implementation", "engine")
-    if impl not in ("engine", "fused"):
-        raise ConfigError(f"{field}.implementation", f"must be engine or fused, got {impl!r}")
-    return {
-        "implementation": impl,
-        "vehicles": get_int(block, "vehicles", field, default=200, minimum=1),
-        "duration_s": get_number(block, "duration_s", field, default=10.0, positive=True),
-        "substeps": get_int(block, "substeps", field, default=1, minimum=1),
-        "failure_distance": get_number(block, "failure_distance", field, default=5.0, positive=True),
-        "scenario": scen,
-        "step_time": get_number(step, "time_s", f"{field}.step", default=1.0, nonnegative=True),
-        "step_size": tuple(float(v) for v in size),
-        "step_ramp_s": get_number(step, "ramp_s", f"{field}.step", default=4.0, nonnegative=True),
-        "launch_rate_fraction": get_number(launch, "rate_fraction", f"{field}.launch", default=0.3, nonnegative=True),
-        "launch_roll_pitch_deg": get_number(launch, "roll_pitch_deg", f"{field}.launch", default=20.0, nonnegative=True),
-        "perturbation": dataclasses.asdict(p),
-        "chunk_cells": get_int(block, "chunk_cells", field, default=8, minimum=1),
-        "precision": precision,
-        "noise": get_bool(block, "noise", field, default=True),
-        "record_every": get_int(block, "record_every", field, default=10, minimum=1),
-    }
-
-
-def build(mc: dict, control: dict, opts: ModelOptions = DEFAULT_OPTIONS):
-    """The static (plant, controller, scenario) triple of a parsed montecarlo block."""
+def build(mc: MonteCarloConfig | dict, control: ControlConfig | dict, opts: ModelOptions = DEFAULT_OPTIONS):
+    """The static (plant, controller, scenario) triple of a ``montecarlo:`` block (or its
+    :meth:`~mcdesign.monospinner.schema.MonteCarloConfig.settings`) at the control rate of ``control``."""
+    if isinstance(mc, MonteCarloConfig):
+        mc = mc.settings()
+    if isinstance(control, ControlConfig):
+        control = control.as_dict()
     dt = 1.0 / control["rate_hz"]
     n_steps = int(round(mc["duration_s"] / dt))
     every = mc["record_every"]
@@ -325,13 +287,11 @@ def _fused_cells(plant, scen, mc_dtype):
     devs = jax.local_devices()
     if len(devs) == 1:
         return run
-    from jax.sharding import Mesh, PartitionSpec
-
     return jax.shard_map(run, mesh=Mesh(np.array(devs), ("cells",)), in_specs=PartitionSpec("cells"),
                          out_specs=PartitionSpec("cells"))
 
 
-def montecarlo_stage(setup, dcfg: dict, mc: dict, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
+def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
                      name: str = "montecarlo", label: str = "Monte Carlo"):
     """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
     controllable linear model, and ``record(n) -> dict`` recording ``n`` closed loops of ``design.chosen``.
@@ -341,8 +301,8 @@ def montecarlo_stage(setup, dcfg: dict, mc: dict, xy_all: np.ndarray, seed: int,
     (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
     """
     comp, aero = setup.vehicle_data
-    mc_dtype = jnp.float32 if mc["precision"] == "float32" else jnp.float64
-    fused = mc.get("implementation", "engine") == "fused"
+    mc_dtype = jnp.float32 if mc.precision == "float32" else jnp.float64
+    fused = mc.implementation == "fused"
     if fused and (simulate is not None or setup.opts != DEFAULT_OPTIONS):
         raise ConfigError("montecarlo.implementation", "fused runs the native backend with the default model "
                           "options (norm drag, spin-up torque); use implementation: engine here")
@@ -354,10 +314,10 @@ def montecarlo_stage(setup, dcfg: dict, mc: dict, xy_all: np.ndarray, seed: int,
         simulate_cells = _fused_cells(plant, scen, mc_dtype)
     else:
         simulate_cells = jax.vmap(lambda pp, cp, keys: simulate(pp, cp, keys, mc_dtype)[0])
-    nveh = mc["vehicles"]
+    nveh = mc.vehicles
 
     def nominal(xy, guess):
-        p = vehicle_with_point(comp, aero, dcfg["vary"], jnp.stack([xy[0], xy[1], jnp.asarray(dcfg["z"], xy.dtype)]),
+        p = vehicle_with_point(comp, aero, dcfg.vary, jnp.stack([xy[0], xy[1], jnp.asarray(dcfg.z, xy.dtype)]),
                                dtype)
         d = design(p, setup.control["lqr_costs"], setup.opts, omega_guess=guess)
         pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
@@ -383,11 +343,11 @@ def montecarlo_stage(setup, dcfg: dict, mc: dict, xy_all: np.ndarray, seed: int,
     def select(done):
         return np.flatnonzero(done["hover_ok"] & done["controllable"])
 
-    stage = Stage(name, f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)", mc["chunk_cells"], compute,
+    stage = Stage(name, f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)", mc.chunk_cells, compute,
                   select=select)
 
     def record(n: int) -> dict:
-        pp, cp, _ = nominal(jnp.asarray(dcfg["chosen"], dtype), None)
+        pp, cp, _ = nominal(jnp.asarray(dcfg.chosen, dtype), None)
         keys = vehicle_keys(seed + 1, jnp.arange(1), n)[0]
         _, res = jax.jit(lambda pp, cp, k: simulate(pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)

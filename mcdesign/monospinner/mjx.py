@@ -73,6 +73,7 @@ from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
 from ..engine import monte_carlo
 from ..rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
 from .loop import LQGController, build, summarize
+from .schema import MonteCarloConfig
 from .vehicle import Components, VehicleParams
 
 __all__ = ["vehicle_xml", "model_from_vehicle", "model_from_components", "compiled_mass_properties",
@@ -765,7 +766,7 @@ def _cell_mjx(mplant, scen, pp, cp, keys, mc_dtype, record=False):
     return summarize(res, scen.n_steps), res
 
 
-def montecarlo_simulator(setup, mc: dict, dtype):
+def montecarlo_simulator(setup, mc: MonteCarloConfig, dtype):
     """The per-cell simulator of :func:`mcdesign.monospinner.loop.montecarlo_stage` on MJX (same keys, cells,
     chunking and outputs as the native engine; the sweep names the stage ``montecarlo_mjx``)."""
     mplant, _, scen = _plant_for(setup, mc, dtype)

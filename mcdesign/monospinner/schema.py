@@ -1,185 +1,656 @@
-"""The Monospinner config schema: vehicle, noise, control, design and sweep blocks."""
+"""The Monospinner config schema: typed, frozen blocks mirroring the YAML keys one to one.
+
+Every default lives here. Validation numbers are computed in numpy float64 (independent of JAX's x64 flag); the
+objects the numerical code needs (the :class:`~mcdesign.monospinner.vehicle.Components`, the aerodynamic
+parameters, :class:`~mcdesign.monospinner.dynamics.ModelOptions`, the design grid, the Monte Carlo settings) are
+methods and properties of these models.
+
+Units are SI throughout; vectors of the explicit vehicle are in the body frame B of the paper, the components'
+positions in the design frame D (axes parallel to B, Section 5.1).
+"""
 
 from __future__ import annotations
 
+from typing import Annotated, Any, Literal
+
 import numpy as np
+import pydantic
+from pydantic import Field
 
-from ..config import ConfigError, check_keys, get_array, get_bool, get_int, get_number
+from ..config import ConfigError, ConfigModel
+from .dynamics import ModelOptions
 
-# ----------------------------------------------------------------------------------------------------------
-# The Monospinner study's schema
-# ----------------------------------------------------------------------------------------------------------
+__all__ = ["MonospinnerConfig", "VehicleConfig", "ComponentsConfig", "PointConfig", "NoiseConfig",
+           "ControlConfig", "LqrCosts", "DesignConfig", "SweepConfig", "MonteCarloConfig", "PerturbationConfig",
+           "StepConfig", "LaunchConfig", "OptimizeConfig", "VariableConfig", "OptimizeMonteCarloConfig",
+           "SoftFailureConfig", "EvaluateConfig", "HeatmapConfig", "WeightsConfig", "AERO_KEYS"]
 
-MONOSPINNER_TOP = {"model", "vehicle", "noise", "control", "design", "sweep", "montecarlo", "plot", "description",
-                   "backend"}
-_EXPLICIT_VEHICLE = {"mass", "inertia_B", "propeller_position_B", "thrust_direction_B", "thrust_coefficient",
-                     "torque_to_thrust", "drag_coefficients_B", "propeller_inertia", "motor_time_constant",
-                     "max_thrust", "gravity"}
-_VEHICLE_OPTIONAL = {"sign_convention", "inertia_B_as_printed_eq55", "drag_model", "spinup_torque"}
-_AERO = ("thrust_coefficient", "torque_to_thrust", "drag_coefficients_B", "propeller_inertia",
-         "motor_time_constant", "max_thrust", "gravity")
+Number = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vector3 = Annotated[list[Number], Field(min_length=3, max_length=3)]
+Precision = Literal["float64", "float32"]
+
+# Parameters a components-built vehicle shares with an explicit one (everything but mass, inertia, r_P, n_P).
+AERO_KEYS = ("thrust_coefficient", "torque_to_thrust", "drag_coefficients_B", "propeller_inertia",
+             "motor_time_constant", "max_thrust", "gravity")
+_EXPLICIT_KEYS = ("mass", "inertia_B", "propeller_position_B", "thrust_direction_B")
 
 
-def _check_unit(a: np.ndarray, field: str) -> None:
-    n = float(np.linalg.norm(a))
+def config_error(field: str, message: str) -> ConfigError:
+    """A :class:`ConfigError` to raise inside a validator (``field`` relative to the validated block), carrying
+    the ``message`` attribute that :func:`mcdesign.config.validate_config` reads."""
+    err = ConfigError(field, message)
+    err.message = message
+    return err
+
+
+class Block(ConfigModel):
+    """A config block whose unset optional keys (``None``) are left out of :meth:`to_dict`."""
+
+    @pydantic.model_serializer(mode="wrap")
+    def _drop_none(self, handler):
+        return {k: v for k, v in handler(self).items() if v is not None}
+
+
+def _unit(v: list[float]) -> list[float]:
+    n = float(np.linalg.norm(np.asarray(v, np.float64)))
     if abs(n - 1.0) > 1e-6:
-        raise ConfigError(field, f"must be a unit vector, has norm {n:.6g}")
+        raise ValueError(f"must be a unit vector, has norm {n:.6g}")
+    return v
 
 
-def _check_aero(block: dict, field: str) -> dict:
-    out = {}
-    for key in ("thrust_coefficient", "motor_time_constant", "max_thrust", "gravity"):
-        out[key] = get_number(block, key, field, positive=True)
-    for key in ("torque_to_thrust", "propeller_inertia"):
-        out[key] = get_number(block, key, field, nonnegative=True)
-    d = block.get("drag_coefficients_B")
-    if isinstance(d, (int, float)) and not isinstance(d, bool):
-        d = [float(d)] * 3
-        block = {**block, "drag_coefficients_B": d}
-    out["drag_coefficients_B"] = get_array(block, "drag_coefficients_B", field, (3,))
-    if np.any(out["drag_coefficients_B"] < 0):
-        raise ConfigError(f"{field}.drag_coefficients_B", "drag coefficients must be non-negative")
-    return out
+def check_inertia(inertia: np.ndarray) -> str | None:
+    """Why ``inertia`` (3, 3) [kg m^2] is not the inertia of a physical body (``None`` if it is): symmetric,
+    positive definite, principal moments satisfying the triangle inequality I1 + I2 >= I3."""
+    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-14):
+        return "must be symmetric"
+    ev = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+    if ev[0] <= 0:
+        return f"must be positive definite (eigenvalues {np.round(ev, 10).tolist()})"
+    if ev[0] + ev[1] < ev[2] * (1 - 1e-9):
+        return (f"principal moments {ev.tolist()} violate the triangle inequality I1 + I2 >= I3 "
+                "(no physical body has them)")
+    return None
 
 
-def parse_vehicle(block, field: str = "vehicle"):
-    """Validate a ``vehicle:`` block. Returns ``("explicit", dict)`` or ``("components", (Components, aero))``.
+# ----------------------------------------------------------------------------------------------------------
+# vehicle
+# ----------------------------------------------------------------------------------------------------------
 
-    Explicit keys are those of ``paper_vehicle`` in ``data/monospinner.yaml``; the components form is
-    ``components: {points: {name: {position: [x, y, z], mass: kg}}, rods: [[a, b], ...], rod_density,
-    propeller_at, thrust_direction}`` beside the aerodynamic/motor keys.
-    """
-    from . import vehicle as V
+class PointConfig(Block):
+    """A point mass of the components model: ``position`` [m, design frame], ``mass`` [kg] (0: a hub)."""
 
-    if not isinstance(block, dict):
-        raise ConfigError(field, "must be a mapping")
-    if "components" in block:
-        check_keys(block, field, set(_AERO) | {"components"} | _VEHICLE_OPTIONAL, required=("components",) + _AERO)
-        comp = check_keys(block["components"], f"{field}.components",
-                          {"points", "rods", "rod_density", "propeller_at", "thrust_direction"},
-                          required=("points", "rods", "rod_density", "propeller_at", "thrust_direction"))
-        pts = comp["points"]
-        if not isinstance(pts, dict) or not pts:
-            raise ConfigError(f"{field}.components.points", "must be a non-empty mapping of named points")
-        names, positions, masses = [], [], []
-        for name, spec in pts.items():
-            f = f"{field}.components.points.{name}"
-            check_keys(spec, f, {"position", "mass"}, required=("position",))
-            positions.append(get_array(spec, "position", f, (3,)))
-            masses.append(get_number(spec, "mass", f, default=0.0, nonnegative=True) if "mass" in spec else 0.0)
-            names.append(str(name))
-        if sum(masses) <= 0:
-            raise ConfigError(f"{field}.components.points", "total point mass must be positive")
-        rods = comp["rods"]
-        if not isinstance(rods, list):
-            raise ConfigError(f"{field}.components.rods", "must be a list of [point, point] pairs")
-        pairs = []
-        for i, r in enumerate(rods):
-            if not (isinstance(r, list) and len(r) == 2 and all(x in names for x in r)):
-                raise ConfigError(f"{field}.components.rods[{i}]", f"must be a pair of point names from {names}")
+    position: Vector3
+    mass: NonNegative = 0.0
+
+
+class ComponentsConfig(Block):
+    """The simplified mechanical model of Section 5.1: named point masses, thin rods of linear density
+    ``rod_density`` [kg/m] between point pairs, the propeller at a named point thrusting along the unit
+    ``thrust_direction`` (design frame)."""
+
+    points: dict[str, PointConfig]
+    rods: list[Any]
+    rod_density: NonNegative
+    propeller_at: str
+    thrust_direction: Vector3
+
+    @pydantic.model_validator(mode="after")
+    def _check(self):
+        names = list(self.points)
+        if not names:
+            raise config_error("points", "must be a non-empty mapping of named points")
+        if sum(p.mass for p in self.points.values()) <= 0:
+            raise config_error("points", "total point mass must be positive")
+        for i, r in enumerate(self.rods):
+            if not (isinstance(r, list) and len(r) == 2 and all(isinstance(x, str) and x in names for x in r)):
+                raise config_error(f"rods[{i}]", f"must be a pair of point names from {names}")
             if r[0] == r[1]:
-                raise ConfigError(f"{field}.components.rods[{i}]", "a rod needs two different points")
-            pairs.append((names.index(r[0]), names.index(r[1])))
-        dens = get_number(comp, "rod_density", f"{field}.components", nonnegative=True)
-        prop = comp["propeller_at"]
-        if prop not in names:
-            raise ConfigError(f"{field}.components.propeller_at", f"must be one of the points {names}")
-        n = get_array(comp, "thrust_direction", f"{field}.components", (3,))
-        _check_unit(n, f"{field}.components.thrust_direction")
+                raise config_error(f"rods[{i}]", "a rod needs two different points")
+        if self.propeller_at not in names:
+            raise config_error("propeller_at", f"must be one of the points {names}")
+        try:
+            _unit(self.thrust_direction)
+        except ValueError as e:
+            raise config_error("thrust_direction", str(e)) from None
+        return self
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.points)
+
+    def mass_properties(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Total mass [kg], CoM [m] and inertia about the CoM [kg m^2] in numpy float64 (the thin-rod model of
+        :func:`mcdesign.monospinner.vehicle.mass_properties`)."""
+        pts = np.array([p.position for p in self.points.values()], np.float64)
+        masses = [np.array([p.mass for p in self.points.values()], np.float64)]
+        centers = [pts]
+        own = np.zeros((3, 3))
+        for a, b in self.rods:
+            pa, pb = pts[self.names.index(a)], pts[self.names.index(b)]
+            d = pb - pa
+            length = float(np.linalg.norm(d))
+            m = self.rod_density * length
+            u = d / length if length > 0 else d
+            own += m * length**2 / 12.0 * (np.eye(3) - np.outer(u, u))
+            masses.append(np.array([m]))
+            centers.append(0.5 * (pa + pb)[None])
+        mass_all, c_all = np.concatenate(masses), np.concatenate(centers)
+        m = float(mass_all.sum())
+        com = (mass_all[:, None] * c_all).sum(0) / m
+        r = c_all - com
+        point_like = np.einsum("i,ijk->jk", mass_all, np.einsum("i,jk->ijk", (r * r).sum(1), np.eye(3))
+                               - r[:, :, None] * r[:, None, :])
+        return m, com, point_like + own
+
+    def components(self):
+        """The :class:`~mcdesign.monospinner.vehicle.Components` pytree (JAX arrays of the default dtype)."""
         import jax.numpy as jnp
 
-        c = V.Components(points=jnp.asarray(np.array(positions)), point_masses=jnp.asarray(np.array(masses)),
-                         rod_density=jnp.asarray(dens), thrust_direction=jnp.asarray(n), rods=tuple(pairs),
-                         propeller=names.index(prop), names=tuple(names))
-        aero = _check_aero(block, field)
-        return "components", (c, aero)
-    check_keys(block, field, _EXPLICIT_VEHICLE | _VEHICLE_OPTIONAL, required=tuple(sorted(_EXPLICIT_VEHICLE)))
-    out = _check_aero(block, field)
-    out["mass"] = get_number(block, "mass", field, positive=True)
-    inertia = get_array(block, "inertia_B", field, (3, 3))
-    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-14):
-        raise ConfigError(f"{field}.inertia_B", "must be symmetric")
-    ev = np.linalg.eigvalsh(inertia)
-    if ev[0] <= 0:
-        raise ConfigError(f"{field}.inertia_B", f"must be positive definite (eigenvalues {np.round(ev, 10).tolist()})")
-    if ev[0] + ev[1] < ev[2] * (1 - 1e-9):
-        raise ConfigError(f"{field}.inertia_B", f"principal moments {ev.tolist()} violate the triangle "
-                                                "inequality I1 + I2 >= I3 (no physical body has them)")
-    out["inertia_B"] = inertia
-    out["propeller_position_B"] = get_array(block, "propeller_position_B", field, (3,))
-    n = get_array(block, "thrust_direction_B", field, (3,))
-    _check_unit(n, f"{field}.thrust_direction_B")
-    out["thrust_direction_B"] = n
-    return "explicit", out
+        from .vehicle import Components
+
+        names = self.names
+        return Components(points=jnp.asarray(np.array([p.position for p in self.points.values()])),
+                          point_masses=jnp.asarray(np.array([p.mass for p in self.points.values()])),
+                          rod_density=jnp.asarray(self.rod_density),
+                          thrust_direction=jnp.asarray(np.array(self.thrust_direction)),
+                          rods=tuple((names.index(a), names.index(b)) for a, b in self.rods),
+                          propeller=names.index(self.propeller_at), names=names)
 
 
-def model_options(block: dict, field: str = "vehicle"):
-    from .dynamics import ModelOptions
+class VehicleConfig(Block):
+    """``vehicle:``, in one of two forms.
 
-    drag = block.get("drag_model", "norm")
-    if drag not in ("norm", "axis"):
-        raise ConfigError(f"{field}.drag_model", f"must be 'norm' (eq. 7) or 'axis' (eq. 41), got {drag!r}")
-    return ModelOptions(drag=drag, spinup_torque=get_bool(block, "spinup_torque", field, default=True))
+    Explicit (the keys of ``paper_vehicle`` in ``mcdesign/data/monospinner.yaml``, eq. (55)): ``mass`` [kg],
+    ``inertia_B`` (3x3) [kg m^2] about the CoM in B, ``propeller_position_B`` r_P^B [m], ``thrust_direction_B``
+    n_P^B (unit). Components (Section 5.1): ``components:`` (:class:`ComponentsConfig`); mass, inertia and
+    r_P^B are computed. Both forms need the aerodynamic/motor keys: ``thrust_coefficient`` kappa_f of (5)
+    [N s^2], ``torque_to_thrust`` kappa of (6) [m], ``drag_coefficients_B`` diag K_d^B of (7) [N m s^2] (one
+    number or three), ``propeller_inertia`` I_P [kg m^2], ``motor_time_constant`` tau_mot of (42) [s],
+    ``max_thrust`` [N], ``gravity`` |g| [m/s^2]. Model options: ``drag_model`` (``norm``, eq. (7); ``axis``,
+    eq. (41)) and ``spinup_torque`` (the I_P Omega-dot term of (4)).
+    """
+
+    components: ComponentsConfig | None = None
+    mass: Positive | None = None
+    inertia_B: list[list[Number]] | None = None
+    propeller_position_B: Vector3 | None = None
+    thrust_direction_B: Vector3 | None = None
+    thrust_coefficient: Positive | None = None
+    torque_to_thrust: NonNegative | None = None
+    drag_coefficients_B: list[NonNegative] | None = None
+    propeller_inertia: NonNegative | None = None
+    motor_time_constant: Positive | None = None
+    max_thrust: Positive | None = None
+    gravity: Positive | None = None
+    drag_model: Literal["norm", "axis"] = "norm"
+    spinup_torque: bool = True
+    sign_convention: str | None = None  # documentation carried by the data file's paper_vehicle
+    inertia_B_as_printed_eq55: list[list[Number]] | None = None  # ditto: eq. (55) as printed
+
+    @pydantic.field_validator("drag_coefficients_B", mode="before")
+    @classmethod
+    def _drag_scalar(cls, v):
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return [v] * 3
+        return v
+
+    @pydantic.field_validator("drag_coefficients_B")
+    @classmethod
+    def _drag_three(cls, v):
+        if v is not None and len(v) != 3:
+            raise ValueError(f"must be one number or 3 numbers, got {len(v)}")
+        return v
+
+    @pydantic.field_validator("inertia_B")
+    @classmethod
+    def _inertia(cls, v):
+        if v is None:
+            return v
+        a = np.asarray(v, np.float64) if all(len(r) == len(v[0]) for r in v) else np.zeros(0)
+        if a.shape != (3, 3):
+            raise ValueError("must have shape (3, 3)")
+        why = check_inertia(a)
+        if why:
+            raise ValueError(why)
+        return v
+
+    @pydantic.field_validator("thrust_direction_B")
+    @classmethod
+    def _unit_n(cls, v):
+        return v if v is None else _unit(v)
+
+    @pydantic.model_validator(mode="after")
+    def _form(self):
+        explicit = [k for k in _EXPLICIT_KEYS if getattr(self, k) is not None]
+        if self.components is not None and explicit:
+            raise config_error(explicit[0], "unknown key in the components form (mass, inertia and the propeller "
+                                           "position are computed from vehicle.components)")
+        required = AERO_KEYS if self.components is not None else _EXPLICIT_KEYS + AERO_KEYS
+        for k in sorted(required):
+            if getattr(self, k) is None:
+                raise config_error(k, "missing required key")
+        if self.components is not None:
+            m, _, inertia = self.components.mass_properties()
+            why = check_inertia(inertia)
+            if why:
+                raise config_error("", f"the computed inertia of the components {why}")
+        return self
+
+    @property
+    def kind(self) -> Literal["explicit", "components"]:
+        return "components" if self.components is not None else "explicit"
+
+    def aero(self) -> dict:
+        """The :data:`AERO_KEYS` as numbers (drag as a (3,) array) for
+        :func:`~mcdesign.monospinner.vehicle.vehicle_from_components`."""
+        out = {k: float(getattr(self, k)) for k in AERO_KEYS if k != "drag_coefficients_B"}
+        out["drag_coefficients_B"] = np.asarray(self.drag_coefficients_B, np.float64)
+        return out
+
+    def explicit(self) -> dict:
+        """The explicit form's keys as numpy float64 values (the input of
+        :func:`~mcdesign.monospinner.vehicle.vehicle_from_dict`)."""
+        out = self.aero()
+        for k in _EXPLICIT_KEYS:
+            out[k] = np.asarray(getattr(self, k), np.float64)
+        return out
+
+    def model_options(self) -> ModelOptions:
+        return ModelOptions(drag=self.drag_model, spinup_torque=self.spinup_torque)
+
+    def params(self, dtype=None):
+        """The nominal :class:`~mcdesign.monospinner.vehicle.VehicleParams` (components: at the configured
+        positions), cast to ``dtype`` (default float64)."""
+        import jax.numpy as jnp
+
+        from .vehicle import vehicle_from_components, vehicle_from_dict
+
+        dtype = dtype or jnp.float64
+        if self.components is None:
+            return vehicle_from_dict(self.explicit(), dtype)
+        return vehicle_from_components(self.components.components(), self.aero()).astype(dtype)
 
 
-def parse_noise(block, field: str = "noise") -> dict:
-    check_keys(block, field, {"measurement", "actuator", "extra_rate_process_noise"},
-               required=("measurement", "actuator"))
-    meas = get_array(block, "measurement", field, (9,))
-    if np.any(meas <= 0):
-        raise ConfigError(f"{field}.measurement", "standard deviations must be positive (the Kalman filter needs "
-                                                  "a positive definite measurement covariance)")
-    return {"measurement": meas, "actuator": get_number(block, "actuator", field, nonnegative=True),
-            "extra_rate_process_noise": get_number(block, "extra_rate_process_noise", field, default=0.0,
-                                                   nonnegative=True) if "extra_rate_process_noise" in block else 0.0}
+# ----------------------------------------------------------------------------------------------------------
+# noise and control
+# ----------------------------------------------------------------------------------------------------------
+
+class NoiseConfig(Block):
+    """Noise of Section 5.2: ``measurement`` standard deviations of the 9 measured states of (47)-(48)
+    (s^C [m], roll/pitch [rad], body rates [rad/s], thrust [N]), ``actuator`` std of w_act [N], and an optional
+    ``extra_rate_process_noise`` added to the Kalman filter's process covariance of the body rates."""
+
+    measurement: Annotated[list[Number], Field(min_length=9, max_length=9)]
+    actuator: NonNegative
+    extra_rate_process_noise: NonNegative = 0.0
+
+    @pydantic.field_validator("measurement")
+    @classmethod
+    def _positive(cls, v):
+        if any(x <= 0 for x in v):
+            raise ValueError("standard deviations must be positive (the Kalman filter needs a positive definite "
+                             "measurement covariance)")
+        return v
+
+    def as_dict(self) -> dict:
+        """The form :mod:`mcdesign.monospinner.saturation` and :mod:`~mcdesign.monospinner.loop` take."""
+        return {"measurement": np.asarray(self.measurement, np.float64), "actuator": float(self.actuator),
+                "extra_rate_process_noise": float(self.extra_rate_process_noise)}
 
 
-def parse_control(block, field: str = "control") -> dict:
-    check_keys(block, field, {"rate_hz", "lqr_costs", "estimator_input"})
-    costs = block.get("lqr_costs", {})
-    check_keys(costs, f"{field}.lqr_costs", {"position", "roll_pitch", "input", "others"})
-    c = {k: get_number(costs, k, f"{field}.lqr_costs", default=d, nonnegative=True)
-         for k, d in (("position", 1.0), ("roll_pitch", 10.0), ("input", 1.0), ("others", 0.0))}
-    if c["input"] <= 0:
-        raise ConfigError(f"{field}.lqr_costs.input", "input cost must be positive")
-    est = block.get("estimator_input", "true")
-    if est not in ("true", "command"):
-        raise ConfigError(f"{field}.estimator_input", f"must be 'true' (eq. 52 as printed) or 'command', got {est!r}")
-    return {"rate_hz": get_number(block, "rate_hz", field, default=1000.0, positive=True), "lqr_costs": c,
-            "estimator_input": est}
+class LqrCosts(Block):
+    """Diagonal LQR weights of (44): ``position`` (s^C), ``roll_pitch``, ``others`` (the remaining states),
+    ``input`` (R, must be positive)."""
+
+    position: NonNegative = 1.0
+    roll_pitch: NonNegative = 10.0
+    input: Positive = 1.0
+    others: NonNegative = 0.0
 
 
-def parse_design(block, field: str = "design") -> dict:
-    """``design: {vary: <point name>, x: [min, max], y: [min, max], resolution: m, chosen: [x, y]}``."""
-    check_keys(block, field, {"vary", "x", "y", "resolution", "chosen", "z"}, required=("vary", "x", "y", "resolution"))
-    out = {"vary": block["vary"]}
-    if not isinstance(out["vary"], str):
-        raise ConfigError(f"{field}.vary", "must be the name of a components point")
-    res = get_number(block, "resolution", field, positive=True)
-    for ax in ("x", "y"):
-        lo, hi = get_array(block, ax, field, (2,))
-        if not hi >= lo:
-            raise ConfigError(f"{field}.{ax}", f"must be [min, max] with min <= max, got [{lo}, {hi}]")
-        n = int(np.floor((hi - lo) / res + 1e-9)) + 1
-        if n < 1:
-            raise ConfigError(f"{field}.{ax}", "empty grid")
-        out[ax] = lo + res * np.arange(n)
-    if out["x"].size * out["y"].size > 50_000_000:
-        raise ConfigError(f"{field}.resolution", f"grid of {out['x'].size} x {out['y'].size} cells is too large")
-    out["resolution"] = res
-    out["z"] = get_number(block, "z", field, default=0.0) if "z" in block else 0.0
-    out["chosen"] = get_array(block, "chosen", field, (2,)) if "chosen" in block else None
-    return out
+class ControlConfig(Block):
+    """``rate_hz`` of the discrete controller (49)-(50) [Hz], the LQR costs, and which input the estimator (49)
+    is fed: ``true`` (eq. (52) as printed) or ``command``."""
+
+    rate_hz: Positive = 1000.0
+    lqr_costs: LqrCosts = LqrCosts()
+    estimator_input: Literal["true", "command"] = "true"
+
+    def as_dict(self) -> dict:
+        """``{"rate_hz", "lqr_costs": {position, roll_pitch, input, others}, "estimator_input"}`` (the LQR costs
+        are a pytree argument of the jitted design)."""
+        return {"rate_hz": float(self.rate_hz), "lqr_costs": {k: float(v) for k, v in self.lqr_costs},
+                "estimator_input": self.estimator_input}
 
 
-def parse_sweep(block, field: str = "sweep") -> dict:
-    check_keys(block, field, {"metrics", "chunk_size", "seed", "precision", "hover_continuation"})
-    metrics = block.get("metrics", ["saturation"])
-    if not isinstance(metrics, list) or not metrics or any(m not in ("saturation", "montecarlo") for m in metrics):
-        raise ConfigError(f"{field}.metrics", f"must be a non-empty list from [saturation, montecarlo], got {metrics!r}")
-    precision = block.get("precision", "float64")
-    if precision not in ("float64", "float32"):
-        raise ConfigError(f"{field}.precision", f"must be float64 or float32, got {precision!r}")
-    return {"metrics": metrics, "chunk_size": get_int(block, "chunk_size", field, default=4096, minimum=1),
-            "seed": get_int(block, "seed", field, default=0, minimum=0), "precision": precision,
-            "hover_continuation": get_bool(block, "hover_continuation", field, default=True)}
+# ----------------------------------------------------------------------------------------------------------
+# design grid and sweep
+# ----------------------------------------------------------------------------------------------------------
+
+class DesignConfig(Block):
+    """The grid over one component point (Section 5.2, Figs. 6-7): ``vary`` names the point, ``x``/``y`` are
+    ``[min, max]`` [m, design frame] sampled every ``resolution`` [m], ``z`` is the point's fixed height [m],
+    ``chosen`` the design recorded by ``--record``."""
+
+    vary: str
+    x: Annotated[list[Number], Field(min_length=2, max_length=2)]
+    y: Annotated[list[Number], Field(min_length=2, max_length=2)]
+    resolution: Positive
+    chosen: Annotated[list[Number], Field(min_length=2, max_length=2)] | None = None
+    z: Number = 0.0
+
+    @pydantic.field_validator("x", "y")
+    @classmethod
+    def _ordered(cls, v):
+        if not v[1] >= v[0]:
+            raise ValueError(f"must be [min, max] with min <= max, got [{v[0]}, {v[1]}]")
+        return v
+
+    @pydantic.model_validator(mode="after")
+    def _size(self):
+        nx, ny = self.x_values.size, self.y_values.size
+        if nx * ny > 50_000_000:
+            raise config_error("resolution", f"grid of {nx} x {ny} cells is too large")
+        return self
+
+    @staticmethod
+    def _axis(lo: float, hi: float, res: float) -> np.ndarray:
+        return lo + res * np.arange(int(np.floor((hi - lo) / res + 1e-9)) + 1)
+
+    @property
+    def x_values(self) -> np.ndarray:
+        """Grid coordinates along x [m]: ``x[0] + resolution * k`` up to ``x[1]``."""
+        return self._axis(self.x[0], self.x[1], self.resolution)
+
+    @property
+    def y_values(self) -> np.ndarray:
+        """Grid coordinates along y [m]."""
+        return self._axis(self.y[0], self.y[1], self.resolution)
+
+    def values_at(self, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, y)`` coordinates of the same box sampled every ``resolution`` [m] from ``x[0]``/``y[0]`` up to the
+        last grid value of :attr:`x_values`/:attr:`y_values`."""
+        return (self._axis(self.x[0], float(self.x_values[-1]), resolution),
+                self._axis(self.y[0], float(self.y_values[-1]), resolution))
+
+
+class SweepConfig(Block):
+    """Which metrics the design study evaluates, its chunk size (cells per compiled call), seed (vehicle keys),
+    precision of the grid stages, and whether the hover pass uses neighbour continuation."""
+
+    metrics: Annotated[list[Literal["saturation", "montecarlo"]], Field(min_length=1)] = ["saturation"]
+    chunk_size: Annotated[int, Field(ge=1)] = 4096
+    seed: Annotated[int, Field(ge=0)] = 0
+    precision: Precision = "float64"
+    hover_continuation: bool = True
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Monte Carlo (Section 5.2.2)
+# ----------------------------------------------------------------------------------------------------------
+
+class PerturbationConfig(Block):
+    """Relative half-ranges of the uniform perturbations (:class:`mcdesign.monospinner.loop.Perturbation`)."""
+
+    inertia: Annotated[float, Field(ge=0, le=0.5)] = 0.03
+    inertia_axes_deg: Annotated[float, Field(ge=0, le=90)] = 0.0
+    mass: Annotated[float, Field(ge=0, le=0.5)] = 0.05
+    drag: Annotated[float, Field(ge=0, le=0.9)] = 0.2
+
+    def as_dict(self) -> dict:
+        return {k: float(v) for k, v in self}
+
+
+class StepConfig(Block):
+    """The Fig. 8 reference step: at ``time_s`` [s], by ``size_m`` [m, E frame], ramped over ``ramp_s`` [s]."""
+
+    time_s: NonNegative = 1.0
+    size_m: Vector3 = [0.0, 1.0, 0.0]
+    ramp_s: NonNegative = 4.0
+
+
+class LaunchConfig(Block):
+    """The Fig. 9 hand launch: body rates off by ``rate_fraction`` of |omega_bar|, roll/pitch off by
+    ``roll_pitch_deg`` [deg]."""
+
+    rate_fraction: NonNegative = 0.3
+    roll_pitch_deg: NonNegative = 20.0
+
+
+class MonteCarloConfig(Block):
+    """The nonlinear Monte Carlo test of Section 5.2.2: ``vehicles`` perturbed vehicles per cell flown for
+    ``duration_s`` [s] at the control rate with ``substeps`` RK4 steps per period; a vehicle fails when its final
+    distance to the reference exceeds ``failure_distance`` [m]."""
+
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 200
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 10.0
+    substeps: Annotated[int, Field(ge=1, le=1000)] = 1
+    failure_distance: Positive = 5.0
+    scenario: Literal["hover", "step", "launch"] = "hover"
+    step: StepConfig = StepConfig()
+    launch: LaunchConfig = LaunchConfig()
+    perturbation: PerturbationConfig = PerturbationConfig()
+    chunk_cells: Annotated[int, Field(ge=1)] = 8
+    precision: Precision = "float64"
+    noise: bool = True
+    record_every: Annotated[int, Field(ge=1)] = 10
+    implementation: Literal["engine", "fused"] = "engine"
+
+    def settings(self) -> dict:
+        """The flat settings :func:`mcdesign.monospinner.loop.build` takes (and the sweep records)."""
+        return {
+            "implementation": self.implementation, "vehicles": self.vehicles, "duration_s": float(self.duration_s),
+            "substeps": self.substeps, "failure_distance": float(self.failure_distance), "scenario": self.scenario,
+            "step_time": float(self.step.time_s), "step_size": tuple(float(v) for v in self.step.size_m),
+            "step_ramp_s": float(self.step.ramp_s), "launch_rate_fraction": float(self.launch.rate_fraction),
+            "launch_roll_pitch_deg": float(self.launch.roll_pitch_deg), "perturbation": self.perturbation.as_dict(),
+            "chunk_cells": self.chunk_cells, "precision": self.precision, "noise": self.noise,
+            "record_every": self.record_every,
+        }
+
+
+# ----------------------------------------------------------------------------------------------------------
+# design optimization
+# ----------------------------------------------------------------------------------------------------------
+
+_AXES = ("x", "y", "z")
+
+
+class VariableConfig(Block):
+    """One design variable of ``optimize.variables``: ``position`` (one coordinate ``axis`` of ``point``, m),
+    ``mass`` (of ``point``, kg), ``arm_angle`` (deg from +x in the design x-y plane) or ``arm_length`` (m) of
+    ``point`` about ``pivot``; ``bounds: [lo, hi]``."""
+
+    kind: Literal["position", "mass", "arm_angle", "arm_length"]
+    point: str
+    bounds: Annotated[list[Number], Field(min_length=2, max_length=2)]
+    name: str | None = None
+    axis: Literal["x", "y", "z"] | None = None
+    pivot: str | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _check(self):
+        lo, hi = self.bounds
+        if not hi > lo:
+            raise config_error("bounds", f"must be finite with lo < hi, got [{lo}, {hi}]")
+        if self.kind == "position" and self.axis is None:
+            raise config_error("axis", f"a position variable needs axis x, y or z, got {self.axis!r}")
+        if self.kind == "mass" and lo < 0:
+            raise config_error("bounds", "a mass must be non-negative")
+        if self.kind.startswith("arm_"):
+            if self.pivot is None or self.pivot == self.point:
+                raise config_error("pivot", "an arm variable needs a pivot point other than the point itself")
+            if self.kind == "arm_length" and lo <= 0:
+                raise config_error("bounds", "an arm length must be positive")
+        return self
+
+    @property
+    def label(self) -> str:
+        """``name``, else ``POINT_AXIS`` (position) or ``POINT_KIND``."""
+        if self.name is not None:
+            return self.name
+        return f"{self.point}_{self.axis}" if self.kind == "position" else f"{self.point}_{self.kind}"
+
+    @property
+    def axis_index(self) -> int:
+        return _AXES.index(self.axis) if self.axis is not None else 0
+
+
+class WeightsConfig(Block):
+    saturation: NonNegative = 1.0
+    montecarlo: NonNegative = 1.0
+
+
+class SoftFailureConfig(Block):
+    """``sigmoid((log d - log distance) / temperature)``: ``distance`` [m]."""
+
+    distance: Positive = 0.5
+    temperature: Positive = 0.5
+
+
+class OptimizeMonteCarloConfig(Block):
+    """The smooth Monte Carlo objective: ``vehicles`` common random numbers flown ``duration_s`` [s]."""
+
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 16
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
+    measure: Literal["log_distance", "soft_failure"] = "log_distance"
+    seed: Annotated[int, Field(ge=0)] = 1
+    soft_failure: SoftFailureConfig = SoftFailureConfig()
+    perturbation: PerturbationConfig = PerturbationConfig()
+    substeps: Annotated[int, Field(ge=1, le=1000)] = 1
+
+    def montecarlo(self) -> MonteCarloConfig:
+        """The rollout settings as a :class:`MonteCarloConfig` (other keys at their defaults)."""
+        return MonteCarloConfig(vehicles=self.vehicles, duration_s=self.duration_s, substeps=self.substeps,
+                                perturbation=self.perturbation)
+
+
+class EvaluateConfig(Block):
+    """The fresh Monte Carlo re-check of the optimized and the reference design (new seeds); ``perturbation``
+    defaults to ``optimize.montecarlo.perturbation``."""
+
+    enabled: bool = True
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 200
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 10.0
+    failure_distance: Positive = 5.0
+    seed: Annotated[int, Field(ge=0)] = 20260
+    perturbation: PerturbationConfig | None = None
+
+
+class HeatmapConfig(Block):
+    """The Fig. 6 map (``resolution`` [m], or a sweep's ``results`` file) and the Monte Carlo map
+    (``montecarlo_resolution`` [m] or ``montecarlo_results``) drawn under the optimizer paths; the other
+    variables at the ``best`` or the ``reference`` design (``slice``)."""
+
+    enabled: bool = True
+    resolution: Positive = 0.005
+    results: str | None = None
+    montecarlo_resolution: Positive = 0.02
+    montecarlo_results: str | None = None
+    slice: Literal["best", "reference"] = "best"
+
+
+class OptimizeConfig(Block):
+    """``optimize:`` (:mod:`mcdesign.monospinner.optimize`): the design variables, the objective (``saturation``:
+    log10 P(sat) of (46)-(54); ``montecarlo``; ``combined`` with ``weights``), the hover margin and its penalty,
+    and Adam's settings (``learning_rate`` in normalized box units, ``iterations``, ``starts``)."""
+
+    variables: Annotated[list[VariableConfig], Field(min_length=1)]
+    objective: Literal["saturation", "montecarlo", "combined"] = "saturation"
+    weights: WeightsConfig = WeightsConfig()
+    hover_margin: Annotated[float, Field(gt=0, lt=1)] = 0.9
+    penalty: NonNegative = 100.0
+    fold_margin: NonNegative = 0.0
+    method: Literal["adam"] = "adam"
+    learning_rate: Positive = 0.03
+    iterations: Annotated[int, Field(ge=1, le=1_000_000)] = 60
+    starts: Annotated[int, Field(ge=1, le=100_000)] = 8
+    initial: list[list[Number]] = []
+    reference: list[Number] | None = None
+    seed: Annotated[int, Field(ge=0)] = 0
+    montecarlo: OptimizeMonteCarloConfig = OptimizeMonteCarloConfig()
+    evaluate: EvaluateConfig = EvaluateConfig()
+    heatmap: HeatmapConfig = HeatmapConfig()
+
+    @pydantic.model_validator(mode="after")
+    def _check(self):
+        labels = [v.label for v in self.variables]
+        seen = set()
+        for v in self.variables:
+            key = (v.kind, v.point, v.axis_index)
+            if key in seen or labels.count(v.label) > 1:
+                raise config_error("variables", f"variable {v.label!r} is declared twice")
+            seen.add(key)
+        for v in self.variables:
+            if v.kind == "position" and any(w.kind.startswith("arm_") and w.point == v.point for w in self.variables):
+                raise config_error("variables", f"point {v.point!r} has both position and arm variables")
+        d = len(self.variables)
+        if any(len(r) != d for r in self.initial):
+            raise config_error("initial", f"must be a list of starts, each a list of {d} numbers")
+        if self.reference is not None and len(self.reference) != d:
+            raise config_error("reference", f"must be a list of {d} numbers (the baseline design)")
+        return self
+
+    def check_points(self, names: tuple[str, ...], field: str = "optimize") -> None:
+        """Every variable's ``point`` and ``pivot`` must be a components point (``names``)."""
+        pre = f"{field}." if field else ""
+        for i, v in enumerate(self.variables):
+            if v.point not in names:
+                raise config_error(f"{pre}variables[{i}].point",
+                                  f"unknown point {v.point!r} (points: {', '.join(names)})")
+            if v.pivot is not None and v.pivot not in names:
+                raise config_error(f"{pre}variables[{i}].pivot",
+                                  f"unknown point {v.pivot!r} (points: {', '.join(names)})")
+
+    @property
+    def effective_weights(self) -> tuple[float, float]:
+        """``(w_sat, w_mc)``: the configured weights, the unused one 0 for a single objective."""
+        ws, wm = float(self.weights.saturation), float(self.weights.montecarlo)
+        if self.objective == "saturation":
+            wm = 0.0
+        elif self.objective == "montecarlo":
+            ws = 0.0
+        return ws, wm
+
+    @property
+    def evaluate_perturbation(self) -> PerturbationConfig:
+        return self.evaluate.perturbation if self.evaluate.perturbation is not None else self.montecarlo.perturbation
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the top level
+# ----------------------------------------------------------------------------------------------------------
+
+class MonospinnerConfig(Block):
+    """A Monospinner config: the vehicle, its noise and controller, and the blocks of the commands that use them
+    (``design``/``sweep``/``montecarlo``/``backend`` for the design study, ``optimize`` for the optimizer)."""
+
+    model: Literal["monospinner"] = "monospinner"
+    description: str | None = None
+    vehicle: VehicleConfig
+    noise: NoiseConfig | None = None
+    control: ControlConfig = ControlConfig()
+    design: DesignConfig | None = None
+    sweep: SweepConfig = SweepConfig()
+    montecarlo: MonteCarloConfig = MonteCarloConfig()
+    plot: dict[str, Any] | None = None
+    backend: Literal["native", "mjx"] = "native"
+    optimize: OptimizeConfig | None = None
+
+    @pydantic.field_validator("design")
+    @classmethod
+    def _design_point(cls, v, info):
+        veh = info.data.get("vehicle")
+        if v is not None and veh is not None and veh.components is not None and v.vary not in veh.components.names:
+            raise config_error("vary", f"unknown point {v.vary!r} (points: {', '.join(veh.components.names)})")
+        return v
+
+    @pydantic.field_validator("optimize")
+    @classmethod
+    def _optimize_points(cls, v, info):
+        veh = info.data.get("vehicle")
+        if v is not None and veh is not None and veh.components is not None:
+            v.check_points(veh.components.names, "")
+        return v

@@ -28,11 +28,11 @@ from ..config import ConfigError
 from ..sweeps import Axis, Grid, Stage, pad_rows, shard
 from . import loop, mjx
 from .analysis import design
-from .analyze import Setup, load_setup
+from .analyze import Setup
 from .hover import HOVER_REASONS, solve_hover
 from .plots import plot_results
 from .saturation import saturation_of_design
-from .schema import parse_design, parse_sweep
+from .schema import DesignConfig, MonospinnerConfig
 from .vehicle import vehicle_with_point
 
 __all__ = ["MonospinnerStudy", "design_cells_fn", "evaluate_design_cells", "neighbours"]
@@ -96,10 +96,10 @@ def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, compon
     return jax.jit(jax.vmap(f))
 
 
-def evaluate_design_cells(setup: Setup, design_cfg: dict, xy: np.ndarray, guesses: np.ndarray | None = None,
+def evaluate_design_cells(setup: Setup, design_cfg: DesignConfig, xy: np.ndarray, guesses: np.ndarray | None = None,
                           dtype=jnp.float64) -> dict:
     """Design + saturation metrics for positions ``xy`` (n, 2), m (no chunking)."""
-    fn = design_cells_fn(setup, design_cfg["vary"], design_cfg["z"], dtype, setup.noise)
+    fn = design_cells_fn(setup, design_cfg.vary, design_cfg.z, dtype, setup.noise)
     if guesses is None:
         guesses = np.full((xy.shape[0], 1, 3), np.nan)
     return jax.tree.map(np.asarray, fn(jnp.asarray(xy, dtype), jnp.asarray(guesses, dtype)))
@@ -110,53 +110,50 @@ class MonospinnerStudy:
 
     model = "monospinner"
 
-    def __init__(self, cfg: dict):
-        self.config = cfg
-        self.setup = setup = load_setup(cfg)
+    def __init__(self, config: MonospinnerConfig):
+        self.config = config
+        self.setup = setup = Setup.of(config)
         if setup.vehicle_kind != "components":
             raise ConfigError("vehicle", "a sweep needs the components form of the vehicle (vehicle.components)")
-        if "design" not in cfg:
+        if config.design is None:
             raise ConfigError("design", "missing required block (the grid over the varied point)")
-        self.design_cfg = dcfg = parse_design(cfg["design"])
-        comp, _ = setup.vehicle_data
-        if dcfg["vary"] not in comp.names:
-            raise ConfigError("design.vary", f"unknown point {dcfg['vary']!r} (points: {', '.join(comp.names)})")
-        self.sweep_cfg = scfg = parse_sweep(cfg.get("sweep", {}))
-        self.seed = scfg["seed"]
-        metrics = scfg["metrics"]
+        self.design_cfg = dcfg = config.design
+        if dcfg.vary not in setup.components.names:
+            raise ConfigError("design.vary", f"unknown point {dcfg.vary!r} (points: {', '.join(setup.components.names)})")
+        self.sweep_cfg = scfg = config.sweep
+        self.seed = scfg.seed
+        metrics = scfg.metrics
         if "saturation" in metrics and setup.noise is None:
             raise ConfigError("noise", "the saturation metric needs a noise block")
-        self.backend = cfg.get("backend", "native")
-        if self.backend not in ("native", "mjx"):
-            raise ConfigError("backend", f"must be 'native' or 'mjx', got {self.backend!r}")
+        self.backend = config.backend
         self.mc_cfg = None
         if "montecarlo" in metrics:
             if setup.noise is None:
                 raise ConfigError("noise", "the montecarlo metric needs a noise block")
-            self.mc_cfg = loop.parse_montecarlo(cfg.get("montecarlo", {}))
-            if self.mc_cfg["implementation"] == "fused" and self.backend != "native":
+            self.mc_cfg = config.montecarlo
+            if self.mc_cfg.implementation == "fused" and self.backend != "native":
                 raise ConfigError("montecarlo.implementation", "fused is a native-backend kernel; use "
                                   "implementation: engine with backend: mjx")
-        self.dtype = jnp.float32 if scfg["precision"] == "float32" else jnp.float64
+        self.dtype = jnp.float32 if scfg.precision == "float32" else jnp.float64
         self._record = None
 
     def axes(self):
-        v = self.design_cfg["vary"]
-        return [Axis("y", self.design_cfg["y"], {"units": "m", "long_name": f"{v} y (design frame)"}),
-                Axis("x", self.design_cfg["x"], {"units": "m", "long_name": f"{v} x (design frame)"})]
+        v = self.design_cfg.vary
+        return [Axis("y", self.design_cfg.y_values, {"units": "m", "long_name": f"{v} y (design frame)"}),
+                Axis("x", self.design_cfg.x_values, {"units": "m", "long_name": f"{v} x (design frame)"})]
 
     def stages(self, grid: Grid):
         dcfg, scfg, setup, dtype = self.design_cfg, self.sweep_cfg, self.setup, self.dtype
         xy_all = np.stack([grid.values("x"), grid.values("y")], axis=1)
-        chunk = scfg["chunk_size"]
+        chunk = scfg.chunk_size
         stages = []
-        if scfg["hover_continuation"]:
-            f1 = hover_cells_fn(setup, dcfg["vary"], dcfg["z"], dtype)
+        if scfg.hover_continuation:
+            f1 = hover_cells_fn(setup, dcfg.vary, dcfg.z, dtype)
             stages.append(Stage("hover1", "hover (pass 1)", chunk,
                                 lambda cells, done: jax.tree.map(np.asarray, f1(shard(jnp.asarray(xy_all[cells], dtype))))))
         nb = neighbours(grid.shape)
-        f2 = design_cells_fn(setup, dcfg["vary"], dcfg["z"], dtype,
-                             setup.noise if "saturation" in scfg["metrics"] else None)
+        f2 = design_cells_fn(setup, dcfg.vary, dcfg.z, dtype,
+                             setup.noise if "saturation" in scfg.metrics else None)
 
         def compute2(cells, done):
             if "code" in done:
@@ -179,7 +176,7 @@ class MonospinnerStudy:
         return stages
 
     def trajectories(self, n: int, results):
-        if self._record is None or self.design_cfg["chosen"] is None:
+        if self._record is None or self.design_cfg.chosen is None:
             raise ConfigError("--record", "recording needs the montecarlo metric and design.chosen")
         return self._record(n)
 
@@ -196,19 +193,18 @@ class MonospinnerStudy:
         ds = xr.Dataset(data_vars, coords={**grid.coords(), "axis": ("axis", np.array(["x", "y", "z"]))})
         setup, dcfg, scfg = self.setup, self.design_cfg, self.sweep_cfg
         ds.attrs.update({
-            "title": "mcdesign sweep over the " + dcfg["vary"] + " position",
-            "metrics": ",".join(scfg["metrics"]),
-            "precision": scfg["precision"],
+            "title": "mcdesign sweep over the " + dcfg.vary + " position",
+            "metrics": ",".join(scfg.metrics),
+            "precision": scfg.precision,
             "control_rate_hz": setup.control["rate_hz"],
             "noise_measurement_std": json.dumps(np.asarray(setup.noise["measurement"]).tolist()) if setup.noise else "",
             "noise_actuator_std": float(setup.noise["actuator"]) if setup.noise else float("nan"),
-            "chosen_x": float(dcfg["chosen"][0]) if dcfg["chosen"] is not None else float("nan"),
-            "chosen_y": float(dcfg["chosen"][1]) if dcfg["chosen"] is not None else float("nan"),
+            "chosen_x": float(dcfg.chosen[0]) if dcfg.chosen is not None else float("nan"),
+            "chosen_y": float(dcfg.chosen[1]) if dcfg.chosen is not None else float("nan"),
             "hover_codes": json.dumps({str(k): v for k, v in HOVER_REASONS.items()}),
         })
         if self.mc_cfg is not None:
-            ds.attrs["montecarlo"] = json.dumps({k: v for k, v in self.mc_cfg.items() if not k.startswith("_")},
-                                                default=str)
+            ds.attrs["montecarlo"] = json.dumps(self.mc_cfg.settings(), default=str)
         return ds
 
     def plot(self, ds, out: Path):
