@@ -1,7 +1,11 @@
-"""Results storage: labeled grids as netCDF files that ``xarray.open_dataset`` opens directly.
+"""Results storage: labeled grids as compressed netCDF4 files that ``xarray.open_dataset`` opens directly, and
+atomic small files (checkpoints, manifests, summaries).
 
-Files are written atomically (a temporary file in the same folder, fsynced, then ``os.replace``), so a killed
-process leaves either the old file or the new one, never half of one.
+Every file is written atomically: a temporary file in the same folder (named ``.NAME.*.tmp``), fsynced, then
+``os.replace``, so a killed process leaves either the old file or the new one, never half of one; a temporary
+file left by a killed process is removed by :func:`remove_stale_temporaries`. Files get the permissions the
+umask allows (0644 under umask 022), like any file the user creates, so collaborators on a shared filesystem can
+read them.
 """
 
 from __future__ import annotations
@@ -15,11 +19,22 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-__all__ = ["atomic_write_bytes", "write_dataset", "read_dataset", "save_npz", "load_npz"]
+from .config import ConfigError
+
+__all__ = ["atomic_write_bytes", "write_dataset", "read_dataset", "save_npz", "load_npz",
+           "remove_stale_temporaries", "NETCDF_ENGINE"]
+
+NETCDF_ENGINE = "h5netcdf"  # netCDF4/HDF5 with zlib compression (the 0.001 m grids are large)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
+    """Write ``data`` to ``path`` atomically, with the permissions the umask gives a new file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -28,6 +43,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -35,35 +51,56 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
-def _netcdf_safe(ds):
-    """netCDF3 (scipy engine) has no bool/int64/nested attributes: convert them losslessly where possible."""
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the ``.NAME.*.tmp`` files that a killed :func:`atomic_write_bytes` left in ``folder``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    stale = [p for p in folder.glob(".*.tmp") if p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
+
+
+def _netcdf_safe(ds: xr.Dataset) -> xr.Dataset:
+    """netCDF has no bool variables or nested attributes: bools become int8 (attribute ``dtype = "bool"``),
+    nested attributes JSON text."""
     ds = ds.copy()
     for name, var in list(ds.variables.items()):
         if var.dtype == bool:
             ds[name] = var.astype(np.int8)
             ds[name].attrs["dtype"] = "bool"
-        elif var.dtype == np.int64:
-            ds[name] = var.astype(np.int32)
     for key, value in list(ds.attrs.items()):
-        if not isinstance(value, (str, int, float, np.integer, np.floating)):
-            ds.attrs[key] = json.dumps(value, default=str)
-        elif isinstance(value, bool):
+        if isinstance(value, bool):
             ds.attrs[key] = int(value)
+        elif not isinstance(value, (str, int, float, np.integer, np.floating)):
+            ds.attrs[key] = json.dumps(value, default=str)
     return ds
 
 
-def write_dataset(ds, path: str | os.PathLike) -> None:
-    """Write an ``xarray.Dataset`` atomically as netCDF (bools stored as int8 with attribute dtype=bool)."""
-    data = _netcdf_safe(ds).to_netcdf(None, engine="scipy")
+def write_dataset(ds: xr.Dataset, path: str | os.PathLike) -> None:
+    """Write an ``xarray.Dataset`` atomically as compressed netCDF4 (bools stored as int8, attribute
+    ``dtype = "bool"``); it opens with a plain ``xarray.open_dataset(path)``."""
+    safe = _netcdf_safe(ds)
+    encoding = {name: {"zlib": True, "complevel": 4} for name, v in safe.data_vars.items() if v.ndim > 0}
+    data = safe.to_netcdf(None, engine=NETCDF_ENGINE, encoding=encoding)
     atomic_write_bytes(path, bytes(data))
 
 
-def read_dataset(path: str | os.PathLike):
-    """Open a results file written by :func:`write_dataset` (restores bool variables)."""
-    ds = xr.open_dataset(path, engine="scipy").load()
+def read_dataset(path: str | os.PathLike) -> xr.Dataset:
+    """Open a results file written by :func:`write_dataset` (bool variables restored). A missing, empty or
+    corrupt file is a :class:`mcdesign.config.ConfigError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(str(path), "no such results file")
+    try:
+        ds = xr.open_dataset(path).load()
+    except Exception as e:  # noqa: BLE001 - whatever the netCDF backends raise for a damaged file
+        raise ConfigError(str(path), f"not a readable results file ({type(e).__name__})") from None
     for name, var in list(ds.variables.items()):
         if var.attrs.get("dtype") == "bool":
             ds[name] = var.astype(bool)
+            ds[name].attrs.pop("dtype", None)
     return ds
 
 

@@ -20,13 +20,19 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import platform
 import shutil
+import socket
+import subprocess
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple, Protocol, Sequence, runtime_checkable
 
 import jax
+import jaxlib
 import numpy as np
 import yaml
 from jax.experimental import multihost_utils
@@ -34,10 +40,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from .version import __version__
-from .results import atomic_write_bytes, load_npz, save_npz, write_dataset
+from .config import ConfigError
+from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, save_npz, write_dataset
 
-__all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "run_sweep", "shard", "pad_rows", "padded_chunk_size",
-           "config_hash"]
+__all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
+           "padded_chunk_size", "config_hash", "check_output_folder", "provenance"]
 
 Arrays = Mapping[str, np.ndarray]
 
@@ -158,8 +165,11 @@ def _log(msg: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------------------------
-# checkpoints
+# checkpoints and the output folder
 # ------------------------------------------------------------------------------------------------------------
+
+CHECKPOINT_FORMAT = 2
+
 
 def config_hash(config: Any) -> str:
     """A short hash of a config (a ConfigModel or plain data) and the package version."""
@@ -168,43 +178,135 @@ def config_hash(config: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+class OutputLock:
+    """An exclusive lock on an output folder: ``OUT/.lock`` holds the host and pid of the sweep that writes
+    there. A second sweep into the same folder is refused (a :class:`ConfigError` naming the holder); a lock
+    whose process is gone (same host) is taken over with a message."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".lock"
+        self.held = False
+
+    def __enter__(self):
+        me = {"host": socket.gethostname(), "pid": os.getpid()}
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+            except FileExistsError:
+                holder = self._holder()
+                if holder is not None and not self._stale(holder):
+                    raise ConfigError("--out", f"{self.path.parent} is in use by another sweep (pid "
+                                      f"{holder.get('pid')} on {holder.get('host')}); wait for it, or use "
+                                      f"another folder") from None
+                _log(f"taking over the stale lock {self.path} (its process {holder} is gone)")
+                self.path.unlink(missing_ok=True)
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+            self.held = True
+            return self
+        raise ConfigError("--out", f"could not lock {self.path.parent}")
+
+    def __exit__(self, *exc):
+        if self.held:
+            self.path.unlink(missing_ok=True)
+        return False
+
+    def _holder(self) -> dict | None:
+        try:
+            return json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            return None  # unreadable: a lock written by a process killed mid-write
+
+    @staticmethod
+    def _stale(holder: dict) -> bool:
+        if holder.get("host") != socket.gethostname():
+            return False  # another host's process cannot be checked: assume it runs
+        try:
+            os.kill(int(holder["pid"]), 0)
+        except ProcessLookupError:
+            return True
+        except (PermissionError, KeyError, TypeError, ValueError):
+            return False
+        return False
+
+
+def check_output_folder(out: Path) -> None:
+    """Refuse, before any work, an output path that is a file, cannot be created or is not writable."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", f"{out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError("--out", f"cannot create {out} ({e.strerror})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ConfigError("--out", f"{out} is not writable")
+
+
 class CheckpointStore:
-    """Per-chunk results of one sweep: files under ``OUT/checkpoints`` or, without ``out``, memory."""
+    """Per-chunk results of one sweep: files under ``OUT/checkpoints`` or, without ``out``, memory.
+
+    A checkpoint ``STAGE_cFIRST_nCOUNT.npz`` holds the chunk's arrays and describes itself: stage, global cell
+    indices, config hash and format version, all verified on load. A file that does not verify (truncated,
+    another config's, another stage's) is reported by name and its cells are computed again. Checkpoints are
+    keyed by cells, not by chunk positions, so a sweep resumed with another chunk size or device count reuses
+    every cell already done.
+    """
 
     def __init__(self, out: Path | None, chash: str, restart: bool):
         self.dir = None if out is None else out / "checkpoints"
-        self.memory: dict[str, dict] = {}
+        self.hash = chash
+        self.memory: dict[tuple[str, int], dict] = {}
         if self.dir is None:
             return
         manifest = self.dir / "manifest.json"
-        if jax.process_index() == 0 and manifest.exists():
-            try:
-                old = json.loads(manifest.read_text()).get("config_hash")
-            except (OSError, ValueError):
-                old = None
-            if restart or old != chash:
-                why = "--restart given" if restart else "the config changed"
-                _log(f"discarding checkpoints in {self.dir} ({why})")
+        if jax.process_index() == 0:
+            old = None
+            if manifest.exists():
+                try:
+                    old = json.loads(manifest.read_text()).get("config_hash")
+                except (OSError, ValueError, AttributeError):
+                    _log(f"unreadable manifest {manifest}: discarding the checkpoints")
+            if self.dir.exists() and (restart or old != self.hash):
+                if any(self.dir.glob("*.npz")):
+                    why = "--restart given" if restart else ("the config changed" if old else "no valid manifest")
+                    _log(f"discarding checkpoints in {self.dir} ({why})")
                 shutil.rmtree(self.dir)
-        _barrier("checkpoints-clean")
-        if jax.process_index() == 0 and not manifest.exists():
-            atomic_write_bytes(manifest, json.dumps({"config_hash": chash, "version": __version__}).encode())
-        _barrier("checkpoints-manifest")
+            remove_stale_temporaries(self.dir)
+            if not manifest.exists():
+                atomic_write_bytes(manifest, json.dumps({"config_hash": self.hash, "format": CHECKPOINT_FORMAT,
+                                                         "version": __version__}).encode())
+        _barrier("checkpoints-ready")
 
-    def _path(self, stage: str, i: int) -> Path:
-        return self.dir / f"{stage}_{i:05d}.npz"
-
-    def has(self, stage: str, i: int) -> bool:
-        return (stage, i) in self.memory if self.dir is None else self._path(stage, i).exists()
-
-    def save(self, stage: str, i: int, arrays: Arrays) -> None:
+    def save(self, stage: str, cells: np.ndarray, arrays: Arrays) -> None:
+        record = {**{k: np.asarray(v) for k, v in arrays.items()}, "_cells": np.asarray(cells, np.int64),
+                  "_stage": np.array(stage), "_config_hash": np.array(self.hash),
+                  "_format": np.array(CHECKPOINT_FORMAT)}
         if self.dir is None:
-            self.memory[(stage, i)] = dict(arrays)
+            self.memory[(stage, int(cells[0]))] = record
         else:
-            save_npz(self._path(stage, i), **arrays)
+            save_npz(self.dir / f"{stage}_c{int(cells[0]):09d}_n{len(cells)}.npz", **record)
 
-    def load(self, stage: str, i: int) -> dict:
-        return self.memory[(stage, i)] if self.dir is None else load_npz(self._path(stage, i))
+    def _verified(self, path: Path, stage: str) -> dict | None:
+        try:
+            rec = load_npz(path)
+        except Exception as e:  # noqa: BLE001 - a damaged zip/npy raises many kinds of error
+            _log(f"checkpoint {path} is unreadable ({type(e).__name__}): recomputing its cells")
+            return None
+        meta_ok = (str(rec.get("_stage", "")) == stage and str(rec.get("_config_hash", "")) == self.hash
+                   and int(rec.get("_format", -1)) == CHECKPOINT_FORMAT and "_cells" in rec)
+        if not meta_ok or any(np.shape(v)[:1] != rec["_cells"].shape for k, v in rec.items() if not k.startswith("_")):
+            _log(f"checkpoint {path} belongs to another sweep or is malformed: recomputing its cells")
+            return None
+        return rec
+
+    def load_stage(self, stage: str) -> dict[int, dict]:
+        """Every verified checkpoint of ``stage``: global cell index -> row of arrays (as one record per file)."""
+        if self.dir is None:
+            recs = [r for (s_, _), r in self.memory.items() if s_ == stage]
+        else:
+            recs = [r for p in sorted(self.dir.glob(f"{stage}_c*.npz")) if (r := self._verified(p, stage))]
+        return recs
 
 
 def _default_fill(a: np.ndarray):
@@ -220,25 +322,38 @@ def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, p
     if cells.size == 0:
         return {}
     chunk = padded_chunk_size(max(1, min(stage.chunk_size, cells.size)))
-    n_chunks = int(np.ceil(cells.size / chunk))
+    have = {}
+    for rec in store.load_stage(stage.name):
+        for j, c in enumerate(rec["_cells"]):
+            have[int(c)] = (rec, j)
+    _barrier(f"stage-{stage.name}-listed")
+    todo_cells = np.array([c for c in cells if int(c) not in have], dtype=np.int64)
+    if todo_cells.size < cells.size:
+        _log(f"{stage.name}: resuming, {cells.size - todo_cells.size}/{cells.size} cells already done")
+    n_chunks = int(np.ceil(todo_cells.size / chunk))
     pid, nproc = jax.process_index(), jax.process_count()
     mine = [i for i in range(n_chunks) if i % nproc == pid]
-    todo = [i for i in mine if not store.has(stage.name, i)]
-    if len(todo) < len(mine):
-        _log(f"{stage.name}: resuming, {len(mine) - len(todo)}/{len(mine)} chunks already done")
-    bar = tqdm(total=sum(min(chunk, cells.size - i * chunk) for i in todo), desc=stage.label, unit=stage.unit,
-               disable=not progress or pid != 0 or not todo, dynamic_ncols=True, mininterval=0.5)
-    for i in todo:
-        part = cells[i * chunk:(i + 1) * chunk]
+    bar = tqdm(total=sum(min(chunk, todo_cells.size - i * chunk) for i in mine), desc=stage.label, unit=stage.unit,
+               disable=not progress or pid != 0 or not mine, dynamic_ncols=True, mininterval=0.5)
+    for i in mine:
+        part = todo_cells[i * chunk:(i + 1) * chunk]
         res = stage.compute(pad_rows(part, chunk), done)
-        store.save(stage.name, i, {k: np.asarray(v)[: part.size] for k, v in res.items()})
+        store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
         bar.update(part.size)
     bar.close()
     _barrier(f"stage-{stage.name}")
-    parts = [store.load(stage.name, i) for i in range(n_chunks)]
+    have = {}
+    for rec in store.load_stage(stage.name):
+        for j, c in enumerate(rec["_cells"]):
+            have[int(c)] = (rec, j)
+    missing = [int(c) for c in cells if int(c) not in have]
+    if missing:
+        raise RuntimeError(f"stage {stage.name}: {len(missing)} cells have no checkpoint after the stage "
+                           f"(first: {missing[0]})")
+    first_rec = have[int(cells[0])][0]
     out = {}
-    for k in parts[0]:
-        got = np.concatenate([p[k] for p in parts], axis=0)
+    for k in (k for k in first_rec if not k.startswith("_")):
+        got = np.stack([have[int(c)][0][k][have[int(c)][1]] for c in cells])
         if stage.select is None:
             out[k] = got
             continue
@@ -253,18 +368,50 @@ def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, p
 # the sweep
 # ------------------------------------------------------------------------------------------------------------
 
+def _git_commit() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return r.stdout.strip() if r.returncode == 0 else ""
+
+
+def provenance() -> dict:
+    """Attributes that say how a result was made: versions, platform, devices, command line, UTC time."""
+    devs = jax.devices()
+    return {"mcdesign_version": __version__, "git_commit": _git_commit(), "jax_version": jax.__version__,
+            "jaxlib_version": jaxlib.__version__, "numpy_version": np.__version__,
+            "python_version": platform.python_version(), "platform": platform.platform(),
+            "jax_backend": jax.default_backend(), "device_kind": devs[0].device_kind, "device_count": len(devs),
+            "process_count": jax.process_count(), "command_line": " ".join(sys.argv),
+            "date_created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
 def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = False, record: int = 0,
               progress: bool = True):
     """Evaluate every cell of ``study`` and return its ``xarray.Dataset``.
 
-    With ``out``, checkpoints go to ``OUT/checkpoints`` (rerunning continues; ``restart`` discards them), the
-    results to ``OUT/results.nc`` (atomically), recorded trajectories (``record`` > 0) to
-    ``OUT/trajectories.npz``, and the study's figures next to them. Without ``out`` nothing is written.
+    With ``out``: the folder is checked and locked first (one sweep per folder), checkpoints go to
+    ``OUT/checkpoints`` (rerunning continues; ``restart`` discards them), the results to ``OUT/results.nc``
+    (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and the study's figures
+    next to them. Without ``out`` nothing is written.
     """
-    t0 = time.time()
+    if record < 0:
+        raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
     out = None if out is None else Path(out)
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    if out is None:
+        return _sweep(study, None, restart, record, progress)
+    if jax.process_index() == 0:
+        check_output_folder(out)
+        remove_stale_temporaries(out)
+        with OutputLock(out):
+            return _sweep(study, out, restart, record, progress)
+    return _sweep(study, out, restart, record, progress)
+
+
+def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool):
+    t0 = time.time()
     grid = Grid(study.axes())
     store = CheckpointStore(out, config_hash(study.config), restart)
     results: dict[str, np.ndarray] = {}
@@ -273,8 +420,8 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     trajectories = study.trajectories(record, results) if record else None
     ds = study.to_dataset(grid, results)
     cfg = study.config.to_dict() if hasattr(study.config, "to_dict") else study.config
-    ds.attrs.update({"model": study.model, "mcdesign_version": __version__, "seed": int(study.seed),
-                     "config_yaml": yaml.safe_dump(cfg, sort_keys=False), "elapsed_s": float(time.time() - t0)})
+    ds.attrs.update({"model": study.model, "seed": int(study.seed), "config_yaml": yaml.safe_dump(cfg, sort_keys=False),
+                     **provenance(), "elapsed_s": float(time.time() - t0)})
     if out is not None and jax.process_index() == 0:
         write_dataset(ds, out / "results.nc")
         if trajectories is not None:
