@@ -13,7 +13,8 @@ The Python API (each function takes a config: a YAML path, a mapping, or the res
 
 Importing the package turns on JAX's float64 mode (the reference precision of every computation here);
 set the environment variable ``MCDESIGN_X64=0`` before import to keep JAX's float32 default. Float32 fast
-paths are selected explicitly (``precision: float32`` in configs).
+paths are selected explicitly (``precision: float32`` in configs). JAX's persistent compilation cache is on
+(:mod:`mcdesign.cache`; ``MCDESIGN_CACHE=0`` turns it off).
 """
 
 import os as _os
@@ -30,6 +31,10 @@ import jax as _jax  # noqa: E402
 
 if _os.environ.get("MCDESIGN_X64", "1") != "0":
     _jax.config.update("jax_enable_x64", True)
+
+from .cache import enable_compilation_cache  # noqa: E402
+
+enable_compilation_cache()
 
 from .version import __version__  # noqa: E402
 from .config import ConfigError  # noqa: E402

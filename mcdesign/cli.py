@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import traceback
 from pathlib import Path
@@ -20,6 +21,7 @@ import yaml
 from . import api
 from .version import __version__
 from .config import ConfigError
+from .logs import configure
 from .metrics import to_jsonable
 from .registry import MODELS, model_spec
 
@@ -101,7 +103,8 @@ def _with_set(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mcdesign", description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="version", version=f"mcdesign {__version__}")
-    ap.add_argument("-v", "--verbose", action="store_true", help="show tracebacks of internal errors")
+    ap.add_argument("-v", "--verbose", action="store_true", help="more messages, and tracebacks of internal errors")
+    ap.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = ap.add_subparsers(dest="command", required=True)
     a = sub.add_parser("analyze", help="one design: hover, linear model, controllability, LQR, saturation")
     a.add_argument("config")
@@ -148,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    configure(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
         return args.func(args)
     except ConfigError as e:

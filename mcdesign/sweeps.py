@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import platform
 import shutil
@@ -37,10 +38,10 @@ import numpy as np
 import yaml
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from tqdm.auto import tqdm
 
 from .version import __version__
 from .config import ConfigError
+from .logs import Progress, logger
 from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, save_npz, write_dataset
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
@@ -159,9 +160,9 @@ def _barrier(name: str) -> None:
         multihost_utils.sync_global_devices(name)
 
 
-def _log(msg: str) -> None:
+def _log(msg: str, level: int = logging.INFO) -> None:
     if jax.process_index() == 0:
-        print(f"mcdesign: {msg}", file=sys.stderr)
+        logger.log(level, msg)
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -198,7 +199,7 @@ class OutputLock:
                     raise ConfigError("--out", f"{self.path.parent} is in use by another sweep (pid "
                                       f"{holder.get('pid')} on {holder.get('host')}); wait for it, or use "
                                       f"another folder") from None
-                _log(f"taking over the stale lock {self.path} (its process {holder} is gone)")
+                _log(f"taking over the stale lock {self.path} (its process {holder} is gone)", logging.WARNING)
                 self.path.unlink(missing_ok=True)
                 continue
             with os.fdopen(fd, "w") as f:
@@ -266,7 +267,7 @@ class CheckpointStore:
                 try:
                     old = json.loads(manifest.read_text()).get("config_hash")
                 except (OSError, ValueError, AttributeError):
-                    _log(f"unreadable manifest {manifest}: discarding the checkpoints")
+                    _log(f"unreadable manifest {manifest}: discarding the checkpoints", logging.WARNING)
             if self.dir.exists() and (restart or old != self.hash):
                 if any(self.dir.glob("*.npz")):
                     why = "--restart given" if restart else ("the config changed" if old else "no valid manifest")
@@ -291,12 +292,12 @@ class CheckpointStore:
         try:
             rec = load_npz(path)
         except Exception as e:  # noqa: BLE001 - a damaged zip/npy raises many kinds of error
-            _log(f"checkpoint {path} is unreadable ({type(e).__name__}): recomputing its cells")
+            _log(f"checkpoint {path} is unreadable ({type(e).__name__}): recomputing its cells", logging.WARNING)
             return None
         meta_ok = (str(rec.get("_stage", "")) == stage and str(rec.get("_config_hash", "")) == self.hash
                    and int(rec.get("_format", -1)) == CHECKPOINT_FORMAT and "_cells" in rec)
         if not meta_ok or any(np.shape(v)[:1] != rec["_cells"].shape for k, v in rec.items() if not k.startswith("_")):
-            _log(f"checkpoint {path} belongs to another sweep or is malformed: recomputing its cells")
+            _log(f"checkpoint {path} belongs to another sweep or is malformed: recomputing its cells", logging.WARNING)
             return None
         return rec
 
@@ -333,8 +334,8 @@ def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, p
     n_chunks = int(np.ceil(todo_cells.size / chunk))
     pid, nproc = jax.process_index(), jax.process_count()
     mine = [i for i in range(n_chunks) if i % nproc == pid]
-    bar = tqdm(total=sum(min(chunk, todo_cells.size - i * chunk) for i in mine), desc=stage.label, unit=stage.unit,
-               disable=not progress or pid != 0 or not mine, dynamic_ncols=True, mininterval=0.5)
+    bar = Progress(sum(min(chunk, todo_cells.size - i * chunk) for i in mine), stage.label, stage.unit,
+                   enabled=progress and pid == 0)
     for i in mine:
         part = todo_cells[i * chunk:(i + 1) * chunk]
         res = stage.compute(pad_rows(part, chunk), done)
