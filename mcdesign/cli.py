@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -149,10 +150,23 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def check_backend() -> None:
+    """Start JAX's backend now, so that an unusable platform choice is one clear line, not a traceback later."""
+    try:
+        jax.devices()
+    except Exception as e:  # noqa: BLE001 - JAX raises RuntimeError or AssertionError here
+        chosen = os.environ.get("JAX_PLATFORMS", "")
+        detail = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ConfigError("JAX_PLATFORMS" if chosen else "jax", f"no usable JAX backend for {chosen or 'this machine'!r} "
+                          f"({detail}); unset JAX_PLATFORMS or install the matching jaxlib (e.g. mcdesign[cuda])") from None
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     configure(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
+        if args.command != "config":
+            check_backend()
         return args.func(args)
     except ConfigError as e:
         print(f"mcdesign: config error: {e}", file=sys.stderr)
