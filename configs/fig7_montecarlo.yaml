@@ -1,7 +1,7 @@
 # Section 5 design study: the simplified mechanical model of 5.1 (data/monospinner.yaml, design_study:
 # inferred frame, component masses, rods) with the electronics position gridded over the design frame.
 # Fig. 7 at the paper's resolution (0.02 m, ~400 cells x 200 vehicles x 10 s at 1 kHz = 8e8 vehicle-steps): a GPU job
-# (a few minutes there; hours on 2 CPU cores). Perturbation ranges are a documented choice (docs/montecarlo.md).
+# (a few minutes there; hours on 2 CPU cores). Perturbation ranges are a documented choice (docs/monospinner.md, Monte Carlo).
 model: monospinner
 vehicle:
   components:

@@ -1,4 +1,4 @@
-# Section 7 of Michieletto et al. (seeds/002): the three-phase simulation (Fig. 4) and the nine initial
+# Section 7 of Michieletto et al. ("Hierarchical nonlinear control for multi-rotor asymptotic stabilization based on zero-moment direction"): the three-phase simulation (Fig. 4) and the nine initial
 # attitudes (Fig. 5), each without and with the realistic effects.
 #   mcdesign simulate configs/hexarotor_simulate.yaml --out out/hexarotor
 # Every key is optional except `model`; defaults come from mcdesign/data/hexarotor_michieletto.yaml.

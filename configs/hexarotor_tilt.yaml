@@ -1,4 +1,4 @@
-# Monte Carlo design study of the rotor tilt angles of the star hexarotor (seeds/002, Section 7):
+# Monte Carlo design study of the rotor tilt angles of the star hexarotor (Michieletto et al., zero-moment direction, Section 7):
 # perturbed vehicles (mass, inertia, rotor coefficients, rotor positions and axes) with the realistic
 # effects, flying the phase-2 manoeuvre (tilted hover, move from (0,0,1) to (1,1,1)).
 #   mcdesign sweep configs/hexarotor_tilt.yaml --out out/hexarotor_tilt [--resume]
