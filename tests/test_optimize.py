@@ -19,10 +19,11 @@ import pytest
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.cli import main
-from mcdesign.config import ConfigError, load_yaml
-from mcdesign.monospinner.optimize import Compiled, closed_form, draw_starts, make_problem, optimize, parse_optimize
+from mcdesign.config import ConfigError, load_yaml, validate_config
+from mcdesign.monospinner.optimize import Compiled, Problem, closed_form, draw_starts, make_problem, optimize
+from mcdesign.monospinner.schema import OptimizeConfig
 
-from .conftest import REPO
+from .conftest import REPO, monospinner_config
 
 B = 8  # batch of every call of the compiled function
 SAT, MC = (1.0, 0.0), (0.0, 1.0)
@@ -40,8 +41,8 @@ def small_cfg() -> dict:
 
 @pytest.fixture(scope="module")
 def comp():
-    _, ocfg, prob = make_problem(small_cfg())
-    return Compiled.of(prob, ocfg["learning_rate"], ocfg["iterations"])
+    _, ocfg, prob = make_problem(monospinner_config(small_cfg()))
+    return Compiled.of(prob, ocfg.learning_rate, ocfg.iterations)
 
 
 def evaluate(comp, u, w):
@@ -136,16 +137,15 @@ def test_optimizer_beats_grid_with_fewer_evaluations(comp):
 def test_variables_arm_and_mass_rebuild_the_config(comp):
     """Arm variables at their config values reproduce the config's points; moving them moves the point on its arm
     (rods follow); a mass variable changes the total mass by its increment."""
-    setup, _, prob = make_problem(small_cfg())
+    setup, _, prob = make_problem(monospinner_config(small_cfg()))
     names = setup.vehicle_data[0].names
     block = {"variables": [
         {"kind": "arm_angle", "point": "battery", "pivot": "hub", "bounds": [90, 150]},
         {"kind": "arm_length", "point": "battery", "pivot": "hub", "bounds": [0.1, 0.2]},
         {"kind": "arm_length", "point": "motor", "pivot": "hub", "bounds": [0.12, 0.2]},
         {"kind": "mass", "point": "electronics", "bounds": [0.02, 0.08]}]}
-    ocfg = {**prob.ocfg, **parse_optimize(block, names)}
-    from mcdesign.monospinner.optimize import Problem
-
+    base = {k: v for k, v in prob.ocfg.to_dict().items() if k not in ("initial", "reference")}
+    ocfg = validate_config(OptimizeConfig, {**base, **block}, "optimize")
     p2 = Problem(setup, ocfg, use_montecarlo=False)
     x0 = p2.config_values()
     np.testing.assert_allclose(x0, [120.0, 0.15, 0.15, 0.045], atol=1e-7)
@@ -174,7 +174,7 @@ def test_variables_arm_and_mass_rebuild_the_config(comp):
 ])
 def test_config_errors_name_the_field(block, field):
     with pytest.raises(ConfigError) as e:
-        parse_optimize(block, ("motor", "hub", "battery", "electronics"))
+        validate_config(OptimizeConfig, block, "optimize").check_points(("motor", "hub", "battery", "electronics"))
     assert e.value.field == field
 
 
