@@ -16,6 +16,7 @@ from .models import ModelSpec
 from .registry import model_of, model_spec
 from .results import read_dataset
 from .sweeps import run_sweep
+from .timing import Timer
 
 __all__ = ["load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot"]
 
@@ -59,16 +60,18 @@ def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
 
 
 def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
-          resume: bool = True, record: int = 0, progress: bool = True):
+          resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None):
     """Evaluate the config's grid study and return its ``xarray.Dataset``.
 
     With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; ``resume=False`` discards them),
     ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``."""
-    spec, cfg = _resolve(config, overrides)
+    timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
-    study = _offered(spec, "study")(cfg)
-    return run_sweep(study, out, restart=not resume, record=record, progress=progress)
+    with timer.section("config"):
+        spec, cfg = _resolve(config, overrides)
+        study = _offered(spec, "study")(cfg)
+    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer)
 
 
 def simulate(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:

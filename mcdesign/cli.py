@@ -25,6 +25,7 @@ from .config import ConfigError
 from .logs import configure
 from .metrics import to_jsonable
 from .registry import MODELS, model_spec
+from .timing import Timer, process_age_s
 
 __all__ = ["main", "build_parser"]
 
@@ -61,9 +62,10 @@ def init_distributed(args) -> None:
 
 
 def cmd_sweep(args) -> int:
-    cfg = api.load_config(args.config, args.set)
+    timer = Timer()
+    timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
     init_distributed(args)
-    api.sweep(cfg, out=args.out, resume=not args.restart, record=args.record)
+    api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
@@ -162,7 +164,9 @@ def check_backend() -> None:
 
 
 def main(argv=None) -> int:
+    startup = process_age_s()
     args = build_parser().parse_args(argv)
+    args.startup_s = startup
     configure(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
         if args.command != "config":

@@ -42,6 +42,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .version import __version__
 from .config import ConfigError
 from .logs import Progress, logger
+from .timing import Timer
 from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, save_npz, write_dataset
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
@@ -318,7 +319,13 @@ def _default_fill(a: np.ndarray):
     return np.nan
 
 
-def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, progress: bool) -> dict:
+def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, progress: bool,
+               timer: Timer) -> dict:
+    with timer.section(stage.name):
+        return _compute_stage(stage, grid, done, store, progress, timer)
+
+
+def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
     cells = np.arange(grid.n) if stage.select is None else np.asarray(stage.select(done), dtype=np.int64)
     if cells.size == 0:
         return {}
@@ -343,6 +350,11 @@ def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, p
         bar.update(part.size)
     bar.close()
     _barrier(f"stage-{stage.name}")
+    with timer.section("gather"):
+        return _gather(stage, grid, cells, store)
+
+
+def _gather(stage, grid, cells, store) -> dict:
     have = {}
     for rec in store.load_stage(stage.name):
         for j, c in enumerate(rec["_cells"]):
@@ -390,44 +402,58 @@ def provenance() -> dict:
 
 
 def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = False, record: int = 0,
-              progress: bool = True):
+              progress: bool = True, timer: Timer | None = None):
     """Evaluate every cell of ``study`` and return its ``xarray.Dataset``.
 
     With ``out``: the folder is checked and locked first (one sweep per folder), checkpoints go to
     ``OUT/checkpoints`` (rerunning continues; ``restart`` discards them), the results to ``OUT/results.nc``
     (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and the study's figures
-    next to them. Without ``out`` nothing is written.
+    next to them. Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
+    it) go to the attribute ``timing_json`` (``timer`` may hold sections timed before, e.g. config loading).
     """
+    timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
     out = None if out is None else Path(out)
     if out is None:
-        return _sweep(study, None, restart, record, progress)
+        return _sweep(study, None, restart, record, progress, timer)
     if jax.process_index() == 0:
         check_output_folder(out)
         remove_stale_temporaries(out)
         with OutputLock(out):
-            return _sweep(study, out, restart, record, progress)
-    return _sweep(study, out, restart, record, progress)
+            return _sweep(study, out, restart, record, progress, timer)
+    return _sweep(study, out, restart, record, progress, timer)
 
 
-def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool):
+def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer):
     t0 = time.time()
     grid = Grid(study.axes())
     store = CheckpointStore(out, config_hash(study.config), restart)
     results: dict[str, np.ndarray] = {}
     for stage in study.stages(grid):
-        results.update(_run_stage(stage, grid, results, store, progress))
-    trajectories = study.trajectories(record, results) if record else None
-    ds = study.to_dataset(grid, results)
-    cfg = study.config.to_dict() if hasattr(study.config, "to_dict") else study.config
-    ds.attrs.update({"model": study.model, "seed": int(study.seed), "config_yaml": yaml.safe_dump(cfg, sort_keys=False),
-                     **provenance(), "elapsed_s": float(time.time() - t0)})
+        results.update(_run_stage(stage, grid, results, store, progress, timer))
+    with timer.section("record"):
+        trajectories = study.trajectories(record, results) if record else None
+    with timer.section("dataset"):
+        ds = study.to_dataset(grid, results)
+        cfg = study.config.to_dict() if hasattr(study.config, "to_dict") else study.config
+        ds.attrs.update({"model": study.model, "seed": int(study.seed),
+                         "config_yaml": yaml.safe_dump(cfg, sort_keys=False), **provenance()})
     if out is not None and jax.process_index() == 0:
-        write_dataset(ds, out / "results.nc")
-        if trajectories is not None:
-            save_npz(out / "trajectories.npz", **trajectories)
-        for p in study.plot(ds, out):
-            _log(f"figure: {p}")
+        with timer.section("write"):
+            ds.attrs.update(_timing_attrs(timer, t0))
+            write_dataset(ds, out / "results.nc")
+            if trajectories is not None:
+                save_npz(out / "trajectories.npz", **trajectories)
+        with timer.section("plot"):
+            for p in study.plot(ds, out):
+                _log(f"figure: {p}")
+    ds.attrs.update(_timing_attrs(timer, t0))
+    logger.debug("wall time by stage (s, of which compilation):\n%s", "\n".join(
+        f"  {k:<24} {v['wall_s']:9.3f}  {v['compile_s']:9.3f}" for k, v in timer.table().items()))
     _barrier("sweep-done")
     return ds
+
+
+def _timing_attrs(timer: Timer, t0: float) -> dict:
+    return {"elapsed_s": float(time.time() - t0), "timing_json": json.dumps(timer.table())}
