@@ -155,3 +155,19 @@ def paper_json() -> dict:
     lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
     assert len(lines) == 1, "--json must print exactly one JSON object"
     return json.loads(lines[0])
+
+
+def parse_montecarlo(block: dict, field: str = "montecarlo"):
+    """The typed ``montecarlo:`` block of a mapping (what :func:`mcdesign.monospinner.loop.build` takes)."""
+    from mcdesign.monospinner.schema import MonteCarloConfig
+
+    return validate_config(MonteCarloConfig, block, field)
+
+
+def run_sweep(cfg: dict, out=None, **kw):
+    """The Monospinner grid study of a config mapping through the shared driver."""
+    from mcdesign.monospinner.study import MonospinnerStudy
+    from mcdesign.sweeps import run_sweep as drive
+
+    kw.setdefault("progress", False)
+    return drive(MonospinnerStudy(monospinner_config(cfg)), out, **kw)

@@ -20,10 +20,10 @@ import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
 from mcdesign.monospinner.fused import _normals, fused_monte_carlo
-from mcdesign.monospinner.loop import build, parse_montecarlo
+from mcdesign.monospinner.loop import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from mcdesign.monospinner.study import run_sweep
+from tests.conftest import parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"

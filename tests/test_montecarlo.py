@@ -19,10 +19,10 @@ import yaml
 import mcdesign  # noqa: F401
 from mcdesign.config import load_yaml
 from mcdesign.engine import vehicle_keys
-from mcdesign.monospinner.loop import build, cell_montecarlo, parse_montecarlo
+from mcdesign.monospinner.loop import build, cell_montecarlo
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from mcdesign.monospinner.study import run_sweep
+from tests.conftest import parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"

@@ -35,8 +35,8 @@ from mcdesign.monospinner.analysis import design
 from mcdesign.cli import main
 from mcdesign.config import load_yaml
 from mcdesign.monospinner.saturation import discrete_controller, extended_system, saturation_of_design
-from mcdesign.monospinner.analyze import load_setup
-from mcdesign.monospinner.study import _cell_params
+from tests.conftest import load_setup
+from mcdesign.monospinner.vehicle import vehicle_with_point
 from tests.conftest import PAPER_CONFIG, REPO
 
 FIG6_CONFIG = REPO / "configs" / "fig6_saturation.yaml"
@@ -294,7 +294,7 @@ def test_grad_log10_p_sat_wrt_electronics_position():
     noise, control = setup.noise, setup.control
 
     def log10_p(xy):
-        p = _cell_params(comp, aero, "electronics", 0.0, xy, jnp.float64)
+        p = vehicle_with_point(comp, aero, "electronics", jnp.stack([xy[0], xy[1], jnp.zeros((), xy.dtype)]), jnp.float64)
         d = design(p, control["lqr_costs"], setup.opts)
         s = saturation_of_design(d, noise, control)
         return s.log10_p_sat, d.hover.ok & s.ok

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mcdesign.monospinner.schema import parse_vehicle
+from mcdesign.config import validate_config
+from mcdesign.monospinner.schema import VehicleConfig
 from mcdesign.monospinner import vehicle as V
 from mcdesign.monospinner.vehicle import PAPER_KEYS, Components, VehicleParams
 
@@ -155,8 +156,9 @@ def test_config_components_form(design_frame):
                    "electronics": {"position": pts[3], "mass": ms[3]}},
         "rods": [["hub", "motor"], ["hub", "battery"], ["hub", "electronics"]],
         "rod_density": rho, "propeller_at": "motor", "thrust_direction": [0.0, 0.0, 1.0]}, **AERO}
-    kind, (comp, aero) = parse_vehicle(block)
-    assert kind == "components"
+    v = validate_config(VehicleConfig, block, "vehicle")
+    assert v.kind == "components"
+    comp, aero = v.components.components(), v.aero()
     a, b = vehicle_from_components(comp, aero), vehicle_from_components(c, AERO)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-14, atol=1e-16)
