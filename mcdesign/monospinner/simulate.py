@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, validate_config
 from ..engine import rollout, vehicle_keys
 from ..metrics import settling_time, to_jsonable
 from ..plots import save_figure
@@ -38,8 +38,9 @@ from ..results import atomic_write_bytes
 from . import analyze, loop
 from .analysis import design
 from .plots import plot_time_history
+from .schema import MonospinnerConfig
 
-__all__ = ["simulate", "run_scenarios", "summarize_scenario", "plot_scenario", "SCENARIOS"]
+__all__ = ["simulate", "resolve", "run_scenarios", "summarize_scenario", "plot_scenario", "SCENARIOS"]
 
 SCENARIOS = ("step", "launch")
 FIGURES = {"step": ("fig8_step", "Reference step (Fig. 8)"), "launch": ("fig9_launch", "Hand launch (Fig. 9)")}
@@ -84,8 +85,9 @@ def run_scenarios(setup: analyze.Setup, mc_base: dict, *, vehicles: int = 20, se
                   duration_s: float | None = None, dtype=jnp.float64) -> dict:
     """Recorded closed loops of the Fig. 8 step and the Fig. 9 hand launch (numpy arrays).
 
-    ``setup``: :func:`mcdesign.monospinner.analyze.load_setup` of the config; ``mc_base``: the dict of
-    :func:`mcdesign.monospinner.loop.parse_montecarlo` (duration, step, launch, perturbation, failure distance,
+    ``setup``: the resolved :class:`mcdesign.monospinner.analyze.Setup` (``.params()``, ``.opts``, ``.control``,
+    ``.noise``); ``mc_base``: the flat ``montecarlo`` settings that :func:`mcdesign.monospinner.loop.build` takes
+    (:meth:`mcdesign.monospinner.schema.MonteCarloConfig.settings`: duration, step, launch, perturbation, failure distance,
     record interval, noise on/off); ``vehicles``: perturbed vehicles per scenario (lanes 1..vehicles; lane 0 is
     the noise-free nominal vehicle); ``seed``: the lane keys are ``vehicle_keys(seed, [scenario index], n)``
     (lane ``v`` of scenario ``s`` gets ``fold_in(fold_in(PRNGKey(seed), s), v)``; the rollout splits it into a
@@ -208,23 +210,29 @@ def plot_scenario(run: dict, title: str):
     return plot_time_history(t, series, full)
 
 
-def simulate(config: Any, out: Path | None = None, *, vehicles: int = 20, seed: int = 0,
+def resolve(config: Any) -> tuple[analyze.Setup, dict, int]:
+    """``(setup, mc_base, sweep seed)`` of a Monospinner config: a :class:`MonospinnerConfig`, or a mapping (or an
+    object with ``to_dict()``) validated into one."""
+    if not isinstance(config, MonospinnerConfig):
+        data = config.to_dict() if hasattr(config, "to_dict") else config
+        config = validate_config(MonospinnerConfig, data)
+    return analyze.Setup.of(config), config.montecarlo.settings(), int(config.sweep.seed)
+
+
+def simulate(config: Any, out: Path | None = None, *, vehicles: int = 20, seed: int | None = None,
              settle_tol_m: float = 0.05) -> dict:
     """``mcdesign simulate`` for a Monospinner config: the Fig. 8 step and the Fig. 9 hand launch.
 
-    ``config``: the config as a dict, or a typed config with ``to_dict()``; its ``montecarlo`` block (the
-    defaults of :func:`mcdesign.monospinner.loop.parse_montecarlo` when absent) sets the duration (s), the step
-    (time s, size m in the E frame, ramp s), the launch (rate fraction, roll/pitch deg), the perturbation, the
-    failure distance (m), the noise switch and the record interval; a ``sweep.seed`` is used when present,
-    else ``seed``. With ``out``: ``fig8_step`` and ``fig9_launch`` (png + svg) and ``simulate.json``.
-    Returns the JSON-able summary ``{"model", "seed", "vehicles", "step": {...}, "launch": {...}}``.
+    ``config``: a :class:`mcdesign.monospinner.schema.MonospinnerConfig` or a config mapping. Its ``montecarlo``
+    block sets the duration (s), the step (time s, size m in the E frame, ramp s), the launch (rate fraction,
+    roll/pitch deg), the perturbation, the failure distance (m), the noise switch, the record interval and the
+    precision; ``vehicles`` perturbed vehicles per scenario; ``seed`` (default: ``sweep.seed``).
+    With ``out``: ``fig8_step`` and ``fig9_launch`` (png + svg) and ``simulate.json`` there.
+    Returns the JSON-able summary ``{"model", "seed", "vehicles", "duration_s", "control_rate_hz", "step": {...},
+    "launch": {...}}`` (see :func:`summarize_scenario`; plus ``"figures"`` with ``out``).
     """
-    cfg = config.to_dict() if hasattr(config, "to_dict") else config
-    if not isinstance(cfg, dict):
-        raise ConfigError("", f"expected a config mapping, got {type(cfg).__name__}")
-    setup = analyze.load_setup(cfg)
-    mc_base = loop.parse_montecarlo(cfg.get("montecarlo") or {})
-    seed = int((cfg.get("sweep") or {}).get("seed", seed))
+    setup, mc_base, sweep_seed = resolve(config)
+    seed = sweep_seed if seed is None else int(seed)
     dtype = jnp.float32 if mc_base["precision"] == "float32" else jnp.float64
     runs = run_scenarios(setup, mc_base, vehicles=vehicles, seed=seed, dtype=dtype)
     summary = {"model": "monospinner", "seed": seed, "vehicles": vehicles, "duration_s": mc_base["duration_s"],
