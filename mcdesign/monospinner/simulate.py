@@ -132,7 +132,8 @@ def run_scenarios(setup: analyze.Setup, mc_base: dict, *, vehicles: int = 20, se
 
 
 def _stats(v: np.ndarray) -> dict:
-    """Nominal (lane 0) value and median/max over the perturbed lanes (non-finite entries ignored)."""
+    """Nominal (lane 0) value and median/max over the perturbed lanes whose value is finite (a lane that never
+    settles has an infinite settle time and is left out: see ``settled_fraction``)."""
     rest = v[1:]
     fin = rest[np.isfinite(rest)]
     return {"nominal": v[0], "median": np.median(fin) if fin.size else np.nan,
@@ -143,7 +144,8 @@ def summarize_scenario(run: dict, *, settle_tol_m: float = 0.05) -> dict:
     """The summary numbers of one scenario of :func:`run_scenarios` (SI units; see the module docstring).
 
     ``settle_time_s``: per lane, :func:`mcdesign.metrics.settling_time` of ``|s^E - s_ref^E| <= settle_tol_m``
-    from the event time (``inf`` -> null in JSON when the last sample is outside); ``max_deviation_m``: the
+    from the event time (``inf`` -> null in JSON when the last sample is outside), ``settled_fraction`` the share
+    of perturbed lanes with a finite one; ``max_deviation_m``: the
     largest ``|s^E - s_ref^E|`` at or after the event; ``overshoot_m`` (step only): the largest excursion along
     the step direction beyond the final reference, ``max_t (s^E(t) - s^E(0)) . d - |size|`` with ``d`` the unit
     step direction (0 when it never passes it); ``recovered_fraction``: share of the perturbed lanes that did not
@@ -160,7 +162,9 @@ def summarize_scenario(run: dict, *, settle_tol_m: float = 0.05) -> dict:
     n = recovered.shape[0] - 1
     out = {"vehicles": n, "duration_s": run["duration_s"], "event_time_s": t0, "settle_tol_m": settle_tol_m,
            "noise": run["noise"], "perturbed": run["perturb"],
-           "settle_time_s": _stats(settle), "max_deviation_m": _stats(max_dev),
+           "settle_time_s": _stats(settle),
+           "settled_fraction": float(np.mean(np.isfinite(settle[1:]))) if n else float("nan"),
+           "max_deviation_m": _stats(max_dev),
            "final_distance_m": _stats(run["final_distance"]),
            "nominal_recovered": bool(recovered[0]),
            "recovered_fraction": float(np.mean(recovered[1:])) if n else float("nan"),

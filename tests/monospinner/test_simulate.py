@@ -60,7 +60,7 @@ def test_shapes_and_summary_keys(runs):
         assert r["omega_B"].shape == (N + 1, n_t, 3) and r["f"].shape == r["f_com"].shape == (N + 1, n_t)
         s = summarize_scenario(r)
         for key in ("vehicles", "duration_s", "settle_time_s", "max_deviation_m", "recovered_fraction",
-                    "nominal_recovered", "final_distance_m"):
+                    "nominal_recovered", "final_distance_m", "settled_fraction"):
             assert key in s, key
         assert s["vehicles"] == N and s["duration_s"] == pytest.approx(6.0)
     assert "overshoot_m" in summarize_scenario(runs["step"])
