@@ -77,17 +77,18 @@ def main(argv=None):
     from mcdesign.config import load_yaml
     from mcdesign.monospinner.dynamics import inertial_dynamics
     from mcdesign.engine import monte_carlo
-    from mcdesign.monospinner.loop import build, nominal_closed_loop, parse_montecarlo
-    from mcdesign.monospinner.analyze import load_setup
+    from mcdesign.monospinner.loop import build, nominal_closed_loop
+    from mcdesign.monospinner.schema import MonospinnerConfig, MonteCarloConfig
+    from mcdesign.monospinner.analyze import Setup
 
     dtype = jnp.float32 if args.precision == "float32" else jnp.float64
-    setup = load_setup(load_yaml(REPO / "configs" / "monospinner_paper.yaml"))
+    setup = Setup.of(MonospinnerConfig.model_validate(load_yaml(REPO / "configs" / "monospinner_paper.yaml")))
     p = setup.params()
     d = jax.jit(design)(p, setup.control["lqr_costs"])
     pp64, cp64, _ = nominal_closed_loop(d, setup.noise, setup.control)
     cast = lambda t: jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)  # noqa: E731
     pp, cp = cast(pp64), cast(cp64)
-    mc = parse_montecarlo({"duration_s": args.duration, "scenario": "hover", "noise": True})
+    mc = MonteCarloConfig.model_validate({"duration_s": args.duration, "scenario": "hover", "noise": True})
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     mplant = M.MjxPlant(plant, p, timestep=scen.dt)
     mplant_smooth = M.MjxPlant(plant, p, timestep=scen.dt, pipeline="smooth")

@@ -29,8 +29,9 @@ import jax.numpy as jnp
 from mcdesign.monospinner.analysis import design
 from mcdesign.config import load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.monospinner.loop import build, nominal_closed_loop, parse_montecarlo
-from mcdesign.monospinner.analyze import load_setup
+from mcdesign.monospinner.loop import build, nominal_closed_loop
+from mcdesign.monospinner.schema import MonospinnerConfig, MonteCarloConfig
+from mcdesign.monospinner.analyze import Setup
 
 ROOT = Path(__file__).resolve().parents[1]
 PEAK_FP32 = {"H100": 67e12, "H200": 67e12}
@@ -38,10 +39,10 @@ PEAK_FP32 = {"H100": 67e12, "H200": 67e12}
 
 def setup_loop(steps: int, substeps: int):
     cfg = load_yaml(ROOT / "configs" / "monospinner_paper.yaml")
-    s = load_setup(cfg)
+    s = Setup.of(MonospinnerConfig.model_validate(cfg))
     d = design(s.params(), s.control["lqr_costs"], s.opts)
     pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
-    mc = parse_montecarlo({"vehicles": 1, "duration_s": steps / s.control["rate_hz"], "substeps": substeps,
+    mc = MonteCarloConfig.model_validate({"vehicles": 1, "duration_s": steps / s.control["rate_hz"], "substeps": substeps,
                            "record_every": 1})
     return s, pp, cp, build(mc, s.control, s.opts)
 
