@@ -27,6 +27,7 @@ class ConfigError(ValueError):
 
     def __init__(self, field: str, message: str):
         self.field = field
+        self.message = message
         super().__init__(f"{field}: {message}")
 
 
@@ -194,8 +195,8 @@ def validate_config(model: type[M], data: Any, prefix: str = "") -> M:
         ctx = err.get("ctx", {})
         inner = ctx.get("error")
         if isinstance(inner, ConfigError):
-            raise ConfigError(field_name(err["loc"], prefix) + ("." + inner.field if inner.field else ""),
-                              inner.message) from None
+            name = ".".join(p for p in (field_name(err["loc"], prefix), inner.field) if p)
+            raise ConfigError(name, inner.message) from None
         name = field_name(err["loc"], prefix) or prefix or model.__name__
         raise ConfigError(name, _message(err)) from None
 
