@@ -1,4 +1,5 @@
-"""Zero-moment-direction hierarchical controller (Michieletto, Cenedese, Zaccarian, Franchi; ``seeds/002``).
+"""Zero-moment-direction hierarchical controller (Michieletto, Cenedese, Zaccarian, Franchi, "Hierarchical nonlinear
+control for multi-rotor asymptotic stabilization based on zero-moment direction").
 
 Two halves:
 
@@ -8,21 +9,23 @@ Two halves:
 * **controller** (19)-(29): state ``(q_d, f)``; ``omega_d`` (25) plus the orientation term of Remark 3 (63)-(64);
   ``omega_dd`` is the *exact* time derivative of ``omega_d`` along the closed-loop solutions (a forward-mode
   derivative of (25)/(63) along ``p' = v``, ``m v' = -m g e3 + R(q) d* f``, (23), (26)), not Box 1 (30)-(35),
-  which equals it only on ``q = q_d`` (see ERRATA "002"; Box 1 with its typos fixed is kept as
-  ``omega_dd="box1"`` for comparison).
+  which equals it only on ``q = q_d`` (Box 1 with its sign and typo errors fixed is kept as ``omega_dd="box1"``
+  for comparison; its linearized closed loop is unstable).
 
 Working form of Remark 3 (the printed ``q_r^-1 o q_Delta`` of (62) cannot work): the orientation error is
 ``q'_Delta = q_r^-1 o q_d`` (``remark3="qd"``, default) or ``q_r^-1 o q`` (``remark3="q"``); ``"printed"`` keeps
 (62) as printed, for demonstration only. ``omega'_d = -k_q d* d*^T eps'_Delta`` (64); ``V' = 2 (1 - eta')``.
 
-The controller runs at a fixed period ``dt``: at each step it computes ``u`` from the (delayed, sampled) measurement
-and its state, then advances ``(q_d, f)`` over ``dt`` with one RK4 step of (23), (26) with the measurement held.
+The controller runs at a fixed period ``dt`` (s): at each step it computes ``u`` from the (delayed, sampled)
+measurement and its state, then advances ``(q_d, f)`` over ``dt`` with one RK4 step of (23), (26) with the
+measurement held (the command is held over the period: zero-order hold).
 The command handed to the plant is a dict whose ``"u"`` is the generalized input (8); the other entries
 (``f``, ``q_d``, ``omega_d``, ``omega_dd``) ride along so that scenarios can record them (the engine's ``record``
 sees the command but not the controller state).
 
-References ``ref`` are dicts ``{"p": p_r, "d": d*, "q_r": q_r, "k_q": k_q}``: ``d*`` may change between phases
-(any direction in ``Im(F M_bar)``; ``u_bar = G d*`` with ``G = M_bar (F M_bar)^+``).
+References ``ref`` are dicts ``{"p": p_r, "d": d*, "q_r": q_r, "k_q": k_q}`` (world frame, m; unit vector;
+quaternion; 1/s): ``d*`` (body frame) may change between phases (any direction in ``Im(F M_bar)``;
+``u_bar = G d*`` with ``G = M_bar (F M_bar)^+``).
 """
 
 from __future__ import annotations
@@ -36,7 +39,9 @@ import numpy as np
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.integrate import rk4_step
-from .plant import HZ, MultirotorPlant, quat_conj, quat_mul, quat_to_rot
+from mcdesign.rotations import quat_conjugate, quat_multiply, quat_normalize, quat_to_rotmat
+
+from .plant import HZ, MultirotorPlant
 
 __all__ = ["AssumptionError", "ZeroMomentAnalysis", "analyze", "null_space", "controller_params",
            "ZeroMomentController", "DelayedSampledFeedback", "ideal_closed_loop_rhs"]
@@ -59,6 +64,8 @@ def null_space(A, rtol=1e-9):
 
 @dataclass
 class ZeroMomentAnalysis:
+    """What :func:`analyze` finds for one vehicle (``F`` in N, ``M`` in N m, per unit generalized input)."""
+
     F: np.ndarray
     M: np.ndarray
     rank_F: int
@@ -72,8 +79,8 @@ class ZeroMomentAnalysis:
     zero_moment_dim: int        # dim Im(F M_bar): the set of zero-moment directions is that subspace's sphere
     d_star: np.ndarray          # (17)
     u_bar: np.ndarray           # Prop. 1: M u_bar = 0, F u_bar = d*
-    hover_u: np.ndarray | None  # u_bar m g (static hover with R(q) d* = e3)
-    hover_rates_hz: np.ndarray | None  # sqrt(u)/(2 pi); nan where u < 0 (not realizable with unidirectional rotors)
+    hover_u: np.ndarray | None  # u_bar m g ((rad/s)^2; static hover with R(q) d* = e3)
+    hover_rates_hz: np.ndarray | None  # sqrt(u)/(2 pi) (Hz); nan where u < 0 (needs a reversed rotor)
 
     @property
     def hover_feasible(self) -> bool:
@@ -139,7 +146,9 @@ def analyze(F, M, d_star=None, *, mass=None, gravity=9.81, rtol=1e-9) -> ZeroMom
 
 def controller_params(analysis: ZeroMomentAnalysis, *, mass, inertia, gravity=9.81, gains: dict,
                       f0=None, qd0=(1.0, 0.0, 0.0, 0.0)) -> dict:
-    """Controller parameter pytree from the nominal model (``f0`` defaults to ``m g``)."""
+    """Controller parameter pytree from the nominal model: ``mass`` (kg), ``inertia`` (kg m^2, diagonal or 3 x 3),
+    ``gravity`` (m/s^2), ``gains`` a mapping with ``k_pp, k_pd, k_ap, k_ad, k_Delta``; the initial force state
+    ``f0`` (N, default ``m g``) and desired attitude ``qd0``."""
     J = np.asarray(inertia, dtype=float)
     J = np.diag(J) if J.shape == (3,) else J
     g = {k: jnp.asarray(float(gains[k])) for k in ("k_pp", "k_pd", "k_ap", "k_ad", "k_Delta")}
@@ -170,16 +179,16 @@ class ZeroMomentController:
         e_p = p - ref["p"]
         e_v = v
         f_r = m * g * _e3() - kpp * e_p - kpd * e_v                                      # (22)
-        Rd = quat_to_rot(q_d)
+        Rd = quat_to_rotmat(quat_normalize(q_d))
         f_D = Rd @ d * f - f_r                                                          # (24)
         nu = kpd * kpp / m * e_p + (kpd**2 / m - kpp) * e_v - (kpd / m + kD) * f_D      # (27)
         w_d = jnp.cross(d, Rd.T @ nu) / f                                               # (25)
         if self.remark3 == "qd":
-            qp = quat_mul(quat_conj(ref["q_r"]), q_d)
+            qp = quat_multiply(quat_conjugate(ref["q_r"]), q_d)
         elif self.remark3 == "q":
-            qp = quat_mul(quat_conj(ref["q_r"]), q)
+            qp = quat_multiply(quat_conjugate(ref["q_r"]), q)
         elif self.remark3 == "printed":
-            qp = quat_mul(quat_conj(ref["q_r"]), quat_mul(quat_conj(q_d), q))
+            qp = quat_multiply(quat_conjugate(ref["q_r"]), quat_multiply(quat_conjugate(q_d), q))
         else:
             raise ValueError(f"unknown remark3 form {self.remark3!r}")
         w_d = w_d - ref["k_q"] * d * (d @ qp[1:])                                        # (63)-(64)
@@ -191,20 +200,21 @@ class ZeroMomentController:
     def controller_rhs(self, params, p, v, q, q_d, f, ref):
         """``(q_d', f')`` of (23), (26)."""
         w_d, aux = self.parts(params, p, v, q, q_d, f, ref)
-        q_d_dot = 0.5 * quat_mul(q_d, jnp.concatenate([jnp.zeros(1), w_d]))
+        q_d_dot = 0.5 * quat_multiply(q_d, jnp.concatenate([jnp.zeros(1), w_d]))
         f_dot = (aux["Rd"] @ ref["d"]) @ aux["nu"]
         return q_d_dot, f_dot
 
     def omega_dd_exact(self, params, p, v, q, w, q_d, f, ref):
         """d/dt omega_d along the closed loop: p' = v, v' = -g e3 + R(q) d* f / m, q' = q o w / 2, (23), (26)."""
-        v_dot = -params["g"] * _e3() + quat_to_rot(q) @ ref["d"] * f / params["m"]
-        q_dot = 0.5 * quat_mul(q, jnp.concatenate([jnp.zeros(1), w]))
+        v_dot = -params["g"] * _e3() + quat_to_rotmat(quat_normalize(q)) @ ref["d"] * f / params["m"]
+        q_dot = 0.5 * quat_multiply(q, jnp.concatenate([jnp.zeros(1), w]))
         q_d_dot, f_dot = self.controller_rhs(params, p, v, q, q_d, f, ref)
         fn = lambda p_, v_, q_, qd_, f_: self.omega_d(params, p_, v_, q_, qd_, f_, ref)  # noqa: E731
         return jax.jvp(fn, (p, v, q, q_d, f), (v, v_dot, q_dot, q_d_dot, f_dot))[1]
 
     def omega_dd_box1(self, params, p, v, q, q_d, f, ref):
-        """Box 1 (30)-(35) with the ERRATA fixes (signs of kappa and of k_pp^2/m; xi = 1). Remark 3 not included."""
+        """Box 1 (30)-(35) with its printed errors fixed (signs of kappa and of k_pp^2/m; xi = 1). Remark 3 not
+        included."""
         gn = params["gains"]
         m = params["m"]
         kpp, kpd, kD = gn["k_pp"], gn["k_pd"], gn["k_Delta"]
@@ -215,7 +225,7 @@ class ZeroMomentController:
         k2 = -k1 * kpp + kappa * kpd * kpp / m
         k3 = kpd * kpp / m - kpd * k1 + kappa * (kpd**2 / m - kpp)
         k4 = k1 + (kpd / m + kD) * kD - kappa * (kpd / m + kD)
-        inner = k1 * quat_to_rot(q) @ d * f + k2 * a["e_p"] + k3 * a["e_v"] + k4 * a["f_D"]
+        inner = k1 * quat_to_rotmat(quat_normalize(q)) @ d * f + k2 * a["e_p"] + k3 * a["e_v"] + k4 * a["f_D"]
         return jnp.cross(d, Rd.T @ inner) / f                                           # (30)
 
     def law(self, params, y, q_d, f, ref):
@@ -229,7 +239,7 @@ class ZeroMomentController:
             w_dd = self.omega_dd_box1(params, p, v, q, q_d, f, ref)
         else:
             raise ValueError(f"unknown omega_dd form {self.omega_dd!r}")
-        q_D = quat_mul(quat_conj(q_d), q)                                               # (28)
+        q_D = quat_multiply(quat_conjugate(q_d), q)                                     # (28)
         J = params["J"]
         tau_r = -gn["k_ap"] * q_D[1:] - gn["k_ad"] * (w - w_d) + jnp.cross(w, J @ w) + J @ w_dd   # (29)
         u = params["Mk"] @ tau_r + (params["G"] @ ref["d"]) * f                         # (19)
@@ -280,7 +290,9 @@ class DelayedSampledFeedback:
 
 
 def ideal_closed_loop_rhs(controller: ZeroMomentController, ctrl_params, plant_params, ref):
-    """Continuous-time closed loop (12) + (19)-(29) with ideal actuators: ``z = (x, q_d, f) -> z'``.
+    """Continuous-time closed loop (12) + (19)-(29) with ideal actuators: ``z = (x, q_d, f) -> z'`` (``x`` the
+    plant state dict, ``q_d`` the desired attitude, ``f`` the force state in N; the control law is evaluated
+    continuously, without the sampling of :meth:`ZeroMomentController.step`).
 
     For analysis (linearization) and for checking ``omega_dd`` against finite differences of ``omega_d``.
     """

@@ -11,9 +11,10 @@ from jax.flatten_util import ravel_pytree
 
 import mcdesign  # noqa: F401
 from mcdesign.hexarotor.controller import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
-                                              analyze, controller_params, ideal_closed_loop_rhs)
+                                           analyze, controller_params, ideal_closed_loop_rhs)
+from mcdesign.hexarotor.plant import allocation_matrices, nominal_params, star_geometry
 from mcdesign.integrate import rk4_step
-from mcdesign.hexarotor.plant import allocation_matrices, nominal_params, quat_from_rpy, star_geometry
+from mcdesign.rotations import quat_from_rpy
 
 SIGMA6 = np.array([1, -1, 1, -1, 1, -1.0])
 ALPHA = np.radians([30, -30, 30, -30, 30, -30])
@@ -116,7 +117,7 @@ def _setup(k_q=0.0, d=D_TILT, omega_dd="exact"):
 def _state(rng, q_equal=False):
     q = quat_from_rpy(*rng.uniform(-0.4, 0.4, 3))
     q_d = q if q_equal else quat_from_rpy(*rng.uniform(-0.4, 0.4, 3))
-    x = {"t": jnp.zeros(()), "p": jnp.asarray(rng.uniform(-0.5, 0.5, 3)), "q": q,
+    x = {"p": jnp.asarray(rng.uniform(-0.5, 0.5, 3)), "q": q,
          "v": jnp.asarray(rng.uniform(-0.5, 0.5, 3)), "w": jnp.asarray(rng.uniform(-0.5, 0.5, 3)),
          "rotor": jnp.zeros(6)}
     return x, q_d, jnp.asarray(M_ * G_ * rng.uniform(0.7, 1.3))
@@ -164,7 +165,7 @@ def test_box1_equals_exact_only_on_q_equal_qd():
 def _linearization(omega_dd):
     ctrl, cp, pp, ref = _setup(omega_dd=omega_dd)
     q = quat_from_rpy(np.pi / 18, 0.0, 0.0)
-    x = {"t": jnp.zeros(()), "p": ref["p"], "q": q, "v": jnp.zeros(3), "w": jnp.zeros(3), "rotor": jnp.zeros(6)}
+    x = {"p": ref["p"], "q": q, "v": jnp.zeros(3), "w": jnp.zeros(3), "rotor": jnp.zeros(6)}
     z0 = (x, q, jnp.asarray(M_ * G_))
     rhs = ideal_closed_loop_rhs(ctrl, cp, pp, ref)
     xd, qd_dot, f_dot = rhs(z0)  # the tilted hover is an equilibrium
@@ -180,8 +181,8 @@ def _linearization(omega_dd):
 def test_linearized_closed_loop_exact_is_stable_box1_is_not():
     ev_exact = _linearization("exact")
     ev_box1 = _linearization("box1")
-    assert ev_exact.real.max() < 1e-7  # zeros: clock, quaternion norms, rotation about d*, idle rotor states
-    assert np.sum(ev_box1.real > 1e-3) == 2  # ERRATA "002": two unstable eigenvalues with Box 1
+    assert ev_exact.real.max() < 1e-7  # zeros: quaternion norms, rotation about d*, idle rotor states
+    assert np.sum(ev_box1.real > 1e-3) == 2  # two unstable eigenvalues with Box 1 (30)-(35), errors fixed
 
 
 @dataclass(frozen=True)

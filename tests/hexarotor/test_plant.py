@@ -7,9 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import mcdesign  # noqa: F401
-from mcdesign.integrate import rk4_step
 from mcdesign.hexarotor.plant import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
-                                        quat_from_rpy, quat_mul, quat_to_rot, rpy_from_quat, star_geometry)
+                                      star_geometry)
+from mcdesign.integrate import rk4_step
+from mcdesign.rotations import quat_from_rpy, quat_multiply, quat_normalize, quat_to_rotmat, rpy_from_quat
 
 ALPHA = np.radians([30, -30, 30, -30, 30, -30])
 BETA = np.radians(10.0)
@@ -49,6 +50,11 @@ def test_allocation_matches_per_rotor_forces_and_moments():
     np.testing.assert_allclose(M @ u, tau, rtol=1e-10, atol=1e-14)
 
 
+def quat_to_rot(q):
+    """The plant's attitude matrix: the shared rotation of the normalized quaternion."""
+    return quat_to_rotmat(quat_normalize(q))
+
+
 def test_quaternion_helpers_match_scipy():
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -58,7 +64,7 @@ def test_quaternion_helpers_match_scipy():
         np.testing.assert_allclose(np.asarray(quat_to_rot(jnp.asarray(q))), ref.as_matrix(), atol=1e-12)
         np.testing.assert_allclose(np.asarray(rpy_from_quat(jnp.asarray(q))), [r, p, y], atol=1e-12)
         q2 = np.asarray(quat_from_rpy(*rng.uniform(-1, 1, 3)))
-        R12 = np.asarray(quat_to_rot(quat_mul(jnp.asarray(q), jnp.asarray(q2))))
+        R12 = np.asarray(quat_to_rot(quat_multiply(jnp.asarray(q), jnp.asarray(q2))))
         np.testing.assert_allclose(R12, ref.as_matrix() @ np.asarray(quat_to_rot(jnp.asarray(q2))), atol=1e-12)
 
 
@@ -123,6 +129,21 @@ def test_rate_limits_and_quantization():
     np.testing.assert_allclose(out[rates_hz < 10.0], 10.0)
     top = 10.0 + np.floor((122.88 - 10.0) / 0.12) * 0.12  # highest quantization level within the limit
     np.testing.assert_allclose(out[rates_hz > 122.88], top, atol=1e-9)
+
+
+@pytest.mark.parametrize("rate_max_hz", [122.88, np.inf])
+def test_10_bit_quantization_has_levels_0_to_1023(rate_max_hz):
+    """10 bits of 0.12 Hz: the levels 0 ... 1023, so the top applied rate is 1023 x 0.12 = 122.76 Hz, whatever the
+    rate limit above it (level 1024 = 122.88 Hz does not exist)."""
+    params = _hex_params(rate_min_hz=0.0, rate_max_hz=rate_max_hz, quant_step_hz=0.12, quant_bits=10)
+    plant = MultirotorPlant(motor_dynamics=True, quantize=True, limit_rates=True)
+    rates_hz = np.array([122.66, 122.75, 122.80, 122.83, 122.86, 122.88, 130.0, 141.0, 1e4])
+    out = np.asarray(plant.command_to_rate(params, jnp.asarray((rates_hz * HZ) ** 2))) / HZ
+    levels = out / 0.12
+    np.testing.assert_allclose(levels, np.round(levels), atol=1e-6)
+    assert np.round(levels).max() == 1023
+    np.testing.assert_allclose(out[rates_hz >= 122.82], 122.76, atol=1e-9)
+    np.testing.assert_allclose(out[:2], [122.64, 122.76], atol=1e-9)  # below the top: rounded to a level
 
 
 def test_measurement_noise_has_table2_std():
