@@ -8,7 +8,7 @@ vehicle:
   alpha_deg: [30, -30, 30, -30, 30, -30]   # (66): z_i = Rz(gamma_i) Ry(beta_i) Rx(alpha_i) e3
   beta_deg: 10
   spin_sign: [1, -1, 1, -1, 1, -1]
-  thrust_coefficient: 1.0e-5                # N per (rad/s)^2 (Table 1 prints N/Hz^2, see ERRATA)
+  thrust_coefficient: 1.0e-5                # N per (rad/s)^2 (Table 1 prints N/Hz^2, at odds with its 60-110 Hz rates)
   drag_coefficient: 1.0e-7                  # N m per (rad/s)^2
   mass: 1.5
   inertia: [0.075, 0.075, 0.15]
@@ -16,7 +16,7 @@ vehicle:
 controller:
   gains: {k_pp: 12, k_pd: 8, k_ap: 5, k_ad: 2.5, k_Delta: 1.3}
   k_q: 1.0                                  # Remark 3 gain, phase 3 only
-  omega_dd: exact                           # exact | box1 (Box 1 with the ERRATA fixes; unstable)
+  omega_dd: exact                           # exact | box1 (Box 1 with its printed errors fixed; unstable)
   remark3: qd                               # q'_Delta = q_r^-1 o q_d (working form); q | printed
 effects:
   delay_s: 0.012
@@ -24,8 +24,9 @@ effects:
   control_rate_hz: 500
   motor_time_constant_s: 0.005
   quantization_step_hz: 0.12
+  quantization_bits: 10                     # levels 0 ... 1023 above rate_min_hz
   rate_min_hz: 0.0
-  rate_max_hz: 122.88                       # 2^10 steps of 0.12 Hz
+  rate_max_hz: 122.76                       # the top level, 1023 x 0.12 Hz
   sensor_noise_std: {position: 6.4e-4, velocity: 1.4e-3, quaternion: 1.2e-3, angular_velocity: 2.7e-3}
   rotor_rate_noise_rel: 0.005               # choice: Table 2 gives no rotor-rate noise
 simulation:
