@@ -45,14 +45,6 @@ Point = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]  # m, wo
 Rate = Annotated[FiniteFloat, Field(gt=0, le=1e5)]               # Hz
 
 
-class _FieldError(ConfigError):
-    """A :class:`ConfigError` raised inside a validator (``field`` relative to the validated block)."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(field, message)
-        self.message = message
-
-
 # ------------------------------------------------------------------------------------------------ defaults
 @functools.lru_cache(maxsize=1)
 def _data() -> dict:
@@ -171,11 +163,11 @@ class Vehicle(ConfigModel):
         n = len(self.spin_sign)
         for k in ("alpha_deg", "beta_deg"):
             if len(getattr(self, k)) != n:
-                raise _FieldError(k, f"must be a number or a list of {n} numbers (one per rotor of spin_sign)")
+                raise ConfigError(k, f"must be a number or a list of {n} numbers (one per rotor of spin_sign)")
         try:
             vehicle_analysis(self)
         except AssumptionError as e:
-            raise _FieldError("", str(e)) from None
+            raise ConfigError("", str(e)) from None
         return self
 
 
@@ -225,12 +217,12 @@ class Effects(ConfigModel):
     @model_validator(mode="after")
     def _check(self) -> "Effects":
         if self.rate_max_hz <= self.rate_min_hz:
-            raise _FieldError("rate_max_hz", "must exceed effects.rate_min_hz")
+            raise ConfigError("rate_max_hz", "must exceed effects.rate_min_hz")
         if self.motor_time_constant_s == 0:
-            raise _FieldError("motor_time_constant_s", "must be positive (set a small value for fast motors)")
+            raise ConfigError("motor_time_constant_s", "must be positive (set a small value for fast motors)")
         ratio = self.control_rate_hz / self.position_attitude_rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise _FieldError("position_attitude_rate_hz", "control_rate_hz must be an integer multiple of it")
+            raise ConfigError("position_attitude_rate_hz", "control_rate_hz must be an integer multiple of it")
         return self
 
 
@@ -318,12 +310,12 @@ class Sweep(ConfigModel):
     def _check(self) -> "Sweep":
         for k in ("alpha_deg", "beta_deg"):
             if len(set(getattr(self, k))) != len(getattr(self, k)):
-                raise _FieldError(k, "angles must be distinct")
+                raise ConfigError(k, "angles must be distinct")
         if len(self.alpha_deg) * len(self.beta_deg) > MAX_CELLS:
-            raise _FieldError("beta_deg", f"the grid has more than {MAX_CELLS} cells")
+            raise ConfigError("beta_deg", f"the grid has more than {MAX_CELLS} cells")
         t0, t1 = self.steady_window_s
         if not 0 <= t0 < t1 <= self.duration_s:
-            raise _FieldError("steady_window_s", "must be [t0, t1] with 0 <= t0 < t1 <= sweep.duration_s")
+            raise ConfigError("steady_window_s", "must be [t0, t1] with 0 <= t0 < t1 <= sweep.duration_s")
         return self
 
 
@@ -354,7 +346,7 @@ class HexarotorConfig(ConfigModel):
             try:
                 vehicle_analysis(vehicle, d_star=tilted_direction(sim.three_phase.tilt_roll_deg))
             except AssumptionError as e:
-                raise _FieldError("three_phase.tilt_roll_deg", str(e)) from None
+                raise ConfigError("three_phase.tilt_roll_deg", str(e)) from None
         return sim
 
     @property
