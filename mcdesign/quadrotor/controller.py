@@ -1,14 +1,17 @@
-"""Energy-based, saturating thrust-direction tracking for a quadrotor (Fritsch), equations (1)-(49).
+"""Energy-based, saturating thrust-direction tracking for a quadrotor: Fritsch, "Fast Tracking Control for the
+Thrust Direction of a Quadrotor Helicopter", equations (1)-(49).
 
-Equation numbers are those of ``shared/seeds/001_accc1dcae84a94c9.txt``, read with the errata of
-``shared/seeds/ERRATA.md`` section 001:
+Readings of the printed equations that re-deriving them requires (the printed text differs):
 
-* after (9): ``omega_dB_dot = -<omega_B> omega_dB + R_BI <z_dI> z_ddot_dI`` (the OCR ends in z_dot_dI);
+* after (9): ``omega_dB_dot = -<omega_B> omega_dB + R_BI <z_dI> z_ddot_dI`` (d/dt of z x z_dot is z x z_ddot);
 * (37): ``s_phi(phi) = -sqrt(v_max^2 - 2 J1^-1 tau_xy (phi_l - phi))``;
 * (20): the bound is ``tau_z / Omega_bar > c_Omega > b / Omega_bar``;
 * (2): an interpolation evaluates psi at the interval end points while the other arguments keep their values;
 * (22): the integral spring enters the torque field as ``-varpi(Omega) e_z`` with ``Omega_dot = +omega_tilde_z``;
 * (12) bounds ``tau_tilde`` only: the applied torque (10) adds feed-forward and Coriolis terms.
+
+Frames and units: inertial north-east-down (I) and body (B) frames, ``R_BI`` maps I to B coordinates; angles in
+rad (config keys ending in ``_deg`` excepted), rates in rad/s, torques in N m, inertias in kg m^2.
 
 Error state ``w = (z_dB, Omega, omega_tilde_B)`` with ``z_dB = R_BI z_dI`` and
 ``omega_tilde_B = omega_B - omega_dB``, ``omega_dB = R_BI <z_dI> z_dot_dI``.
@@ -351,12 +354,10 @@ def linearization_undesired(p, J, tau_hat_z=0.0, integral=True):
 # Parameters and the engine controller
 # ----------------------------------------------------------------------------------------------------------
 
-PARAM_KEYS = ("inertia", "torque_bounds", "phi_l_deg", "phi_u_deg", "delta_phi_deg", "c_phi", "delta_phi", "v_max",
-              "v_phi", "r_phi", "c_Omega", "Omega_bar", "disturbance_bound_b", "d_z", "k")
-
-
-def controller_params(d: dict) -> dict:
-    """The controller pytree from a parameter mapping in the format of ``mcdesign/data/quadrotor_fritsch.yaml``."""
+def controller_params(d) -> dict:
+    """The controller pytree from a parameter mapping with the keys of the ``parameters`` config block
+    (:class:`mcdesign.quadrotor.schema.Parameters` as plain data): ``inertia`` (J1, J1, J2) kg m^2,
+    ``torque_bounds`` ``{xy, z}`` N m, angles ``phi_l_deg``, ``phi_u_deg``, ``delta_phi_deg`` in deg, gains."""
     J = np.diag(np.asarray(d["inertia"], dtype=float))
     f = lambda v: jnp.asarray(float(v))  # noqa: E731
     return {

@@ -11,12 +11,12 @@ import pytest
 import scipy.optimize
 
 import mcdesign  # noqa: F401  (float64)
-from mcdesign.controllers import thrust_direction as td
-from mcdesign.plants.quadrotor_attitude import QuadrotorAttitude, hat
-from mcdesign.studies.quadrotor import default_parameters
+from mcdesign.quadrotor import controller as td
+from mcdesign.quadrotor.plant import QuadrotorAttitude
+from mcdesign.quadrotor.schema import Parameters
+from mcdesign.rotations import skew as hat
 
-P = default_parameters()
-CP = td.controller_params(P)
+CP = Parameters().gains()  # the packaged parameter set
 PLANT = QuadrotorAttitude()
 # a matched but non-diagonal inertia (distinct eigenvalues, no symmetry to hide errors)
 J_FULL = np.array([[0.0075, 0.0004, -0.0002], [0.0004, 0.0082, 0.0003], [-0.0002, 0.0003, 0.013]])

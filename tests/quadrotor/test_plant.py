@@ -1,5 +1,6 @@
-"""The attitude plant (6)-(7) against conservation laws and closed forms; the SO(3) sampler against the Haar
-measure (scipy KS test); the perturbation sampler against its stated bounds."""
+"""The attitude plant (6)-(7) against conservation laws and closed forms; the SO(3) sampler and the rotation
+helpers it uses (mcdesign.rotations) against the Haar measure (scipy KS test) and exact pole cases; the
+perturbation sampler against its stated bounds."""
 
 import math
 
@@ -11,8 +12,8 @@ import scipy.stats
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.integrate import rk4_step
-from mcdesign.plants.quadrotor_attitude import (QuadrotorAttitude, hat, nominal_params, rotation_from_rotvec,
-                                                rotation_to_direction, uniform_rotation)
+from mcdesign.quadrotor.plant import QuadrotorAttitude, nominal_params
+from mcdesign.rotations import rotation_from_rotvec, rotation_to_direction, skew, uniform_rotation
 
 PLANT = QuadrotorAttitude()
 J = jnp.array([[0.0075, 0.0004, -0.0002], [0.0004, 0.0082, 0.0003], [-0.0002, 0.0003, 0.013]])
@@ -45,7 +46,7 @@ def test_constant_torque_about_a_principal_axis_matches_the_closed_form():
     alpha = 0.03 / 0.013
     np.testing.assert_allclose(xf["w"], [0, 0, alpha * t], atol=1e-12)
     # R_dot = -<w> R with w = alpha t e_z: R(t) = exp(-theta <e_z>) R0, theta = alpha t^2 / 2
-    R_exact = scipy.linalg.expm(-0.5 * alpha * t**2 * np.asarray(hat(jnp.array([0.0, 0.0, 1.0])))) @ np.asarray(R0)
+    R_exact = scipy.linalg.expm(-0.5 * alpha * t**2 * np.asarray(skew(jnp.array([0.0, 0.0, 1.0])))) @ np.asarray(R0)
     np.testing.assert_allclose(xf["R"], R_exact, atol=1e-10)
 
 
@@ -77,7 +78,7 @@ def test_rotation_to_direction_maps_e_z_exactly_near_both_poles():
 
 def test_perturbation_respects_its_bounds_and_keeps_other_parameters():
     plant = QuadrotorAttitude(inertia_rel=0.2, axis_tilt_deg=10.0, dist_z=0.04, dist_xy=0.01)
-    nominal = {**nominal_params([0.0075, 0.0075, 0.013]), "x0": jnp.arange(3.0)}
+    nominal = {**nominal_params([0.0075, 0.0075, 0.013]), "other": jnp.arange(3.0)}
     keys = jax.random.split(jax.random.PRNGKey(5), 2000)
     pert = jax.jit(jax.vmap(lambda k: plant.perturb(nominal, k)))(keys)
     Jp = np.asarray(pert["J"])
@@ -93,4 +94,4 @@ def test_perturbation_respects_its_bounds_and_keeps_other_parameters():
     td = np.asarray(pert["tau_dist"])
     assert np.abs(td[:, 2]).max() <= 0.04 and np.abs(td[:, 2]).max() > 0.039
     assert np.linalg.norm(td[:, :2], axis=1).max() <= 0.01 + 1e-15
-    assert np.all(np.asarray(pert["x0"]) == np.arange(3.0))
+    assert np.all(np.asarray(pert["other"]) == np.arange(3.0))
