@@ -66,15 +66,6 @@ _CONFIG_NAME = {**{p.key: name for name, p in SWEEP_PARAMS.items()}, "J1_hat": "
                 "tau_xy": "torque_bounds.xy", "tau_z": "torque_bounds.z"}
 
 
-def _error(field: str, message: str) -> ConfigError:
-    """A :class:`ConfigError` to raise inside a validator, naming ``field`` relative to the validated block.
-    It carries ``message`` as an attribute, which :func:`mcdesign.config.validate_config` reads when it
-    prefixes the block's location."""
-    err = ConfigError(field, message)
-    err.message = message
-    return err
-
-
 def _as_tuple(n: int):
     def check(v):
         if isinstance(v, list):
@@ -128,11 +119,12 @@ class Parameters(ConfigModel):
     def _paper_constraints(self):
         J1, J1b, J2 = self.inertia
         if J1 != J1b:
-            raise _error("inertia", f"must be (J1, J1, J2), the paper's symmetric vehicle; got {list(self.inertia)}")
+            raise ConfigError("inertia", f"must be (J1, J1, J2), the paper's symmetric vehicle; got "
+                                         f"{list(self.inertia)}")
         if J2 > 2 * J1:
-            raise _error("inertia", f"J2 <= 2 J1 holds for every rigid body; got {list(self.inertia)}")
+            raise ConfigError("inertia", f"J2 <= 2 J1 holds for every rigid body; got {list(self.inertia)}")
         for name, msg in td.check_constraints(self.gains(), self.disturbance_bound_b):
-            raise _error(_CONFIG_NAME.get(name, name), msg)
+            raise ConfigError(_CONFIG_NAME.get(name, name), msg)
         return self
 
     def gains(self) -> dict:
@@ -167,7 +159,7 @@ class Simulation(ConfigModel):
     @model_validator(mode="after")
     def _record_period(self):
         if int(round(self.horizon / self.dt)) < self.record_every:
-            raise _error("horizon", "shorter than one record period")
+            raise ConfigError("horizon", "shorter than one record period")
         return self
 
 
@@ -303,9 +295,9 @@ class _Batch(ConfigModel):
         out = self.model_copy(update={"disturbance_z": b if self.disturbance_z is None else self.disturbance_z,
                                       "horizon": sim.horizon if self.horizon is None else self.horizon})
         if out.disturbance_z > b:
-            raise _error("disturbance_z", f"must be <= disturbance_bound_b = {b} (13)")
+            raise ConfigError("disturbance_z", f"must be <= disturbance_bound_b = {b} (13)")
         if int(round(out.horizon / sim.dt)) < sim.record_every:
-            raise _error("horizon", "shorter than one record period")
+            raise ConfigError("horizon", "shorter than one record period")
         return out
 
 
@@ -356,11 +348,11 @@ class Sweep(_Batch):
     @model_validator(mode="after")
     def _axes(self):
         if self.x.param == self.y.param:
-            raise _error("y.param", "must differ from sweep.x.param")
+            raise ConfigError("y.param", "must differ from sweep.x.param")
         if self.record_cell is not None:
             for ax, v in zip(("x", "y"), self.record_cell):
                 if v not in getattr(self, ax).values:
-                    raise _error("record_cell", f"{v} is not one of sweep.{ax}.values")
+                    raise ConfigError("record_cell", f"{v} is not one of sweep.{ax}.values")
         return self
 
 
@@ -398,5 +390,5 @@ class QuadrotorConfig(ConfigModel):
                 for yv in sw.y.values:
                     bad = td.check_constraints(cell_gains(gains, {sw.x.param: xv, sw.y.param: yv}), b)
                     if bad:
-                        raise _error("x.values", f"cell {sw.x.param}={xv}, {sw.y.param}={yv}: {bad[0][1]}")
+                        raise ConfigError("x.values", f"cell {sw.x.param}={xv}, {sw.y.param}={yv}: {bad[0][1]}")
         return sw
