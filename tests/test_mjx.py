@@ -20,15 +20,15 @@ import mcdesign  # noqa: E402,F401  (float64)
 from mcdesign.monospinner import mjx as M  # noqa: E402
 from mcdesign.monospinner.analysis import design  # noqa: E402
 from mcdesign.config import load_yaml  # noqa: E402
-from mcdesign.monospinner.schema import parse_design  # noqa: E402
+from mcdesign.monospinner.schema import DesignConfig  # noqa: E402
 from mcdesign.monospinner.dynamics import cl_to_inertial, inertial_dynamics  # noqa: E402
-from mcdesign.integrate import rk4_step, rollout  # noqa: E402
-from mcdesign.monospinner.loop import build, nominal_closed_loop, parse_montecarlo  # noqa: E402
+from mcdesign.engine import rollout  # noqa: E402
+from mcdesign.integrate import rk4_step  # noqa: E402
+from mcdesign.monospinner.loop import build, nominal_closed_loop  # noqa: E402
 from mcdesign.rotations import quat_to_rotmat  # noqa: E402
-from mcdesign.monospinner.analyze import load_setup  # noqa: E402
 from mcdesign.monospinner.vehicle import mass_properties, vehicle_from_components  # noqa: E402
 
-from .conftest import PAPER_CONFIG, PAPER_COSTS, REPO, jit_design  # noqa: E402
+from .conftest import PAPER_CONFIG, PAPER_COSTS, REPO, jit_design, load_setup, parse_montecarlo  # noqa: E402
 
 FIG6 = REPO / "configs" / "fig6_saturation.yaml"
 GROUPS = {"s": slice(0, 3), "v": slice(3, 6), "q": slice(6, 10), "omega": slice(10, 13), "f": slice(13, 14)}
@@ -200,9 +200,9 @@ def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
 
     s, comp, aero = fig6
     assert s.control["lqr_costs"] == PAPER_COSTS
-    dcfg = parse_design({"vary": "electronics", "x": [-0.44, -0.08], "y": [-0.24, 0.16], "resolution": 0.12,
-                         "chosen": [-0.32, -0.03]})
-    X, Y = np.meshgrid(dcfg["x"], dcfg["y"])
+    dcfg = DesignConfig.model_validate({"vary": "electronics", "x": [-0.44, -0.08], "y": [-0.24, 0.16],
+                                        "resolution": 0.12, "chosen": [-0.32, -0.03]})
+    X, Y = np.meshgrid(dcfg.x_values, dcfg.y_values)
     xy = np.stack([X.ravel(), Y.ravel()], axis=1)  # the sweep's cell order: row-major over (y, x)
     designs = [jit_design(vehicle_from_components(comp.with_point("electronics", jnp.array([x, y, 0.0])), aero),
                           dict(PAPER_COSTS), s.opts) for x, y in xy]  # the session's compiled design
@@ -224,7 +224,7 @@ def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
     a = {k: [] for k in ("failures", "median_final_distance", "u_std")}
     for i in cells:
         pp, cp, _ = nominal_closed_loop(designs[i], s.noise, s.control)
-        r = native(pp, cp, vehicle_keys(seed, jnp.array([i]), mc["vehicles"])[0])
+        r = native(pp, cp, vehicle_keys(seed, jnp.array([i]), mc.vehicles)[0])
         for k in a:
             a[k].append(np.asarray(r[k]))
     a = {k: np.array(v) for k, v in a.items()}
@@ -233,4 +233,4 @@ def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
     np.testing.assert_array_equal(a["failures"], b["failures"])
     np.testing.assert_allclose(b["median_final_distance"], a["median_final_distance"], rtol=1e-6)
     np.testing.assert_allclose(b["u_std"], a["u_std"], rtol=1e-6)
-    assert np.all(b["mc_controller_ok"] == ok)
+    assert np.all(b["mc_controller_ok"])  # every selected cell has a controller
