@@ -23,3 +23,4 @@ sweep:
   disturbance_z: 0.04    # tau_hat_z ~ U(-b, b)
   percentiles: [50, 90]
   out_name: quadrotor_sweep
+  # record_cell: [3.8, 0.32]  # the (c_phi, delta_phi) cell whose closed loops --record N keeps (default: the first)
