@@ -9,9 +9,11 @@ the per-cell arrays become an ``xarray.Dataset``. :func:`run_sweep` does the res
 * each :class:`Stage` runs over its cells in chunks of ``chunk_size`` (padded to a multiple of the local device
   count by repeating the last cell, so every chunk has the same shape and compiles once); its ``compute``
   sees the global cell indices of one chunk and the complete results of the earlier stages;
-* with an output folder, every finished chunk is checkpointed as ``OUT/checkpoints/STAGE_NNNNN.npz`` next to a
-  manifest holding the config hash: rerunning the same command continues where it stopped, a changed config or
-  ``restart=True`` discards the checkpoints, and the results file is written atomically at the end;
+* with an output folder (locked against a second sweep), every finished chunk is checkpointed as
+  ``OUT/checkpoints/STAGE_cFIRST_nCOUNT.npz`` (self-describing: stage, cells, config hash, format) next to a
+  manifest holding the config hash: rerunning the same command continues where it stopped (with any chunk
+  size or device count), a changed config or ``restart=True`` discards the checkpoints, a damaged checkpoint
+  is recomputed, and the results file is written atomically at the end;
 * with ``jax.distributed`` initialized, process ``p`` of ``P`` evaluates the chunks ``i`` with ``i % P == p``
   (a shared filesystem is assumed); after a barrier, process 0 gathers them and writes the results.
 """
