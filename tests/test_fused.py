@@ -65,8 +65,8 @@ def test_noise_free_fused_equals_engine(paper, scenario):
 
 def test_pallas_kernel_equals_scan_driver_and_ignores_block_size(paper):
     """The Pallas kernel (run by Pallas's interpreter here) and the lax.scan driver of the same step give the
-    same results, with noise and a moving reference; the lane padding (6 vehicles in blocks of 4 or 8) and the
-    block size change nothing."""
+    same results, with noise and a moving reference; the lane padding (6 vehicles in blocks of 4 or 8), the
+    block size and where the per-cell constants are read (each step or once) change nothing."""
     s, d, pp, cp = paper
     plant, _, scen = _triple(s, vehicles=6, duration_s=0.05, noise=True, scenario="step",
                              step={"time_s": 0.01, "ramp_s": 0.02})
@@ -74,8 +74,8 @@ def test_pallas_kernel_equals_scan_driver_and_ignores_block_size(paper):
     args = (_cells(pp, 2), _cells(cp, 2), keys)
     run = lambda **kw: jax.jit(lambda p, c, k: fused_monte_carlo(plant, scen, p, c, k, jnp.float64, **kw))(*args)  # noqa: E731
     fx = run(impl="xla")
-    for block in (4, 8):
-        fp = run(impl="pallas", block=block, interpret=True)
+    for block, consts in ((4, "reload"), (8, "hoist")):
+        fp = run(impl="pallas", block=block, interpret=True, consts=consts)
         np.testing.assert_allclose(fp.final_state, fx.final_state, rtol=0, atol=1e-12)
         np.testing.assert_allclose(fp.step_stats["u2"], fx.step_stats["u2"], rtol=1e-12)
     assert float(jnp.std(fx.final_state[..., 13])) > 0  # the noise made the vehicles differ

@@ -19,10 +19,18 @@ Same closed loop as the engine (measurement (47)-(48) in the nominal C frame, Ka
 (42), nonlinear plant (1)-(8) with ``substeps`` RK4 steps per period, frozen and failed lanes on divergence).
 Perturbed vehicles and initial states come from the engine's own functions with the same keys, so the same
 seeds give the same vehicles. The one difference is the noise stream: the kernel draws its Gaussian noise from
-a counter-based hash (murmur3's 32-bit finalizer, twice, on ``(lane key, step, draw)``) and Box-Muller, because
-``jax.random`` cannot run inside a Triton kernel. The noise has the same distribution (24-bit uniforms, so
-|n| <= 5.9 sigma) but other draws: failure counts agree with the engine statistically, not draw for draw. The
-stream depends only on each lane's key, so results do not depend on chunking, block size or device count.
+a counter-based hash (murmur3's 32-bit finalizer: one per lane and step on ``(lane key, step)``, then one per
+draw) and Box-Muller, because ``jax.random`` cannot run inside a Triton kernel. The noise has the same
+distribution (24-bit uniforms, so |n| <= 5.9 sigma) but other draws: failure counts agree with the engine
+statistically, not draw for draw. The stream depends only on each lane's key, so results do not depend on
+chunking, block size or device count.
+
+The step is written so that the Triton program stays small (compile time) and the time loop, the RK4 stages
+and the noise draws are loops, never unrolled: the 4 RK4 stages are one loop over stage coefficients, the 5
+Box-Muller pairs one loop whose measurement noise enters the filter through the per-cell matrix
+``G = K_f diag(meas_std)`` (read by row and column inside the loop), and the loop bounds are read from the
+per-cell constants so that neither LLVM nor ptxas unrolls them. Box-Muller's angle is a quadrant (2 hash bits)
+plus an offset in (-pi/4, pi/4) whose sine and cosine are Taylor polynomials (no libdevice sin/cos).
 """
 
 from __future__ import annotations
@@ -35,7 +43,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import RolloutResult
-from ..integrate import rk4_step
 from .saturation import MEASURED
 
 __all__ = ["pack", "fused_monte_carlo", "default_impl"]
@@ -45,10 +52,13 @@ __all__ = ["pack", "fused_monte_carlo", "default_impl"]
 # ------------------------------------------------------------------------------------------------------------
 
 # (name, shape) of the per-cell constants, in the order of the packed vector.
+# G: K_f diag(meas_std) with a zero column for the actuator draw (step noise into the filter, (49));
+# H0: diag(meas_std) placed on the measured rows (initial estimate); n_stages / n_pairs: loop bounds (4, 5).
+N_DRAWS = 10  # normals per control step: 9 measurement (47)-(48) + 1 actuator
 CELL_LAYOUT = (("M", (12, 12)), ("N", (12,)), ("Kf", (12, 9)), ("K", (12,)), ("f_bar", ()), ("f_max", ()),
-               ("s_bar", (3,)), ("R_CB", (3, 3)), ("x_bar", (6,)), ("meas_std", (9,)), ("act_std", ()),
+               ("s_bar", (3,)), ("R_CB", (3, 3)), ("x_bar", (6,)), ("act_std", ()),
                ("n", (3,)), ("rxn", (3,)), ("kappa", ()), ("kf", ()), ("inv_kf", ()), ("Ip", ()), ("inv_tau", ()),
-               ("g", ()))
+               ("g", ()), ("n_stages", ()), ("n_pairs", ()), ("G", (12, N_DRAWS)), ("H0", (12, N_DRAWS)))
 # per-lane values: 1/m, I_B and I_B^-1 (symmetric: xx yy zz xy xz yz), drag, initial state (14)
 LANE_LAYOUT = (("inv_m", ()), ("I", (6,)), ("Iinv", (6,)), ("drag", (3,)), ("x0", (14,)))
 OUT_ROWS = 18  # final state (14), alive, sum saturated, sum du, sum du^2
@@ -60,6 +70,16 @@ def _size(shape):
 
 def _width(layout):
     return sum(_size(s) for _, s in layout)
+
+
+def _offset(layout, name):
+    """Flat position of the first scalar of ``name`` in a packed layout."""
+    i = 0
+    for n, shape in layout:
+        if n == name:
+            return i
+        i += _size(shape)
+    raise KeyError(name)
 
 
 def _pow2(n):
@@ -100,9 +120,12 @@ def pack(pp, cp, lane_pp, x0, dtype):
     C = cp.C_d
     IKC = jnp.eye(12, dtype=C.dtype) - cp.K_f @ C
     kf = v.thrust_coefficient
+    std = jnp.asarray(pp.meas_std, C.dtype)
+    G = jnp.zeros((12, N_DRAWS), C.dtype).at[:, :9].set(cp.K_f * std[None, :])
+    H0 = jnp.zeros((12, N_DRAWS), C.dtype).at[jnp.array(MEASURED), jnp.arange(9)].set(std)
     cell = [IKC @ cp.A_d, IKC @ cp.B_d, cp.K_f, cp.K_d, cp.f_bar, cp.max_thrust, cp.s_bar_C, pp.R_CB, pp.x_bar[6:12],
-            pp.meas_std, pp.act_std, v.n_P_B, jnp.cross(v.r_P_B, v.n_P_B), v.torque_to_thrust, kf, 1.0 / kf,
-            v.propeller_inertia, 1.0 / v.motor_time_constant, v.gravity]
+            pp.act_std, v.n_P_B, jnp.cross(v.r_P_B, v.n_P_B), v.torque_to_thrust, kf, 1.0 / kf,
+            v.propeller_inertia, 1.0 / v.motor_time_constant, v.gravity, 4.0, N_DRAWS // 2, G, H0]
     flat = jnp.concatenate([jnp.ravel(jnp.asarray(a, C.dtype)) for a in cell])
     flat = jnp.pad(flat, (0, CELL_WIDTH - flat.size)).astype(dtype)
     lv = lane_pp.vehicle
@@ -125,19 +148,75 @@ def _fmix(h):
     return h ^ (h >> 16)
 
 
+_GOLDEN = 0x9E3779B9  # 2^32 / golden ratio: the counter increment of the per-draw hashes
+
+
+def _step_hash(k0, k1, step):
+    """One 32-bit word per lane and control step ``step`` (0: the initial measurement): the seed of its draws."""
+    return _fmix(k0 ^ (step.astype(jnp.uint32) * jnp.uint32(_GOLDEN))) + k1
+
+
+def _taylor(x2, coefs):
+    acc = coefs[-1]
+    for a in coefs[-2::-1]:
+        acc = a + x2 * acc
+    return acc
+
+
+# Taylor coefficients of sin(t)/t and cos(t) in t^2, |t| <= pi/4: truncation error < 2e-10 (float32 set) and
+# < 5e-17 (float64 set), below the rounding of each dtype.
+_SIN = {4: [(-1.0) ** i / float(np.prod(np.arange(1, 2 * i + 2))) for i in range(5)],
+        8: [(-1.0) ** i / float(np.prod(np.arange(1, 2 * i + 2))) for i in range(9)]}
+_COS = {4: [(-1.0) ** i / float(np.prod(np.arange(1, 2 * i + 1))) for i in range(6)],
+        8: [(-1.0) ** i / float(np.prod(np.arange(1, 2 * i + 1))) for i in range(10)]}
+
+
+def _pair(seed, p, dtype):
+    """Normals ``2p`` and ``2p + 1`` of the draws seeded by ``seed`` (Box-Muller: one log, one sqrt, no sin/cos).
+
+    The radius comes from a 24-bit uniform in (0, 1); the angle from a second hash, as a quadrant (2 bits) plus
+    an offset t in (-pi/4, pi/4) (24 bits) whose sine and cosine are polynomials."""
+    c = jnp.asarray(p).astype(jnp.uint32) * jnp.uint32((2 * _GOLDEN) & 0xFFFFFFFF)
+    h1 = _fmix(seed + c)
+    h2 = _fmix(seed + c + jnp.uint32(_GOLDEN))
+    scale = 1.0 / 16777216.0
+    u1 = ((h1 >> 8).astype(jnp.int32).astype(dtype) + 0.5) * scale
+    t = (((h2 & jnp.uint32(0xFFFFFF)).astype(jnp.int32).astype(dtype) + 0.5) * scale - 0.5) * (0.5 * np.pi)
+    q = (h2 >> 30).astype(jnp.int32)
+    key = 8 if jnp.dtype(dtype).itemsize == 8 else 4
+    t2 = t * t
+    sn = t * _taylor(t2, _SIN[key])
+    cs = _taylor(t2, _COS[key])
+    swap = (q & 1) == 1
+    s_a = jnp.where(swap, cs, sn)
+    c_a = jnp.where(swap, sn, cs)
+    s_a = jnp.where(q >= 2, -s_a, s_a)  # sin(t + q pi/2)
+    c_a = jnp.where((q == 1) | (q == 2), -c_a, c_a)  # cos(t + q pi/2)
+    r = jnp.sqrt(-2.0 * jnp.log(u1))
+    return r * c_a, r * s_a
+
+
 def _normals(k0, k1, step, n, dtype):
-    """``n`` standard normals for control step ``step`` of the lanes with keys ``(k0, k1)`` (Box-Muller)."""
-    base = step.astype(jnp.uint32) * jnp.uint32(16)
+    """The first ``n`` standard normals of control step ``step`` of the lanes with keys ``(k0, k1)`` (the draws
+    the kernel makes; the kernel loops over the pairs)."""
+    seed = _step_hash(k0, k1, step)
     out = []
-    for j in range(0, n, 2):
-        u = []
-        for d in (j, j + 1):
-            h = _fmix(_fmix(k0 ^ (base + jnp.uint32(d))) + k1)
-            u.append(((h >> 8).astype(jnp.int32).astype(dtype) + 0.5) * (1.0 / 16777216.0))
-        r = jnp.sqrt(-2.0 * jnp.log(u[0]))
-        a = (2.0 * np.pi) * u[1]
-        out += [r * jnp.cos(a), r * jnp.sin(a)]
+    for p in range((n + 1) // 2):
+        out += list(_pair(seed, p, dtype))
     return out[:n]
+
+
+def _noise_into(get, off, acc, seed, n_pairs, dtype):
+    """``acc[r] + sum_j W[r][j] n_j`` (12 rows, j < N_DRAWS) for the per-cell matrix ``W`` at flat position ``off``
+    (G or H0), the normals ``n_j`` drawn pair by pair inside a loop; also returns the last draw (the actuator's)."""
+    def body(p, carry):
+        n0, n1 = _pair(seed, p, dtype)
+        j = 2 * p
+        acc = [carry[r] + get(off + r * N_DRAWS + j) * n0 + get(off + r * N_DRAWS + j + 1) * n1 for r in range(12)]
+        return tuple(acc) + (n1,)
+
+    out = jax.lax.fori_loop(0, n_pairs, body, tuple(acc) + (jnp.zeros_like(acc[0]),))
+    return list(out[:12]), out[12]
 
 
 def _rotmat(w, x, y, z):
@@ -164,13 +243,14 @@ def _dynamics(c, lane, x, u, tiny):
     fm = f * lane["inv_m"]
     a = [(R[i][0] * n[0] + R[i][1] * n[1] + R[i][2] * n[2]) * fm for i in range(3)]
     a[2] = a[2] - c["g"]
-    fp = jnp.maximum(f, 0.0)
-    spin = jnp.sqrt(fp * c["inv_kf"])
+    kff = jnp.maximum(c["kf"] * f, tiny)
+    ir = jax.lax.rsqrt(kff)  # 1 / sqrt(k_f f): spin rate (f / k_f)^(1/2) = k_f f ir / k_f, spin-up 1 / (2 sqrt(k_f f))
+    spin = kff * ir * c["inv_kf"]
     Iw = _symv(lane["I"], w)
     h = [Iw[i] - c["Ip"] * spin * n[i] for i in range(3)]
     nrm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + tiny)
     wxh = _cross(w, h)
-    spinup = c["Ip"] * f_dot / (2.0 * jnp.sqrt(jnp.maximum(c["kf"] * f, tiny)))
+    spinup = c["Ip"] * f_dot * (0.5 * ir)
     rhs = [c["rxn"][i] * f + n[i] * (c["kappa"] * f) - nrm * lane["drag"][i] * w[i] - wxh[i] + n[i] * spinup
            for i in range(3)]
     w_dot = _symv(lane["Iinv"], rhs)
@@ -182,10 +262,10 @@ def _dynamics(c, lane, x, u, tiny):
     return list(v) + a + q_dot + w_dot + [f_dot]
 
 
-def _z(c, x, noise, ref):
-    """Measurement deviation z of (47)-(48) in the nominal C frame (9 values), noise added."""
+def _z(c, x, ref):
+    """Measurement deviation z of (47)-(48) in the nominal C frame (9 values), before noise."""
     s, q, w, f = x[0:3], x[6:10], x[10:13], x[13]
-    inv = 1.0 / jnp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    inv = jax.lax.rsqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     R = _rotmat(*[a * inv for a in q])  # R^EB
     Rc = c["R_CB"]
     R_CE = [[Rc[i][0] * R[j][0] + Rc[i][1] * R[j][1] + Rc[i][2] * R[j][2] for j in range(3)] for i in range(3)]
@@ -195,11 +275,8 @@ def _z(c, x, noise, ref):
     phi = jnp.arctan2(R_CE[1][2], R_CE[2][2])
     w_C = [Rc[i][0] * w[0] + Rc[i][1] * w[1] + Rc[i][2] * w[2] for i in range(3)]
     xb = c["x_bar"]
-    z = [s_C[i] - c["s_bar"][i] for i in range(3)] + [phi - xb[0], theta - xb[1]] + \
+    return [s_C[i] - c["s_bar"][i] for i in range(3)] + [phi - xb[0], theta - xb[1]] + \
         [w_C[i] - xb[2 + i] for i in range(3)] + [f - xb[5]]
-    if noise is not None:
-        z = [z[i] + c["meas_std"][i] * noise[i] for i in range(9)]
-    return z
 
 
 def _finite(vals):
@@ -240,25 +317,46 @@ def _reference(st: _Static, t, like):
     return [jnp.zeros_like(like) + a * on for a in st.step_size]
 
 
-def _init(st, c, lane, k0, k1, dtype):
+def _init(st, ld, lane, k0, k1, dtype):
+    """Initial carry: the state, the estimate from the first (noisy) measurement, ``u_prev = 0``, alive, sums."""
+    c = ld.consts()
     x = list(lane["x0"])
-    nz = _normals(k0, k1, jnp.int32(0), 9, dtype) if st.noise else None
-    z = _z(c, x, nz, _reference(st, jnp.asarray(0.0, dtype), x[0]))
-    xh = [jnp.zeros_like(x[0]) for _ in range(12)]
-    for i, m in enumerate(MEASURED):
-        xh[m] = z[i]
+    z = _z(c, x, _reference(st, jnp.asarray(0.0, dtype), x[0]))
     zero = jnp.zeros_like(x[0])
+    xh = [zero for _ in range(12)]
+    for i, m in enumerate(MEASURED):
+        xh[m] = z[i] + zero
+    if st.noise:
+        xh, _ = _noise_into(ld.get, _offset(CELL_LAYOUT, "H0"), xh, _step_hash(k0, k1, jnp.int32(0)), ld.n_pairs,
+                            dtype)
     return tuple(x) + tuple(xh) + (zero, zero + 1.0, zero, zero, zero)
 
 
-def _step(st, c, lane, k0, k1, k, carry, dtype):
-    """One control step of the closed loop (the engine's ``one_step`` for the Monospinner LQG pair)."""
+def _rk4(f, x, h, n_stages):
+    """One classical RK4 step of ``x' = f(x)`` over ``h`` as a loop over its ``n_stages = 4`` stages (stage j:
+    k_j = f(x + c_j h k_{j-1}), weights h/6 (1, 2, 2, 1)); the same step as :func:`mcdesign.integrate.rk4_step`
+    up to rounding, traced once instead of four times."""
+    def stage(j, carry):
+        xs, acc = carry
+        k = f(xs)
+        jf = j.astype(x[0].dtype)  # weights as exact polynomials of j (0..3): b = h/6 (1, 2, 2, 1), a = h/2 (1, 1, 2, -)
+        b = (h / 6.0) * (1.0 + 0.5 * jf * (3.0 - jf))
+        a = (0.5 * h) * (1.0 + 0.5 * jf * (jf - 1.0))
+        return [xi + a * ki for xi, ki in zip(x, k)], [ai + b * ki for ai, ki in zip(acc, k)]
+
+    _, acc = jax.lax.fori_loop(0, n_stages, stage, (list(x), [jnp.zeros_like(a) for a in x]))
+    return [xi + ai for xi, ai in zip(x, acc)]
+
+
+def _step(st, ld, lane, seed0, k, carry, dtype):
+    """One control step of the closed loop (the engine's ``one_step`` for the Monospinner LQG pair): measurement
+    (47)-(48), Kalman filter (49), LQR (50), actuator noise and clipping, RK4 of (1)-(8) + (42)."""
+    c = ld.consts()
     x, xh, up = list(carry[0:14]), list(carry[14:26]), carry[26]
     alive, sat, su, su2 = carry[27:31]
     tiny = float(jnp.finfo(dtype).tiny)
     t = k.astype(dtype) * st.dt
-    nz = _normals(k0, k1, k, 10, dtype) if st.noise else None
-    z = _z(c, x, nz, _reference(st, t, x[0]))
+    z = _z(c, x, _reference(st, t, x[0]))
     M, N, Kf, K = c["M"], c["N"], c["Kf"], c["K"]
     xh_new = []
     for i in range(12):
@@ -268,18 +366,20 @@ def _step(st, c, lane, k0, k1, k, carry, dtype):
         for j in range(9):
             acc = acc + Kf[i][j] * z[j]
         xh_new.append(acc)
+    if st.noise:  # measurement noise into the filter through G = K_f diag(std); the last draw is the actuator's
+        xh_new, n_act = _noise_into(ld.get, _offset(CELL_LAYOUT, "G"), xh_new, _step_hash(seed0[0], seed0[1], k + 1),
+                                    ld.n_pairs, dtype)
     u = -(K[0] * xh_new[0])
     for i in range(1, 12):
         u = u - K[i] * xh_new[i]
     f_max = c["f_max"]
     command = c["f_bar"] + u
     up_new = jnp.clip(command, 0.0, f_max) - c["f_bar"]
-    applied = command + c["act_std"] * nz[9] if st.noise else command
+    applied = command + c["act_std"] * n_act if st.noise else command
     applied = jnp.clip(applied, 0.0, f_max)
     h = st.dt / st.substeps
-    xn = x
-    for _ in range(st.substeps):
-        xn = rk4_step(lambda s: _dynamics(c, lane, s, applied, tiny), xn, h)
+    xn = jax.lax.fori_loop(0, st.substeps, lambda _, s: _rk4(lambda y: _dynamics(c, lane, y, applied, tiny), s, h,
+                                                              ld.n_stages), x)
     s2 = xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2]
     w2 = xn[10] * xn[10] + xn[11] * xn[11] + xn[12] * xn[12]
     ok = (alive > 0.5) & _finite(xn + xh_new + [up_new]) & (s2 <= 1e8) & (w2 <= 1e8)
@@ -301,12 +401,19 @@ def _outputs(carry):
 # drivers
 # ------------------------------------------------------------------------------------------------------------
 
-def _simulate(st, load, lane, k0, k1, dtype):
-    """The whole rollout of the lanes ``lane`` (struct of arrays): the output rows of :data:`OUT_ROWS`.
-    ``load()`` gives the per-cell constants; the kernel calls it inside the time loop, so they are re-read
-    (cached broadcast loads) each step instead of being kept live across the loop, beyond the register file."""
-    carry = _init(st, load(), lane, k0, k1, dtype)
-    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, load(), lane, k0, k1, k, cr, dtype), carry)
+class _Loader(NamedTuple):
+    """Access to the per-cell constants inside the loops: ``consts()`` the named scalars (:data:`CELL_LAYOUT`),
+    ``get(i)`` one scalar at a (traced) flat position, ``n_stages``/``n_pairs`` the inner loop bounds."""
+    consts: object
+    get: object
+    n_stages: object
+    n_pairs: object
+
+
+def _simulate(st, ld, lane, k0, k1, dtype):
+    """The whole rollout of the lanes ``lane`` (struct of arrays): the output rows of :data:`OUT_ROWS`."""
+    carry = _init(st, ld, lane, k0, k1, dtype)
+    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, ld, lane, (k0, k1), k, cr, dtype), carry)
     return _outputs(carry)
 
 
@@ -314,25 +421,35 @@ def _run_xla(st, cell, lanes, keys, dtype):
     """``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``, ``keys (C, 2, V)`` -> ``(C, OUT_ROWS, V)``."""
     c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
     lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
-    load = lambda: c  # noqa: E731
-    return jnp.stack(_simulate(st, load, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
+    ld = _Loader(lambda: c, lambda i: jax.lax.dynamic_slice_in_dim(cell, i, 1, axis=1), 4, N_DRAWS // 2)
+    return jnp.stack(_simulate(st, ld, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
 
 
-def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype):
-    load = lambda: _unpack(lambda i: cell_ref[i], CELL_LAYOUT)  # noqa: E731  (~320 scalars, shared by the block)
+def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype, consts):
+    """One program: ``block`` lanes of one cell. ``consts="reload"``: the ~330 per-cell scalars are loaded inside
+    the time loop at each step (cached loads, nothing live across the loop); ``"hoist"``: loaded once before it
+    (kept in registers or spilled, as the compiler decides)."""
+    get = lambda i: cell_ref[i]  # noqa: E731
+    bound = lambda name: cell_ref[_offset(CELL_LAYOUT, name)].astype(jnp.int32)  # noqa: E731  (opaque to unrolling)
+    if consts == "hoist":
+        c = _unpack(get, CELL_LAYOUT)
+        load = lambda: c  # noqa: E731
+    else:
+        load = lambda: _unpack(get, CELL_LAYOUT)  # noqa: E731
+    ld = _Loader(load, get, bound("n_stages"), bound("n_pairs"))
     lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
-    outs = _simulate(st, load, lane, key_ref[0, :], key_ref[1, :], dtype)
+    outs = _simulate(st, ld, lane, key_ref[0, :], key_ref[1, :], dtype)
     for i, a in enumerate(outs):
         out_ref[i, :] = a
     for i in range(len(outs), OUT_WIDTH):
         out_ref[i, :] = jnp.zeros_like(outs[0])
 
 
-def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool):
+def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool, consts: str):
     from jax.experimental import pallas as pl
 
     n_cells, _, V = lanes.shape
-    kern = functools.partial(_kernel, st=st, dtype=dtype)
+    kern = functools.partial(_kernel, st=st, dtype=dtype, consts=consts)
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as plt
@@ -363,7 +480,8 @@ def _lane_keys(key):
 
 
 def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,
-                      block: int = 64, num_warps: int = 2, interpret: bool = False) -> RolloutResult:
+                      block: int = 64, num_warps: int = 2, interpret: bool = False,
+                      consts: str = "reload") -> RolloutResult:
     """Rollouts of ``keys.shape[1]`` perturbed copies of each of ``C`` nominal cells.
 
     ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
@@ -371,12 +489,15 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
     rollout key. Returns a :class:`~mcdesign.engine.RolloutResult` with leaves ``(C, V, ...)`` (no trajectory)
     that :func:`mcdesign.monospinner.loop.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
     GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it);
-    ``num_warps``: Triton warps per program; ``interpret``: run the kernel in Pallas's interpreter (CPU tests).
+    ``num_warps``: Triton warps per program; ``interpret``: run the kernel in Pallas's interpreter (CPU tests);
+    ``consts``: ``"reload"`` (per-cell constants re-read at each control step) or ``"hoist"`` (read once).
     """
     st = _static(plant, scenario)
     impl = impl or default_impl()
     if impl not in ("pallas", "xla"):
         raise ValueError(f"fused rollout: impl must be 'pallas' or 'xla', got {impl!r}")
+    if consts not in ("reload", "hoist"):
+        raise ValueError(f"fused rollout: consts must be 'reload' or 'hoist', got {consts!r}")
     if block < 1 or block & (block - 1):
         raise ValueError(f"fused rollout: block must be a power of two, got {block}")
     n_cells, V = keys.shape[:2]
@@ -394,7 +515,8 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
         Vp = -(-V // block) * block
         pad = ((0, 0), (0, 0), (0, Vp - V))
         lanes_p = jnp.pad(lanes, pad, mode="edge")
-        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret)
+        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret,
+                          consts)
         out = out[:, :, :V]
     else:
         out = _run_xla(st, cell, lanes, lk, dtype)

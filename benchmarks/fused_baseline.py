@@ -1,0 +1,409 @@
+"""Baseline copy of mcdesign.monospinner.fused as measured at 4.7e9 vehicle-steps/s (benchmarks/RESULTS.md), kept so
+that bench_fused.py times it beside the current kernel in the same process. Not used by the package.
+
+The engine (:mod:`mcdesign.engine`) is the general seam: ``vmap`` + ``lax.scan`` over any plant/controller pair.
+On a GPU that formulation runs several kernels per control step and moves every lane's state through HBM at each
+step; at 1e5 lanes it reaches ~1.6e8 vehicle-steps/s on an H100 (benchmarks/RESULTS.md), far from the arithmetic
+rate. This module specializes the one workload that sweeps spend their time on, the Monospinner with its LQG
+controller (:class:`mcdesign.monospinner.loop.MonospinnerPlant`, ``LQGController``, ``MonospinnerScenario``), and
+writes one control step in *struct-of-arrays* form: every scalar of the state is a vector over lanes, so a step
+is pure elementwise arithmetic. Two drivers run that same step function:
+
+* ``"pallas"``: a Pallas (Triton) kernel, grid ``(cells, vehicle blocks)``. The per-cell constants (controller
+  matrices, nominal frame, geometry) are scalar loads shared by a block; each lane's state stays in registers for
+  all ``n_steps`` control steps; HBM is read once at the start and written once at the end.
+* ``"xla"``: ``lax.scan`` over the same step on ``(cells, vehicles)`` arrays (CPU, and the reference for the
+  kernel: tests compare the two, and both against the engine).
+
+Same closed loop as the engine (measurement (47)-(48) in the nominal C frame, Kalman filter (49) with
+``x_hat' = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z``, LQR (50), actuator noise, clipping, first-order motor
+(42), nonlinear plant (1)-(8) with ``substeps`` RK4 steps per period, frozen and failed lanes on divergence).
+Perturbed vehicles and initial states come from the engine's own functions with the same keys, so the same
+seeds give the same vehicles. The one difference is the noise stream: the kernel draws its Gaussian noise from
+a counter-based hash (murmur3's 32-bit finalizer, twice, on ``(lane key, step, draw)``) and Box-Muller, because
+``jax.random`` cannot run inside a Triton kernel. The noise has the same distribution (24-bit uniforms, so
+|n| <= 5.9 sigma) but other draws: failure counts agree with the engine statistically, not draw for draw. The
+stream depends only on each lane's key, so results do not depend on chunking, block size or device count.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mcdesign.engine import RolloutResult
+from mcdesign.integrate import rk4_step
+from mcdesign.monospinner.saturation import MEASURED
+
+__all__ = ["pack", "fused_monte_carlo", "default_impl"]
+
+# ------------------------------------------------------------------------------------------------------------
+# packing: per-cell constants (scalars inside the kernel) and per-lane values (vectors)
+# ------------------------------------------------------------------------------------------------------------
+
+# (name, shape) of the per-cell constants, in the order of the packed vector.
+CELL_LAYOUT = (("M", (12, 12)), ("N", (12,)), ("Kf", (12, 9)), ("K", (12,)), ("f_bar", ()), ("f_max", ()),
+               ("s_bar", (3,)), ("R_CB", (3, 3)), ("x_bar", (6,)), ("meas_std", (9,)), ("act_std", ()),
+               ("n", (3,)), ("rxn", (3,)), ("kappa", ()), ("kf", ()), ("inv_kf", ()), ("Ip", ()), ("inv_tau", ()),
+               ("g", ()))
+# per-lane values: 1/m, I_B and I_B^-1 (symmetric: xx yy zz xy xz yz), drag, initial state (14)
+LANE_LAYOUT = (("inv_m", ()), ("I", (6,)), ("Iinv", (6,)), ("drag", (3,)), ("x0", (14,)))
+OUT_ROWS = 18  # final state (14), alive, sum saturated, sum du, sum du^2
+
+
+def _size(shape):
+    return int(np.prod(shape)) if shape else 1
+
+
+def _width(layout):
+    return sum(_size(s) for _, s in layout)
+
+
+def _pow2(n):
+    return 1 << int(np.ceil(np.log2(max(n, 1))))
+
+
+CELL_WIDTH, LANE_WIDTH = _pow2(_width(CELL_LAYOUT)), _pow2(_width(LANE_LAYOUT))
+OUT_WIDTH = _pow2(OUT_ROWS)
+
+
+def _unpack(get, layout):
+    """Nested lists of scalars ``get(i)`` (i = flat position) shaped as ``layout``."""
+    out, i = {}, 0
+    for name, shape in layout:
+        if not shape:
+            out[name] = get(i)
+        elif len(shape) == 1:
+            out[name] = [get(i + a) for a in range(shape[0])]
+        else:
+            out[name] = [[get(i + a * shape[1] + b) for b in range(shape[1])] for a in range(shape[0])]
+        i += _size(shape)
+    return out
+
+
+def _sym(m):
+    return jnp.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], 0.5 * (m[..., 0, 1] + m[..., 1, 0]),
+                      0.5 * (m[..., 0, 2] + m[..., 2, 0]), 0.5 * (m[..., 1, 2] + m[..., 2, 1])], axis=-1)
+
+
+def pack(pp, cp, lane_pp, x0, dtype):
+    """Packed arrays of one cell: ``(cell (CELL_WIDTH,), lanes (LANE_WIDTH, V))``.
+
+    ``pp``, ``cp``: the nominal :class:`~mcdesign.monospinner.loop.PlantParams` / ``ControllerParams`` of the cell
+    (float64 preferred: the products ``(I - K_f C) A_d`` are formed before the cast to ``dtype``);
+    ``lane_pp``: the perturbed PlantParams with a leading vehicle axis; ``x0``: initial states ``(V, 14)``.
+    """
+    v = pp.vehicle
+    C = cp.C_d
+    IKC = jnp.eye(12, dtype=C.dtype) - cp.K_f @ C
+    kf = v.thrust_coefficient
+    cell = [IKC @ cp.A_d, IKC @ cp.B_d, cp.K_f, cp.K_d, cp.f_bar, cp.max_thrust, cp.s_bar_C, pp.R_CB, pp.x_bar[6:12],
+            pp.meas_std, pp.act_std, v.n_P_B, jnp.cross(v.r_P_B, v.n_P_B), v.torque_to_thrust, kf, 1.0 / kf,
+            v.propeller_inertia, 1.0 / v.motor_time_constant, v.gravity]
+    flat = jnp.concatenate([jnp.ravel(jnp.asarray(a, C.dtype)) for a in cell])
+    flat = jnp.pad(flat, (0, CELL_WIDTH - flat.size)).astype(dtype)
+    lv = lane_pp.vehicle
+    lanes = jnp.concatenate([(1.0 / lv.mass)[:, None], _sym(lv.inertia_B), _sym(lane_pp.inertia_inv), lv.drag_B, x0],
+                            axis=1).astype(dtype)
+    lanes = jnp.pad(lanes, ((0, 0), (0, LANE_WIDTH - lanes.shape[1]))).T
+    return flat, lanes
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the step, on scalars-or-vectors (struct of arrays)
+# ------------------------------------------------------------------------------------------------------------
+
+def _fmix(h):
+    """murmur3's 32-bit finalizer (a bijection of uint32 with full avalanche)."""
+    h = h ^ (h >> 16)
+    h = h * jnp.uint32(0x85EBCA6B)
+    h = h ^ (h >> 13)
+    h = h * jnp.uint32(0xC2B2AE35)
+    return h ^ (h >> 16)
+
+
+def _normals(k0, k1, step, n, dtype):
+    """``n`` standard normals for control step ``step`` of the lanes with keys ``(k0, k1)`` (Box-Muller)."""
+    base = step.astype(jnp.uint32) * jnp.uint32(16)
+    out = []
+    for j in range(0, n, 2):
+        u = []
+        for d in (j, j + 1):
+            h = _fmix(_fmix(k0 ^ (base + jnp.uint32(d))) + k1)
+            u.append(((h >> 8).astype(jnp.int32).astype(dtype) + 0.5) * (1.0 / 16777216.0))
+        r = jnp.sqrt(-2.0 * jnp.log(u[0]))
+        a = (2.0 * np.pi) * u[1]
+        out += [r * jnp.cos(a), r * jnp.sin(a)]
+    return out[:n]
+
+
+def _rotmat(w, x, y, z):
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+
+
+def _symv(S, x):
+    xx, yy, zz, xy, xz, yz = S
+    return [xx * x[0] + xy * x[1] + xz * x[2], xy * x[0] + yy * x[1] + yz * x[2], xz * x[0] + yz * x[1] + zz * x[2]]
+
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _dynamics(c, lane, x, u, tiny):
+    """(1)-(8) + (42), as :func:`mcdesign.monospinner.dynamics.inertial_dynamics` (norm drag, spin-up torque)."""
+    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13]
+    n = c["n"]
+    R = _rotmat(*q)
+    f_dot = (u - f) * c["inv_tau"]
+    fm = f * lane["inv_m"]
+    a = [(R[i][0] * n[0] + R[i][1] * n[1] + R[i][2] * n[2]) * fm for i in range(3)]
+    a[2] = a[2] - c["g"]
+    fp = jnp.maximum(f, 0.0)
+    spin = jnp.sqrt(fp * c["inv_kf"])
+    Iw = _symv(lane["I"], w)
+    h = [Iw[i] - c["Ip"] * spin * n[i] for i in range(3)]
+    nrm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + tiny)
+    wxh = _cross(w, h)
+    spinup = c["Ip"] * f_dot / (2.0 * jnp.sqrt(jnp.maximum(c["kf"] * f, tiny)))
+    rhs = [c["rxn"][i] * f + n[i] * (c["kappa"] * f) - nrm * lane["drag"][i] * w[i] - wxh[i] + n[i] * spinup
+           for i in range(3)]
+    w_dot = _symv(lane["Iinv"], rhs)
+    qw, qx, qy, qz = q
+    corr = 0.5 * (1.0 - (qw * qw + qx * qx + qy * qy + qz * qz))
+    pxw = _cross([qx, qy, qz], w)
+    q_dot = [-0.5 * (qx * w[0] + qy * w[1] + qz * w[2]) + corr * qw] + \
+            [0.5 * (qw * w[i] + pxw[i]) + corr * q[1 + i] for i in range(3)]
+    return list(v) + a + q_dot + w_dot + [f_dot]
+
+
+def _z(c, x, noise, ref):
+    """Measurement deviation z of (47)-(48) in the nominal C frame (9 values), noise added."""
+    s, q, w, f = x[0:3], x[6:10], x[10:13], x[13]
+    inv = 1.0 / jnp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    R = _rotmat(*[a * inv for a in q])  # R^EB
+    Rc = c["R_CB"]
+    R_CE = [[Rc[i][0] * R[j][0] + Rc[i][1] * R[j][1] + Rc[i][2] * R[j][2] for j in range(3)] for i in range(3)]
+    d = [s[j] - ref[j] for j in range(3)] if ref is not None else s
+    s_C = [R_CE[i][0] * d[0] + R_CE[i][1] * d[1] + R_CE[i][2] * d[2] for i in range(3)]
+    theta = -jnp.arcsin(jnp.clip(R_CE[0][2], -1.0, 1.0))
+    phi = jnp.arctan2(R_CE[1][2], R_CE[2][2])
+    w_C = [Rc[i][0] * w[0] + Rc[i][1] * w[1] + Rc[i][2] * w[2] for i in range(3)]
+    xb = c["x_bar"]
+    z = [s_C[i] - c["s_bar"][i] for i in range(3)] + [phi - xb[0], theta - xb[1]] + \
+        [w_C[i] - xb[2 + i] for i in range(3)] + [f - xb[5]]
+    if noise is not None:
+        z = [z[i] + c["meas_std"][i] * noise[i] for i in range(9)]
+    return z
+
+
+def _finite(vals):
+    tot = vals[0]
+    for a in vals[1:]:
+        tot = tot + a
+    return jnp.abs(tot) < jnp.inf
+
+
+class _Static(NamedTuple):
+    n_steps: int
+    substeps: int
+    dt: float
+    noise: bool
+    kind: str
+    step_time: float
+    step_size: tuple
+    step_ramp_s: float
+
+
+def _static(plant, scen) -> _Static:
+    if scen.kind not in ("hover", "step", "launch"):
+        raise ValueError(f"fused rollout: unknown scenario kind {scen.kind!r}")
+    if plant.opts.drag != "norm" or not plant.opts.spinup_torque:
+        raise ValueError("fused rollout: only the default ModelOptions (norm drag, spin-up torque) are fused; "
+                         "use the engine for other model options")
+    return _Static(scen.n_steps, scen.substeps, scen.dt, plant.noise, scen.kind, float(scen.step_time),
+                   tuple(float(a) for a in scen.step_size), float(scen.step_ramp_s))
+
+
+def _reference(st: _Static, t, like):
+    if st.kind != "step":
+        return None
+    if st.step_ramp_s > 0:
+        on = jnp.clip((t - st.step_time) / st.step_ramp_s, 0.0, 1.0)
+    else:
+        on = (t >= st.step_time).astype(t.dtype)
+    return [jnp.zeros_like(like) + a * on for a in st.step_size]
+
+
+def _init(st, c, lane, k0, k1, dtype):
+    x = list(lane["x0"])
+    nz = _normals(k0, k1, jnp.int32(0), 9, dtype) if st.noise else None
+    z = _z(c, x, nz, _reference(st, jnp.asarray(0.0, dtype), x[0]))
+    xh = [jnp.zeros_like(x[0]) for _ in range(12)]
+    for i, m in enumerate(MEASURED):
+        xh[m] = z[i]
+    zero = jnp.zeros_like(x[0])
+    return tuple(x) + tuple(xh) + (zero, zero + 1.0, zero, zero, zero)
+
+
+def _step(st, c, lane, k0, k1, k, carry, dtype):
+    """One control step of the closed loop (the engine's ``one_step`` for the Monospinner LQG pair)."""
+    x, xh, up = list(carry[0:14]), list(carry[14:26]), carry[26]
+    alive, sat, su, su2 = carry[27:31]
+    tiny = float(jnp.finfo(dtype).tiny)
+    t = k.astype(dtype) * st.dt
+    nz = _normals(k0, k1, k, 10, dtype) if st.noise else None
+    z = _z(c, x, nz, _reference(st, t, x[0]))
+    M, N, Kf, K = c["M"], c["N"], c["Kf"], c["K"]
+    xh_new = []
+    for i in range(12):
+        acc = N[i] * up
+        for j in range(12):
+            acc = acc + M[i][j] * xh[j]
+        for j in range(9):
+            acc = acc + Kf[i][j] * z[j]
+        xh_new.append(acc)
+    u = -(K[0] * xh_new[0])
+    for i in range(1, 12):
+        u = u - K[i] * xh_new[i]
+    f_max = c["f_max"]
+    command = c["f_bar"] + u
+    up_new = jnp.clip(command, 0.0, f_max) - c["f_bar"]
+    applied = command + c["act_std"] * nz[9] if st.noise else command
+    applied = jnp.clip(applied, 0.0, f_max)
+    h = st.dt / st.substeps
+    xn = x
+    for _ in range(st.substeps):
+        xn = rk4_step(lambda s: _dynamics(c, lane, s, applied, tiny), xn, h)
+    s2 = xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2]
+    w2 = xn[10] * xn[10] + xn[11] * xn[11] + xn[12] * xn[12]
+    ok = (alive > 0.5) & _finite(xn + xh_new + [up_new]) & (s2 <= 1e8) & (w2 <= 1e8)
+    new = [jnp.where(ok, a, b) for a, b in zip(xn + xh_new + [up_new], x + xh + [up])]
+    live = alive > 0.5
+    du = applied - c["x_bar"][5]
+    satd = ((applied >= f_max) | (applied <= 0.0)).astype(dtype)
+    sat = sat + jnp.where(live, satd, 0.0)
+    su = su + jnp.where(live, du, 0.0)
+    su2 = su2 + jnp.where(live, du * du, 0.0)
+    return tuple(new) + (ok.astype(dtype), sat, su, su2)
+
+
+def _outputs(carry):
+    return list(carry[0:14]) + [carry[27], carry[28], carry[29], carry[30]]
+
+
+# ------------------------------------------------------------------------------------------------------------
+# drivers
+# ------------------------------------------------------------------------------------------------------------
+
+def _simulate(st, load, lane, k0, k1, dtype):
+    """The whole rollout of the lanes ``lane`` (struct of arrays): the output rows of :data:`OUT_ROWS`.
+    ``load()`` gives the per-cell constants; the kernel calls it inside the time loop, so they are re-read
+    (cached broadcast loads) each step instead of being kept live across the loop, beyond the register file."""
+    carry = _init(st, load(), lane, k0, k1, dtype)
+    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, load(), lane, k0, k1, k, cr, dtype), carry)
+    return _outputs(carry)
+
+
+def _run_xla(st, cell, lanes, keys, dtype):
+    """``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``, ``keys (C, 2, V)`` -> ``(C, OUT_ROWS, V)``."""
+    c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
+    lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
+    load = lambda: c  # noqa: E731
+    return jnp.stack(_simulate(st, load, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
+
+
+def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype):
+    load = lambda: _unpack(lambda i: cell_ref[i], CELL_LAYOUT)  # noqa: E731  (~320 scalars, shared by the block)
+    lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
+    outs = _simulate(st, load, lane, key_ref[0, :], key_ref[1, :], dtype)
+    for i, a in enumerate(outs):
+        out_ref[i, :] = a
+    for i in range(len(outs), OUT_WIDTH):
+        out_ref[i, :] = jnp.zeros_like(outs[0])
+
+
+def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool):
+    from jax.experimental import pallas as pl
+
+    n_cells, _, V = lanes.shape
+    kern = functools.partial(_kernel, st=st, dtype=dtype)
+    kw = {}
+    if not interpret:
+        from jax.experimental.pallas import triton as plt
+
+        kw["compiler_params"] = plt.CompilerParams(num_warps=num_warps, num_stages=1)
+    out = pl.pallas_call(
+        kern,
+        out_shape=jax.ShapeDtypeStruct((n_cells, OUT_WIDTH, V), dtype),
+        grid=(n_cells, V // block),
+        in_specs=[pl.BlockSpec((None, CELL_WIDTH), lambda i, j: (i, 0)),
+                  pl.BlockSpec((None, LANE_WIDTH, block), lambda i, j: (i, 0, j)),
+                  pl.BlockSpec((None, 2, block), lambda i, j: (i, 0, j))],
+        out_specs=pl.BlockSpec((None, OUT_WIDTH, block), lambda i, j: (i, 0, j)),
+        interpret=interpret, **kw,
+    )(cell, lanes, keys)
+    return out[:, :OUT_ROWS]
+
+
+def default_impl() -> str:
+    """``"pallas"`` on GPUs, ``"xla"`` elsewhere."""
+    return "pallas" if jax.default_backend() == "gpu" else "xla"
+
+
+def _lane_keys(key):
+    """Two uint32 words per lane from a JAX key (the rollout key of the engine's split)."""
+    data = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    return data.astype(jnp.uint32)
+
+
+def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,
+                      block: int = 64, num_warps: int = 2, interpret: bool = False) -> RolloutResult:
+    """Rollouts of ``keys.shape[1]`` perturbed copies of each of ``C`` nominal cells.
+
+    ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
+    vehicle keys (:func:`mcdesign.engine.vehicle_keys`), split as the engine does into a perturbation key and a
+    rollout key. Returns a :class:`~mcdesign.engine.RolloutResult` with leaves ``(C, V, ...)`` (no trajectory)
+    that :func:`mcdesign.monospinner.loop.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
+    GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it);
+    ``num_warps``: Triton warps per program; ``interpret``: run the kernel in Pallas's interpreter (CPU tests).
+    """
+    st = _static(plant, scenario)
+    impl = impl or default_impl()
+    if impl not in ("pallas", "xla"):
+        raise ValueError(f"fused rollout: impl must be 'pallas' or 'xla', got {impl!r}")
+    if block < 1 or block & (block - 1):
+        raise ValueError(f"fused rollout: block must be a power of two, got {block}")
+    n_cells, V = keys.shape[:2]
+
+    def per_cell(ppc, cpc, kc):
+        kp, kr = jnp.moveaxis(jax.vmap(jax.random.split)(kc), 1, 0)
+        lane_pp = jax.vmap(plant.perturb, in_axes=(None, 0))(ppc, kp)
+        init_key, noise_key = jnp.moveaxis(jax.vmap(jax.random.split)(kr), 1, 0)  # as engine.rollout splits
+        x0 = jax.vmap(scenario.initial_state)(lane_pp, init_key)
+        cell, lanes = pack(ppc, cpc, lane_pp, x0, dtype)
+        return cell, lanes, _lane_keys(noise_key).T
+
+    cell, lanes, lk = jax.vmap(per_cell)(pp, cp, keys)
+    if impl == "pallas":
+        Vp = -(-V // block) * block
+        pad = ((0, 0), (0, 0), (0, Vp - V))
+        lanes_p = jnp.pad(lanes, pad, mode="edge")
+        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret)
+        out = out[:, :, :V]
+    else:
+        out = _run_xla(st, cell, lanes, lk, dtype)
+    out = jnp.moveaxis(out, 1, 2)  # (C, V, OUT_ROWS)
+    xf = out[..., :14]
+    alive = out[..., 14] > 0.5
+    ref_f = scenario.reference(scenario.n_steps * scenario.dt).astype(dtype)
+    dist = jnp.linalg.norm(xf[..., 0:3] - ref_f, axis=-1)
+    failed = ~alive | ~(dist <= scenario.failure_distance)
+    stats = {"saturated": out[..., 15], "u": out[..., 16], "u2": out[..., 17]}
+    return RolloutResult(xf, failed, alive, stats, {"failed": failed, "distance": dist}, None)
