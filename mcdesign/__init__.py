@@ -37,6 +37,7 @@ from .cache import enable_compilation_cache  # noqa: E402
 enable_compilation_cache()
 
 from .version import __version__  # noqa: E402
+from .api import analyze, load_config, open_results, optimize, plot, simulate, sweep  # noqa: E402
 from .config import ConfigError  # noqa: E402
 
 __all__ = ["__version__", "load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot",

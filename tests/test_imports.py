@@ -86,8 +86,8 @@ def test_no_private_names_across_modules():
 
 
 def test_imports_inside_functions_are_optional_dependencies_only():
-    bad = [f"{m}: {base}" for m, p in MODULES.items() for _, _, inside, base in _imports(m, p)
-           if inside and not base.startswith(OPTIONAL)]
+    bad = [f"{m}: {base} {n or ''}" for m, p in MODULES.items() for _, n, inside, base in _imports(m, p)
+           if inside and not (base.startswith(OPTIONAL) or f"{base}.{n}".startswith(OPTIONAL))]
     assert not bad, bad
 
 

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 from jax.scipy.linalg import expm
 from jaxtyping import Array, Float
 
-from mcdesign.control.riccati import _float_dtype
+from mcdesign.control.riccati import float_dtype
 
 __all__ = ["discretize_zoh"]
 
@@ -30,7 +30,7 @@ def discretize_zoh(
     squaring Pade, differentiable), which is what ``scipy.signal.cont2discrete(..., method="zoh")`` does.
     Batch axes of A, B and dt broadcast. Returns ``Ad (*batch, n, n)``, ``Bd (*batch, n, m)``.
     """
-    dtype = _float_dtype(A, B, dt)
+    dtype = float_dtype(A, B, dt)
     A = jnp.asarray(A, dtype)
     B = jnp.asarray(B, dtype)
     dt = jnp.asarray(dt, dtype)

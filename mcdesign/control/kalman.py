@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from mcdesign.control.riccati import _float_dtype, dare
+from mcdesign.control.riccati import float_dtype, dare
 
 __all__ = ["dlqe", "kalman_filter_gain"]
 
@@ -39,7 +39,7 @@ def dlqe(
     (A, G QN^1/2) not stabilizable on the unit circle. Computed as the dual DARE
     ``dare(A^T, C^T, G QN G^T, RN, G NN)`` (SDA doubling), exactly as python-control does.
     """
-    dtype = _float_dtype(A, G, C, QN, RN, NN)
+    dtype = float_dtype(A, G, C, QN, RN, NN)
     A, G, C, QN, RN = (jnp.asarray(x, dtype) for x in (A, G, C, QN, RN))
     Qx = G @ QN @ _T(G)
     S = None if NN is None else G @ jnp.asarray(NN, dtype)

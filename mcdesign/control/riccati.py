@@ -72,7 +72,7 @@ def default_iterations(dtype) -> int:
     return 30 if jnp.finfo(dtype).bits >= 64 else 24
 
 
-def _float_dtype(*xs):
+def float_dtype(*xs):
     return jnp.result_type(*[x for x in xs if x is not None], float)
 
 
@@ -257,7 +257,7 @@ def dlyap(
     sequential, not batch-friendly). The equation is linear, so the tangent is another dlyap:
     ``dX = dlyap(A, dA X A^T + A X dA^T + dQ)``.
     """
-    dtype = _float_dtype(A, Q)
+    dtype = float_dtype(A, Q)
     A = jnp.asarray(A, dtype)
     Q = jnp.asarray(Q, dtype)
     iters = default_iterations(dtype) if iterations is None else int(iterations)
@@ -280,7 +280,7 @@ def lyap(
     A is not Hurwitz (detected by the doubling not contracting). Differentiable w.r.t. Q (linear);
     used internally for the tangent of :func:`care`.
     """
-    dtype = _float_dtype(A, Q)
+    dtype = float_dtype(A, Q)
     A = jnp.asarray(A, dtype)
     Q = jnp.asarray(Q, dtype)
     iters = default_iterations(dtype) if iterations is None else int(iterations)
@@ -449,7 +449,7 @@ def dare(
     outside the unit circle. The tangent solves the Stein equation
     ``dX = Acl^T dX Acl + sym(Acl^T X (dA - dB G)) - sym(dS G) + G^T dR G + dQ``, ``Acl = A - B G``.
     """
-    dtype = _float_dtype(A, B, Q, R, S)
+    dtype = float_dtype(A, B, Q, R, S)
     A, B, Q, R = (jnp.asarray(x, dtype) for x in (A, B, Q, R))
     S = jnp.zeros((A.shape[-1], B.shape[-1]), dtype) if S is None else jnp.asarray(S, dtype)
     iters = default_iterations(dtype) if iterations is None else int(iterations)
@@ -599,7 +599,7 @@ def care(
     detectable, is transformed. The tangent solves the Lyapunov equation
     ``Acl^T dX + dX Acl + sym(X (dA - dB G)) - sym(dS G) + G^T dR G + dQ = 0`` (Cayley + Smith doubling).
     """
-    dtype = _float_dtype(A, B, Q, R, S)
+    dtype = float_dtype(A, B, Q, R, S)
     A, B, Q, R = (jnp.asarray(x, dtype) for x in (A, B, Q, R))
     S = jnp.zeros((A.shape[-1], B.shape[-1]), dtype) if S is None else jnp.asarray(S, dtype)
     iters = default_iterations(dtype) if iterations is None else int(iterations)

@@ -37,7 +37,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import mcdesign  # noqa: F401  (float64)
 from mcdesign.integrate import rk4_step
 from mcdesign.rotations import quat_conjugate, quat_multiply, quat_normalize, quat_to_rotmat
 

@@ -37,7 +37,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import mcdesign  # noqa: F401  (float64)
 from mcdesign.rotations import inv3, quat_multiply, quat_normalize, quat_to_rotmat, rotation_about_axis
 
 __all__ = ["HZ", "E_X", "E_Y", "E_Z", "star_geometry", "allocation_matrices", "Perturbation", "MultirotorPlant",

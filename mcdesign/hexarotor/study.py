@@ -38,7 +38,6 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-import mcdesign  # noqa: F401  (float64)
 from mcdesign.config import ConfigError
 from mcdesign.engine import monte_carlo, rollout, vehicle_keys
 from mcdesign.metrics import settling_time, to_jsonable

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+import jax.numpy as jnp
 import numpy as np
 import pydantic
 from pydantic import Field
 
 from ..config import ConfigError, ConfigModel
 from .dynamics import ModelOptions
+from .vehicle import Components, vehicle_from_components, vehicle_from_dict
 
 __all__ = ["MonospinnerConfig", "VehicleConfig", "ComponentsConfig", "PointConfig", "NoiseConfig",
            "ControlConfig", "LqrCosts", "DesignConfig", "SweepConfig", "MonteCarloConfig", "PerturbationConfig",
@@ -146,9 +148,6 @@ class ComponentsConfig(Block):
 
     def components(self):
         """The :class:`~mcdesign.monospinner.vehicle.Components` pytree (JAX arrays of the default dtype)."""
-        import jax.numpy as jnp
-
-        from .vehicle import Components
 
         names = self.names
         return Components(points=jnp.asarray(np.array([p.position for p in self.points.values()])),
@@ -263,9 +262,6 @@ class VehicleConfig(Block):
     def params(self, dtype=None):
         """The nominal :class:`~mcdesign.monospinner.vehicle.VehicleParams` (components: at the configured
         positions), cast to ``dtype`` (default float64)."""
-        import jax.numpy as jnp
-
-        from .vehicle import vehicle_from_components, vehicle_from_dict
 
         dtype = dtype or jnp.float64
         if self.components is None:

@@ -14,6 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..config import ConfigError
+
 __all__ = ["VehicleParams", "Components", "vehicle_from_components", "vehicle_with_point", "mass_properties", "PAPER_KEYS",
            "AERO_KEYS", "vehicle_from_dict", "validate_vehicle"]
 
@@ -165,8 +167,6 @@ def vehicle_from_dict(d: dict, dtype=jnp.float64) -> VehicleParams:
 
 def validate_vehicle(p: VehicleParams, field: str = "vehicle", *, unit_tol: float = 1e-6) -> None:
     """Physical sanity checks; raises :class:`mcdesign.config.ConfigError` naming the field."""
-    from ..config import ConfigError
-
     v = jax.tree.map(np.asarray, p)
     if not np.isfinite(v.mass) or v.mass <= 0:
         raise ConfigError(f"{field}.mass", f"must be positive, got {float(v.mass)}")
