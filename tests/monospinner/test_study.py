@@ -31,7 +31,7 @@ from mcdesign.config import load_yaml
 from mcdesign.results import load_npz, read_dataset, save_npz
 from mcdesign.sweeps import CheckpointStore, config_hash
 from tests.conftest import PAPER_CONFIG, REPO
-from tests.test_saturation import scipy_reference
+from tests.monospinner.test_saturation import scipy_reference
 
 FIG6_CONFIG = REPO / "configs" / "fig6_saturation.yaml"
 RES = 0.02

@@ -28,7 +28,7 @@ from mcdesign.monospinner.loop import build, nominal_closed_loop  # noqa: E402
 from mcdesign.rotations import quat_to_rotmat  # noqa: E402
 from mcdesign.monospinner.vehicle import mass_properties, vehicle_from_components  # noqa: E402
 
-from .conftest import PAPER_CONFIG, PAPER_COSTS, REPO, jit_design, load_setup, parse_montecarlo  # noqa: E402
+from tests.conftest import PAPER_CONFIG, PAPER_COSTS, REPO, jit_design, load_setup, parse_montecarlo  # noqa: E402
 
 FIG6 = REPO / "configs" / "fig6_saturation.yaml"
 GROUPS = {"s": slice(0, 3), "v": slice(3, 6), "q": slice(6, 10), "omega": slice(10, 13), "f": slice(13, 14)}

@@ -24,7 +24,7 @@ from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
 from tests.conftest import parse_montecarlo, run_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
 
 

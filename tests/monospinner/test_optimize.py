@@ -23,7 +23,7 @@ from mcdesign.config import ConfigError, load_yaml, validate_config
 from mcdesign.monospinner.optimize import Compiled, Problem, closed_form, draw_starts, make_problem, optimize
 from mcdesign.monospinner.schema import OptimizeConfig
 
-from .conftest import REPO, monospinner_config
+from tests.conftest import REPO, monospinner_config
 
 B = 8  # batch of every call of the compiled function
 SAT, MC = (1.0, 0.0), (0.0, 1.0)
