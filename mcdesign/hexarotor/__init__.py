@@ -14,13 +14,13 @@ from mcdesign.models import ModelSpec
 
 from .controller import (AssumptionError, DelayedSampledFeedback, ZeroMomentAnalysis, ZeroMomentController,
                          analyze, controller_params, ideal_closed_loop_rhs)
-from .plant import HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params, star_geometry
+from .plant import HZ, MultirotorPlant, MultirotorPerturbation, allocation_matrices, nominal_params, star_geometry
 from .plots import plot_fig5, plot_sweep, plot_three_phase
 from .schema import NAME, HexarotorConfig, defaults, tilted_direction, vehicle_analysis
 from .study import HexarotorStudy, HexScenario, run_fig5, run_three_phase, simulate
 
 __all__ = ["MODEL", "HexarotorConfig", "HexarotorStudy", "HexScenario", "simulate", "run_three_phase", "run_fig5",
-           "plot_three_phase", "plot_fig5", "plot_sweep", "MultirotorPlant", "Perturbation", "nominal_params",
+           "plot_three_phase", "plot_fig5", "plot_sweep", "MultirotorPlant", "MultirotorPerturbation", "nominal_params",
            "star_geometry", "allocation_matrices", "HZ", "AssumptionError", "ZeroMomentAnalysis", "analyze",
            "controller_params", "ZeroMomentController", "DelayedSampledFeedback", "ideal_closed_loop_rhs",
            "defaults", "tilted_direction", "vehicle_analysis"]

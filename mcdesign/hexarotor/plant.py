@@ -39,7 +39,7 @@ import numpy as np
 
 from mcdesign.rotations import inv3, quat_multiply, quat_normalize, quat_to_rotmat, rotation_about_axis
 
-__all__ = ["HZ", "E_X", "E_Y", "E_Z", "star_geometry", "allocation_matrices", "Perturbation", "MultirotorPlant",
+__all__ = ["HZ", "E_X", "E_Y", "E_Z", "star_geometry", "allocation_matrices", "MultirotorPerturbation", "MultirotorPlant",
            "nominal_params", "rotor_rates_hz", "quat_angle"]
 
 HZ = 2.0 * np.pi  # rad/s per Hz
@@ -83,7 +83,7 @@ def allocation_matrices(positions, axes, c_f, c_tau_plus, sigma):
 
 # -------------------------------------------------------------------------------------------------- plant
 @dataclass(frozen=True)
-class Perturbation:
+class MultirotorPerturbation:
     """Monte Carlo spread of a vehicle (1-sigma; normal draws truncated at 3 sigma)."""
 
     mass_rel: float = 0.05
@@ -106,7 +106,7 @@ class MultirotorPlant:
     motor_dynamics: bool = True
     quantize: bool = True
     limit_rates: bool = True
-    perturbation: Perturbation = Perturbation()
+    perturbation: MultirotorPerturbation = MultirotorPerturbation()
     quat_norm_gain: float = 1.0
 
     # -- engine API ------------------------------------------------------------------------------------------

@@ -47,7 +47,7 @@ from mcdesign.sweeps import Axis, Grid, Stage, config_hash, shard
 
 from . import plots
 from .controller import AssumptionError, DelayedSampledFeedback, ZeroMomentController, controller_params
-from .plant import HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params, quat_angle, rotor_rates_hz
+from .plant import HZ, MultirotorPlant, MultirotorPerturbation, allocation_matrices, nominal_params, quat_angle, rotor_rates_hz
 from .schema import NAME, HexarotorConfig, tilted_direction, vehicle_analysis
 
 __all__ = ["HexScenario", "HexarotorStudy", "simulate", "loop_objects", "vehicle_plant_params",
@@ -82,7 +82,7 @@ def vehicle_controller_params(cfg: HexarotorConfig, an, f0_factor: float, qd0=(1
                              qd0=qd0)
 
 
-def loop_objects(cfg: HexarotorConfig, realistic: bool, perturbation: Perturbation = Perturbation()):
+def loop_objects(cfg: HexarotorConfig, realistic: bool, perturbation: MultirotorPerturbation = MultirotorPerturbation()):
     """The static ``(plant, controller)`` pair: ideal (model (12), control law held at the control rate) or
     realistic (delayed, sampled feedback; limits, quantization, motor lag)."""
     n = len(cfg.vehicle.spin_sign)
@@ -462,7 +462,7 @@ class HexarotorStudy:
         self.alpha_sign = sign
         self.realistic = bool(sw.realistic)
         pt = sw.perturbation
-        self.perturbation = Perturbation(mass_rel=pt.mass_rel, inertia_rel=pt.inertia_rel, c_f_rel=pt.c_f_rel,
+        self.perturbation = MultirotorPerturbation(mass_rel=pt.mass_rel, inertia_rel=pt.inertia_rel, c_f_rel=pt.c_f_rel,
                                          c_tau_rel=pt.c_tau_rel, position_std_m=pt.position_std_m,
                                          axis_std_rad=math.radians(pt.axis_std_deg))
         self.plant, self.ctrl = loop_objects(config, self.realistic, self.perturbation)

@@ -13,7 +13,7 @@ from .analysis import NominalDesign, design, report
 from .analyze import Setup, analyze_config, format_report
 from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .hover import equilibrium, solve_hover
-from .loop import LQGController, MonospinnerPlant, MonospinnerScenario, Perturbation, build, nominal_closed_loop
+from .loop import LQGController, MonospinnerPlant, MonospinnerScenario, MonospinnerPerturbation, build, nominal_closed_loop
 from .optimize import Compiled, Problem, make_problem
 from .optimize_report import run_optimize
 from .plots import plot_results
@@ -28,7 +28,7 @@ __all__ = ["MODEL", "MonospinnerConfig", "VehicleConfig", "ComponentsConfig", "N
            "format_report", "MonospinnerStudy", "simulate", "run_optimize", "make_problem", "Problem", "Compiled",
            "VehicleParams", "Components", "vehicle_from_components", "vehicle_with_point", "ModelOptions",
            "DEFAULT_OPTIONS", "NominalDesign", "design", "report", "solve_hover", "equilibrium", "MonospinnerPlant",
-           "LQGController", "MonospinnerScenario", "Perturbation", "build", "nominal_closed_loop", "plot_results"]
+           "LQGController", "MonospinnerScenario", "MonospinnerPerturbation", "build", "nominal_closed_loop", "plot_results"]
 
 MODEL = ModelSpec(
     name="monospinner",

@@ -38,7 +38,7 @@ from ..sweeps import Stage, shard
 from .schema import ControlConfig, DesignConfig, MonteCarloConfig
 
 __all__ = ["PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
-           "Perturbation", "nominal_closed_loop", "build", "summarize", "cell_montecarlo", "montecarlo_stage"]
+           "MonospinnerPerturbation", "nominal_closed_loop", "build", "summarize", "cell_montecarlo", "montecarlo_stage"]
 
 
 class PlantParams(NamedTuple):
@@ -66,7 +66,7 @@ def _mask():
 
 
 @dataclasses.dataclass(frozen=True)
-class Perturbation:
+class MonospinnerPerturbation:
     """Relative half-ranges of the uniform perturbations of Section 5.2.2 (a documented choice, not the paper's).
 
     ``inertia``: each principal moment times ``1 + U(-a, a)``, the largest capped at the sum of the other two
@@ -105,7 +105,7 @@ class MonospinnerPlant:
     """Nonlinear plant (1)-(8) + motor (42); state: inertial 14-vector of :mod:`mcdesign.monospinner.dynamics`."""
 
     opts: ModelOptions = DEFAULT_OPTIONS
-    perturbation: Perturbation = Perturbation()
+    perturbation: MonospinnerPerturbation = MonospinnerPerturbation()
     noise: bool = True
 
     def dynamics(self, params: PlantParams, x, u):
@@ -250,7 +250,7 @@ def build(mc: MonteCarloConfig | dict, control: ControlConfig | dict, opts: Mode
     n_steps = int(round(mc["duration_s"] / dt))
     every = mc["record_every"]
     n_steps = max(every, (n_steps // every) * every)
-    plant = MonospinnerPlant(opts, Perturbation(**mc["perturbation"]), mc["noise"])
+    plant = MonospinnerPlant(opts, MonospinnerPerturbation(**mc["perturbation"]), mc["noise"])
     scen = MonospinnerScenario(dt=dt, n_steps=n_steps, substeps=mc["substeps"], record_every=every,
                                kind=mc["scenario"], failure_distance=mc["failure_distance"], step_time=mc["step_time"],
                                step_size=mc["step_size"], step_ramp_s=mc["step_ramp_s"], launch_rate_fraction=mc["launch_rate_fraction"],

@@ -388,7 +388,7 @@ class SweepConfig(Block):
 # ----------------------------------------------------------------------------------------------------------
 
 class PerturbationConfig(Block):
-    """Relative half-ranges of the uniform perturbations (:class:`mcdesign.monospinner.loop.Perturbation`)."""
+    """Relative half-ranges of the uniform perturbations (:class:`mcdesign.monospinner.loop.MonospinnerPerturbation`)."""
 
     inertia: Annotated[float, Field(ge=0, le=0.5)] = 0.03
     inertia_axes_deg: Annotated[float, Field(ge=0, le=90)] = 0.0

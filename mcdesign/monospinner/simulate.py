@@ -8,7 +8,7 @@
   ``montecarlo.launch.roll_pitch_deg`` (random direction); the controller is on from ``t = 0``.
 
 Each scenario simulates lane 0, the nominal vehicle without measurement (47)-(48) or actuator noise, plus
-``vehicles`` perturbed vehicles (:class:`mcdesign.monospinner.loop.Perturbation`) with the configured noise,
+``vehicles`` perturbed vehicles (:class:`mcdesign.monospinner.loop.MonospinnerPerturbation`) with the configured noise,
 under the nominal LQG controller (49)-(50) of the unperturbed design, at the control rate, for
 ``montecarlo.duration_s`` seconds, by the engine's :func:`mcdesign.engine.rollout`. The nonlinear plant is
 (1)-(8) with the motor (42).

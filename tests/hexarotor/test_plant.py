@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import mcdesign  # noqa: F401
-from mcdesign.hexarotor.plant import (HZ, MultirotorPlant, Perturbation, allocation_matrices, nominal_params,
+from mcdesign.hexarotor.plant import (HZ, MultirotorPlant, MultirotorPerturbation, allocation_matrices, nominal_params,
                                       star_geometry)
 from mcdesign.integrate import rk4_step
 from mcdesign.rotations import quat_from_rpy, quat_multiply, quat_normalize, quat_to_rotmat, rpy_from_quat
@@ -160,7 +160,7 @@ def test_measurement_noise_has_table2_std():
 
 
 def test_perturbation_statistics():
-    pt = Perturbation(mass_rel=0.05, inertia_rel=0.1, c_f_rel=0.03, c_tau_rel=0.1, position_std_m=0.005,
+    pt = MultirotorPerturbation(mass_rel=0.05, inertia_rel=0.1, c_f_rel=0.03, c_tau_rel=0.1, position_std_m=0.005,
                       axis_std_rad=0.01)
     plant = MultirotorPlant(perturbation=pt)
     params = _hex_params()
