@@ -9,7 +9,8 @@ The Python API (each function takes a config: a YAML path, a mapping, or the res
   (Figs. 6-7: closed-form saturation map and Monte Carlo failure counts of Section 5.2.2);
 * :func:`simulate` ``(config, *, out=None) -> dict``: closed-loop scenarios (Figs. 8-9 for the Monospinner);
 * :func:`optimize` ``(config, *, out=None) -> dict``: gradient-based design optimization (optax);
-* :func:`open_results` ``(path) -> xarray.Dataset`` and :func:`plot` ``(results, out=None) -> list[Path]``.
+* :func:`open_results` ``(path) -> xarray.Dataset`` and :func:`plot` ``(results, out=None) -> list[Path]``;
+* :func:`example_config` ``(name) -> Path``: a shipped example config (``"default"``, ``"monospinner_paper"``, ...).
 
 Importing the package turns on JAX's float64 mode (the reference precision of every computation here);
 set the environment variable ``MCDESIGN_X64=0`` before import to keep JAX's float32 default. Float32 fast
@@ -37,8 +38,9 @@ from .cache import enable_compilation_cache  # noqa: E402
 enable_compilation_cache()
 
 from .version import __version__  # noqa: E402
-from .api import analyze, load_config, open_results, optimize, plot, simulate, sweep  # noqa: E402
+from .api import (analyze, example_config, example_configs, load_config, open_results, optimize, plot,  # noqa: E402
+                  simulate, sweep)
 from .config import ConfigError  # noqa: E402
 
 __all__ = ["__version__", "load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot",
-           "ConfigError"]
+           "example_config", "example_configs", "ConfigError"]

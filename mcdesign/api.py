@@ -8,6 +8,7 @@ A config argument may be a path to a YAML file, a mapping, or a config already r
 from __future__ import annotations
 
 import os
+from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -18,9 +19,25 @@ from .results import read_dataset
 from .sweeps import run_sweep
 from .timing import Timer
 
-__all__ = ["load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot"]
+__all__ = ["load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot", "example_config",
+           "example_configs"]
 
 ConfigLike = str | os.PathLike | Mapping | ConfigModel
+
+
+def example_configs() -> list[str]:
+    """The names of the example configs that ship with the package (``configs/*.yaml``)."""
+    return sorted(p.name.removesuffix(".yaml") for p in resources.files("mcdesign").joinpath("configs").iterdir()
+                  if p.name.endswith(".yaml"))
+
+
+def example_config(name: str) -> Path:
+    """The path of a shipped example config, e.g. ``example_config("default")`` (see :func:`example_configs`);
+    it works from an installed package as from a checkout."""
+    path = resources.files("mcdesign").joinpath("configs", f"{name.removesuffix('.yaml')}.yaml")
+    if not path.is_file():
+        raise ConfigError("config", f"no example config {name!r} (known: {', '.join(example_configs())})")
+    return Path(str(path))
 
 
 def load_config(source: ConfigLike, overrides: Iterable[str] = ()) -> ConfigModel:
