@@ -1,4 +1,6 @@
-"""Heatmaps of sweep results (Figs. 6 and 7 of the Monospinner paper) and time histories (Fig. 8 style)."""
+"""Maps of the Monospinner design study (Figs. 6 and 7 of the paper) and time histories (Figs. 8-9 style).
+
+Every function returns a matplotlib Figure (drawn into ``ax`` when one is given) and leaves the backend alone."""
 
 from __future__ import annotations
 
@@ -9,62 +11,22 @@ import numpy as np
 
 from ..plots import cell_edges, new_figure, save_figure
 
-__all__ = ["plot_results", "heatmap", "plot_time_history"]
+__all__ = ["plot_results", "saturation_map", "failure_map", "chosen_cell", "plot_time_history"]
 
 
-def heatmap(ds, var: str, *, title: str, cbar_label: str, log10_values: bool = False, vmin=None, vmax=None,
-            cmap="viridis", ax=None):
-    """One heatmap of ``ds[var]`` over (x, y) (m): hatched cells without hover, the chosen design marked.
-    Returns the Figure (drawn into ``ax`` when given).
-
-    ``log10_values``: the variable already holds log10 of the quantity; the colour bar is labelled in powers
-    of ten (a logarithmic colour scale).
-    """
-    from matplotlib import colors
-
-    x, y = ds["x"].values, ds["y"].values
-    z = np.asarray(ds[var].values, dtype=float)
-    hover = np.asarray(ds["hover_ok"].values).astype(bool)
-    z = np.where(hover, z, np.nan)
-    fig, ax = new_figure(ax, figsize=(7.0, 6.0), constrained_layout=True)
-    xe, ye = cell_edges(x), cell_edges(y)
-    finite = z[np.isfinite(z)]
-    if finite.size:
-        lo = np.nanmin(finite) if vmin is None else vmin
-        hi = np.nanmax(finite) if vmax is None else vmax
-        if hi <= lo:
-            hi = lo + 1.0
-    else:
-        lo, hi = 0.0, 1.0
-    m = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), cmap=cmap, norm=colors.Normalize(lo, hi), shading="flat")
-    cb = fig.colorbar(m, ax=ax, shrink=0.9)
-    cb.set_label(cbar_label)
-    if log10_values:
-        ticks = np.arange(np.ceil(lo), np.floor(hi) + 1)
-        if ticks.size > 12:
-            ticks = ticks[:: int(np.ceil(ticks.size / 10))]
-        if ticks.size:
-            cb.set_ticks(ticks)
-            cb.set_ticklabels([f"$10^{{{int(t)}}}$" for t in ticks])
-    no = (~hover).astype(float)
-    if no.any():
-        # exact cells in light grey, hatching over them (contour-interpolated at the cell scale)
-        ax.pcolormesh(xe, ye, np.ma.masked_where(hover, no), cmap=colors.ListedColormap(["0.88"]), shading="flat")
-        if no.shape[0] > 1 and no.shape[1] > 1:
-            ax.contourf(x, y, no, levels=[0.5, 1.5], colors="none", hatches=["////"])
-        ax.fill_between([], [], facecolor="0.88", hatch="////", edgecolor="0.3", label="no hover solution")
+def chosen_cell(ds) -> dict | None:
+    """The grid cell that contains the chosen design (``chosen_x``, ``chosen_y`` attributes, m): its centre and
+    indices, or None when no design is chosen or it lies outside the grid. Reported numbers belong to this cell."""
     cx, cy = float(ds.attrs.get("chosen_x", np.nan)), float(ds.attrs.get("chosen_y", np.nan))
-    if np.isfinite(cx):
-        ax.plot(cx, cy, marker="*", ms=16, mfc="red", mec="white", mew=1.2, ls="none",
-                label=f"chosen design ({cx:.2f}, {cy:.2f}) m")
-    ax.set_xlabel("electronics x in the design frame [m]")
-    ax.set_ylabel("electronics y in the design frame [m]")
-    ax.set_aspect("equal")
-    ax.set_xlim(xe[0], xe[-1])
-    ax.set_ylim(ye[0], ye[-1])
-    ax.set_title(title, fontsize=10)
-    ax.legend(loc="lower left", fontsize=8, framealpha=0.85)
-    return fig
+    if not (np.isfinite(cx) and np.isfinite(cy)):
+        return None
+    x, y = ds["x"].values, ds["y"].values
+    xe, ye = cell_edges(x), cell_edges(y)
+    if not (xe[0] <= cx <= xe[-1] and ye[0] <= cy <= ye[-1]):
+        return None
+    i = int(np.clip(np.searchsorted(xe, cx, side="right") - 1, 0, x.size - 1))
+    j = int(np.clip(np.searchsorted(ye, cy, side="right") - 1, 0, y.size - 1))
+    return {"chosen": (cx, cy), "x": float(x[i]), "y": float(y[j]), "ix": i, "iy": j}
 
 
 def _noise_label(ds) -> str:
@@ -72,30 +34,132 @@ def _noise_label(ds) -> str:
         meas = json.loads(ds.attrs.get("noise_measurement_std", "[]"))
     except (TypeError, ValueError):
         meas = []
-    act = ds.attrs.get("noise_actuator_std", np.nan)
-    if meas:
-        return f"noise: meas. std {meas[0]:g} m/rad, {meas[5]:g} rad/s, N; act. std {float(act):g} N"
+    act = float(ds.attrs.get("noise_actuator_std", np.nan))
+    if len(meas) == 9:
+        return (f"noise std: position {meas[0]:g} m, attitude {meas[3]:g} rad, body rates {meas[5]:g} rad/s, "
+                f"thrust {meas[8]:g} N; actuator {act:g} N")
     return ""
 
 
-def plot_results(ds, out_dir: Path) -> list[Path]:
-    """Write every heatmap that the sweep results ``ds`` support into ``out_dir`` (Figs. 6 and 7)."""
-    out_dir = Path(out_dir)
+def _subtitle(ds) -> str:
     rate = ds.attrs.get("control_rate_hz", "?")
-    noise = _noise_label(ds)
     res = float(np.diff(ds["x"].values[:2])[0]) if ds["x"].size > 1 else float("nan")
+    return f"{_noise_label(ds)}\ncontrol {float(rate):g} Hz; grid {res:g} m"
+
+
+def _decorate(ax, ds, hover, extra_masks=()):
+    """No-hover cells hatched grey, further masks ``(mask, colour, label)`` drawn flat, the chosen cell marked,
+    axes labelled in the design frame."""
+    from matplotlib import colors
+    from matplotlib.patches import Patch, Rectangle
+
+    x, y = ds["x"].values, ds["y"].values
+    xe, ye = cell_edges(x), cell_edges(y)
+    handles = []
+    no = ~hover
+    if no.any():
+        grey = ax.pcolor(xe, ye, np.ma.masked_where(~no, no.astype(float)), cmap=colors.ListedColormap(["0.88"]),
+                         shading="flat")
+        grey.set_hatch("////")
+        grey.set_edgecolor("0.55")
+        grey.set_linewidth(0.0)
+        handles.append(Patch(facecolor="0.88", hatch="////", edgecolor="0.3", label="no hover solution"))
+    for mask, colour, label in extra_masks:
+        if mask.any():
+            ax.pcolormesh(xe, ye, np.ma.masked_where(~mask, mask.astype(float)),
+                          cmap=colors.ListedColormap([colour]), shading="flat")
+            handles.append(Patch(facecolor=colour, edgecolor="0.3", label=label))
+    cell = chosen_cell(ds)
+    if cell is not None:
+        (cx, cy), i, j = cell["chosen"], cell["ix"], cell["iy"]
+        ax.add_patch(Rectangle(
+            (xe[i], ye[j]), xe[i + 1] - xe[i], ye[j + 1] - ye[j], fill=False, ec="red", lw=1.6))
+        (h,) = ax.plot(cx, cy, marker="*", ms=15, mfc="red", mec="white", mew=1.2, ls="none",
+                       label=f"chosen design ({cx:.3f}, {cy:.3f}) m in cell ({cell['x']:.3f}, {cell['y']:.3f})")
+        handles.append(h)
+    ax.set_xlabel(f"{ds['x'].attrs.get('long_name', 'x')} [m]")
+    ax.set_ylabel(f"{ds['y'].attrs.get('long_name', 'y')} [m]")
+    ax.set_aspect("equal")
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
+    if handles:
+        ax.legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.85)
+
+
+def saturation_map(ds, ax=None):
+    """Fig. 6: the closed-form probability of input saturation per control step, eqs. (46)-(54), over the
+    design grid (log colour scale; the colour bar is labelled in probabilities at any range). Returns the Figure."""
+    from matplotlib import colors, ticker
+
+    fig, ax = new_figure(ax, figsize=(7.2, 6.2), constrained_layout=True)
+    hover = np.asarray(ds["hover_ok"].values, bool)
+    z = np.where(hover, np.asarray(ds["log10_p_sat"].values, float), np.nan)
+    fin = z[np.isfinite(z)]
+    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (-10.0, 0.0)
+    if hi - lo < 1e-9:
+        lo, hi = lo - 0.5, hi + 0.5
+    m = ax.pcolormesh(cell_edges(ds["x"].values), cell_edges(ds["y"].values), np.ma.masked_invalid(z),
+                      cmap="viridis", norm=colors.Normalize(lo, hi), shading="flat")
+    cb = fig.colorbar(m, ax=ax, shrink=0.9)
+    cb.set_label("P(f_bar + u_true > f_max) per control step")
+    if hi - lo >= 2:  # whole decades
+        cb.locator = ticker.MaxNLocator(nbins=10, integer=True)
+        cb.formatter = ticker.FuncFormatter(lambda v, _: f"$10^{{{int(round(v))}}}$")
+    else:  # a narrow range: probabilities at nice log positions
+        cb.locator = ticker.MaxNLocator(nbins=6)
+        cb.formatter = ticker.FuncFormatter(lambda v, _: f"{10.0 ** v:.2g}")
+    cb.update_ticks()
+    _decorate(ax, ds, hover)
+    title = "Probability of input saturation per control step (Fig. 6)"
+    cell = chosen_cell(ds)
+    if cell is not None:
+        v = z[cell["iy"], cell["ix"]]
+        title += f"\nchosen cell: P = {10.0 ** v:.3g}" if np.isfinite(v) else "\nchosen cell: no hover"
+    ax.set_title(f"{title}\n{_subtitle(ds)}", fontsize=9)
+    return fig
+
+
+def failure_map(ds, ax=None):
+    """Fig. 7: Monte Carlo failures (final distance above the failure distance, Section 5.2.2) per cell, as
+    integer counts; cells without a Monte Carlo (no controllable hover) are drawn apart. Returns the Figure."""
+    import matplotlib
+    from matplotlib import colors, ticker
+
+    fig, ax = new_figure(ax, figsize=(7.2, 6.2), constrained_layout=True)
+    mc = json.loads(ds.attrs.get("montecarlo", "{}"))
+    nveh = int(mc.get("vehicles", int(np.nanmax(ds["failures"].values)) if ds["failures"].size else 1))
+    hover = np.asarray(ds["hover_ok"].values, bool)
+    f = np.asarray(ds["failures"].values)
+    skipped = hover & (f < 0)
+    z = np.where(hover & (f >= 0), f.astype(float), np.nan)
+    levels = np.arange(-0.5, nveh + 1.0, max(1, int(np.ceil((nveh + 1) / 64))))  # integer bins
+    cmap = matplotlib.colormaps["magma_r"]
+    norm = colors.BoundaryNorm(levels, cmap.N)
+    m = ax.pcolormesh(cell_edges(ds["x"].values), cell_edges(ds["y"].values), np.ma.masked_invalid(z), cmap=cmap,
+                      norm=norm, shading="flat")
+    ticks = [t for t in ticker.MaxNLocator(nbins=8, integer=True).tick_values(0, nveh) if 0 <= t <= nveh]
+    cb = fig.colorbar(m, ax=ax, shrink=0.9, ticks=ticks)
+    cb.set_label(f"failures of {nveh} vehicles (final distance > {mc.get('failure_distance', 5.0):g} m)")
+    _decorate(ax, ds, hover, [(skipped, "#7fb3d5", "no Monte Carlo (linear model not controllable)")])
+    title = f"Monte Carlo failures of {nveh} perturbed vehicles (Fig. 7)"
+    cell = chosen_cell(ds)
+    if cell is not None:
+        v = f[cell["iy"], cell["ix"]]
+        title += f"\nchosen cell ({cell['x']:.3f}, {cell['y']:.3f}) m: " + (f"{int(v)} of {nveh} failed" if v >= 0
+                                                                            else "no Monte Carlo")
+    ax.set_title(f"{title}\n{_subtitle(ds)}", fontsize=9)
+    return fig
+
+
+def plot_results(ds, out_dir: Path) -> list[Path]:
+    """Write every map that the sweep results ``ds`` support into ``out_dir``: ``fig6_saturation`` and
+    ``fig7_montecarlo`` (PNG + SVG)."""
+    out_dir = Path(out_dir)
     made = []
     if "log10_p_sat" in ds:
-        fig = heatmap(ds, "log10_p_sat", title=f"Probability of input saturation per control step (Fig. 6)\n{noise}; "
-                      f"{rate} Hz; grid {res:g} m", cbar_label="P(f_bar + u_true > max thrust)", log10_values=True,
-                      cmap="viridis")
-        made += save_figure(fig, out_dir / "fig6_saturation", dpi=150)
+        made += save_figure(saturation_map(ds), out_dir / "fig6_saturation", dpi=150)
     if "failures" in ds:
-        nveh = json.loads(ds.attrs.get("montecarlo", "{}")).get("vehicles", None)
-        fig = heatmap(ds, "failures", title=f"Monte Carlo failures of {nveh} perturbed vehicles (Fig. 7)\n{noise}; "
-                      f"{rate} Hz; grid {res:g} m", cbar_label=f"failures (final distance > 5 m) of {nveh}",
-                      vmin=0, vmax=nveh, cmap="magma_r")
-        made += save_figure(fig, out_dir / "fig7_montecarlo", dpi=150)
+        made += save_figure(failure_map(ds), out_dir / "fig7_montecarlo", dpi=150)
     return made
 
 
