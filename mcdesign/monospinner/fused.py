@@ -25,12 +25,11 @@ distribution (24-bit uniforms, so |n| <= 5.9 sigma) but other draws: failure cou
 statistically, not draw for draw. The stream depends only on each lane's key, so results do not depend on
 chunking, block size or device count.
 
-The step is written so that the Triton program stays small (compile time) and the time loop, the RK4 stages
-and the noise draws are loops, never unrolled: the 4 RK4 stages are one loop over stage coefficients, the 5
-Box-Muller pairs one loop whose measurement noise enters the filter through the per-cell matrix
-``G = K_f diag(meas_std)`` (read by row and column inside the loop), and the loop bounds are read from the
-per-cell constants so that neither LLVM nor ptxas unrolls them. Box-Muller's angle is a quadrant (2 hash bits)
-plus an offset in (-pi/4, pi/4) whose sine and cosine are Taylor polynomials (no libdevice sin/cos).
+The step is written so that the Triton program stays small (compile time): the time loop and the 4 RK4 stages
+are loops (one traced copy of the dynamics, stage coefficients as exact polynomials of the stage index), the
+stage loop's bound is read from the per-cell constants so that neither LLVM nor ptxas unrolls it, and
+Box-Muller's angle is a quadrant (2 hash bits) plus an offset in (-pi/4, pi/4) whose sine and cosine are
+Taylor polynomials (no libdevice sin/cos with their large-argument reduction).
 """
 
 from __future__ import annotations
@@ -52,13 +51,12 @@ __all__ = ["pack", "fused_monte_carlo", "default_impl"]
 # ------------------------------------------------------------------------------------------------------------
 
 # (name, shape) of the per-cell constants, in the order of the packed vector.
-# G: K_f diag(meas_std) with a zero column for the actuator draw (step noise into the filter, (49));
-# H0: diag(meas_std) placed on the measured rows (initial estimate); n_stages / n_pairs: loop bounds (4, 5).
+# n_stages: the RK4 stage loop's bound (4), read inside the kernel so that it is not a compile-time constant.
 N_DRAWS = 10  # normals per control step: 9 measurement (47)-(48) + 1 actuator
 CELL_LAYOUT = (("M", (12, 12)), ("N", (12,)), ("Kf", (12, 9)), ("K", (12,)), ("f_bar", ()), ("f_max", ()),
-               ("s_bar", (3,)), ("R_CB", (3, 3)), ("x_bar", (6,)), ("act_std", ()),
+               ("s_bar", (3,)), ("R_CB", (3, 3)), ("x_bar", (6,)), ("meas_std", (9,)), ("act_std", ()),
                ("n", (3,)), ("rxn", (3,)), ("kappa", ()), ("kf", ()), ("inv_kf", ()), ("Ip", ()), ("inv_tau", ()),
-               ("g", ()), ("n_stages", ()), ("n_pairs", ()), ("G", (12, N_DRAWS)), ("H0", (12, N_DRAWS)))
+               ("g", ()), ("n_stages", ()))
 # per-lane values: 1/m, I_B and I_B^-1 (symmetric: xx yy zz xy xz yz), drag, initial state (14)
 LANE_LAYOUT = (("inv_m", ()), ("I", (6,)), ("Iinv", (6,)), ("drag", (3,)), ("x0", (14,)))
 OUT_ROWS = 18  # final state (14), alive, sum saturated, sum du, sum du^2
@@ -120,12 +118,9 @@ def pack(pp, cp, lane_pp, x0, dtype):
     C = cp.C_d
     IKC = jnp.eye(12, dtype=C.dtype) - cp.K_f @ C
     kf = v.thrust_coefficient
-    std = jnp.asarray(pp.meas_std, C.dtype)
-    G = jnp.zeros((12, N_DRAWS), C.dtype).at[:, :9].set(cp.K_f * std[None, :])
-    H0 = jnp.zeros((12, N_DRAWS), C.dtype).at[jnp.array(MEASURED), jnp.arange(9)].set(std)
     cell = [IKC @ cp.A_d, IKC @ cp.B_d, cp.K_f, cp.K_d, cp.f_bar, cp.max_thrust, cp.s_bar_C, pp.R_CB, pp.x_bar[6:12],
-            pp.act_std, v.n_P_B, jnp.cross(v.r_P_B, v.n_P_B), v.torque_to_thrust, kf, 1.0 / kf,
-            v.propeller_inertia, 1.0 / v.motor_time_constant, v.gravity, 4.0, N_DRAWS // 2, G, H0]
+            pp.meas_std, pp.act_std, v.n_P_B, jnp.cross(v.r_P_B, v.n_P_B), v.torque_to_thrust, kf, 1.0 / kf,
+            v.propeller_inertia, 1.0 / v.motor_time_constant, v.gravity, 4.0]
     flat = jnp.concatenate([jnp.ravel(jnp.asarray(a, C.dtype)) for a in cell])
     flat = jnp.pad(flat, (0, CELL_WIDTH - flat.size)).astype(dtype)
     lv = lane_pp.vehicle
@@ -197,26 +192,13 @@ def _pair(seed, p, dtype):
 
 
 def _normals(k0, k1, step, n, dtype):
-    """The first ``n`` standard normals of control step ``step`` of the lanes with keys ``(k0, k1)`` (the draws
-    the kernel makes; the kernel loops over the pairs)."""
+    """The first ``n`` standard normals of control step ``step`` (0: the initial measurement) of the lanes with
+    keys ``(k0, k1)``."""
     seed = _step_hash(k0, k1, step)
     out = []
     for p in range((n + 1) // 2):
         out += list(_pair(seed, p, dtype))
     return out[:n]
-
-
-def _noise_into(get, off, acc, seed, n_pairs, dtype):
-    """``acc[r] + sum_j W[r][j] n_j`` (12 rows, j < N_DRAWS) for the per-cell matrix ``W`` at flat position ``off``
-    (G or H0), the normals ``n_j`` drawn pair by pair inside a loop; also returns the last draw (the actuator's)."""
-    def body(p, carry):
-        n0, n1 = _pair(seed, p, dtype)
-        j = 2 * p
-        acc = [carry[r] + get(off + r * N_DRAWS + j) * n0 + get(off + r * N_DRAWS + j + 1) * n1 for r in range(12)]
-        return tuple(acc) + (n1,)
-
-    out = jax.lax.fori_loop(0, n_pairs, body, tuple(acc) + (jnp.zeros_like(acc[0]),))
-    return list(out[:12]), out[12]
 
 
 def _rotmat(w, x, y, z):
@@ -322,13 +304,13 @@ def _init(st, ld, lane, k0, k1, dtype):
     c = ld.consts()
     x = list(lane["x0"])
     z = _z(c, x, _reference(st, jnp.asarray(0.0, dtype), x[0]))
+    if st.noise:
+        nz = _normals(k0, k1, jnp.int32(0), 9, dtype)
+        z = [z[i] + c["meas_std"][i] * nz[i] for i in range(9)]
     zero = jnp.zeros_like(x[0])
     xh = [zero for _ in range(12)]
     for i, m in enumerate(MEASURED):
         xh[m] = z[i] + zero
-    if st.noise:
-        xh, _ = _noise_into(ld.get, _offset(CELL_LAYOUT, "H0"), xh, _step_hash(k0, k1, jnp.int32(0)), ld.n_pairs,
-                            dtype)
     return tuple(x) + tuple(xh) + (zero, zero + 1.0, zero, zero, zero)
 
 
@@ -357,6 +339,10 @@ def _step(st, ld, lane, seed0, k, carry, dtype):
     tiny = float(jnp.finfo(dtype).tiny)
     t = k.astype(dtype) * st.dt
     z = _z(c, x, _reference(st, t, x[0]))
+    if st.noise:
+        nz = _normals(seed0[0], seed0[1], k + 1, N_DRAWS, dtype)
+        z = [z[i] + c["meas_std"][i] * nz[i] for i in range(9)]
+        n_act = nz[9]
     M, N, Kf, K = c["M"], c["N"], c["Kf"], c["K"]
     xh_new = []
     for i in range(12):
@@ -366,9 +352,6 @@ def _step(st, ld, lane, seed0, k, carry, dtype):
         for j in range(9):
             acc = acc + Kf[i][j] * z[j]
         xh_new.append(acc)
-    if st.noise:  # measurement noise into the filter through G = K_f diag(std); the last draw is the actuator's
-        xh_new, n_act = _noise_into(ld.get, _offset(CELL_LAYOUT, "G"), xh_new, _step_hash(seed0[0], seed0[1], k + 1),
-                                    ld.n_pairs, dtype)
     u = -(K[0] * xh_new[0])
     for i in range(1, 12):
         u = u - K[i] * xh_new[i]
@@ -403,11 +386,9 @@ def _outputs(carry):
 
 class _Loader(NamedTuple):
     """Access to the per-cell constants inside the loops: ``consts()`` the named scalars (:data:`CELL_LAYOUT`),
-    ``get(i)`` one scalar at a (traced) flat position, ``n_stages``/``n_pairs`` the inner loop bounds."""
+    ``n_stages`` the RK4 stage loop's bound."""
     consts: object
-    get: object
     n_stages: object
-    n_pairs: object
 
 
 def _simulate(st, ld, lane, k0, k1, dtype):
@@ -421,7 +402,7 @@ def _run_xla(st, cell, lanes, keys, dtype):
     """``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``, ``keys (C, 2, V)`` -> ``(C, OUT_ROWS, V)``."""
     c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
     lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
-    ld = _Loader(lambda: c, lambda i: jax.lax.dynamic_slice_in_dim(cell, i, 1, axis=1), 4, N_DRAWS // 2)
+    ld = _Loader(lambda: c, 4)
     return jnp.stack(_simulate(st, ld, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
 
 
@@ -436,7 +417,7 @@ def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype, consts):
         load = lambda: c  # noqa: E731
     else:
         load = lambda: _unpack(get, CELL_LAYOUT)  # noqa: E731
-    ld = _Loader(load, get, bound("n_stages"), bound("n_pairs"))
+    ld = _Loader(load, bound("n_stages"))
     lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
     outs = _simulate(st, ld, lane, key_ref[0, :], key_ref[1, :], dtype)
     for i, a in enumerate(outs):
