@@ -19,13 +19,13 @@ from .optimize_report import run_optimize
 from .plots import plot_results
 from .schema import (ComponentsConfig, ControlConfig, DesignConfig, MonospinnerConfig, MonteCarloConfig,
                      NoiseConfig, OptimizeConfig, SweepConfig, VehicleConfig)
-from .simulate import simulate
+from .simulate import simulate as simulate_scenarios
 from .study import MonospinnerStudy
 from .vehicle import Components, VehicleParams, vehicle_from_components, vehicle_with_point
 
 __all__ = ["MODEL", "MonospinnerConfig", "VehicleConfig", "ComponentsConfig", "NoiseConfig", "ControlConfig",
            "DesignConfig", "SweepConfig", "MonteCarloConfig", "OptimizeConfig", "Setup", "analyze_config",
-           "format_report", "MonospinnerStudy", "simulate", "run_optimize", "make_problem", "Problem", "Compiled",
+           "format_report", "MonospinnerStudy", "simulate_scenarios", "run_optimize", "make_problem", "Problem", "Compiled",
            "VehicleParams", "Components", "vehicle_from_components", "vehicle_with_point", "ModelOptions",
            "DEFAULT_OPTIONS", "NominalDesign", "design", "report", "solve_hover", "equilibrium", "MonospinnerPlant",
            "LQGController", "MonospinnerScenario", "MonospinnerPerturbation", "build", "nominal_closed_loop", "plot_results"]
@@ -37,7 +37,7 @@ MODEL = ModelSpec(
     schema=MonospinnerConfig,
     plot=plot_results,
     study=MonospinnerStudy,
-    simulate=simulate,
+    simulate=simulate_scenarios,
     analyze=analyze_config,
     format_report=format_report,
     optimize=run_optimize,

@@ -619,6 +619,15 @@ class OptimizeConfig(Block):
 # the top level
 # ----------------------------------------------------------------------------------------------------------
 
+class SimulateConfig(Block):
+    """``mcdesign simulate`` (Figs. 8-9): perturbed vehicles per scenario besides the nominal one, their seed
+    (default: ``sweep.seed``), and the band (m) around the reference that counts as settled."""
+
+    vehicles: Annotated[int, Field(ge=0, le=10_000)] = 20
+    seed: Annotated[int, Field(ge=0)] | None = None
+    settle_tol_m: Positive = 0.05
+
+
 class MonospinnerConfig(Block):
     """A Monospinner config: the vehicle, its noise and controller, and the blocks of the commands that use them
     (``design``/``sweep``/``montecarlo``/``backend`` for the design study, ``optimize`` for the optimizer)."""
@@ -634,6 +643,7 @@ class MonospinnerConfig(Block):
     plot: dict[str, Any] | None = None
     backend: Literal["native", "mjx"] = "native"
     optimize: OptimizeConfig | None = None
+    simulate: SimulateConfig = SimulateConfig()
 
     @pydantic.field_validator("design")
     @classmethod

@@ -214,29 +214,33 @@ def plot_scenario(run: dict, title: str):
     return plot_time_history(t, series, full)
 
 
-def resolve(config: Any) -> tuple[analyze.Setup, dict, int]:
-    """``(setup, mc_base, sweep seed)`` of a Monospinner config: a :class:`MonospinnerConfig`, or a mapping (or an
+def resolve(config: Any) -> tuple[analyze.Setup, dict, MonospinnerConfig]:
+    """``(setup, mc_base, config)`` of a Monospinner config: a :class:`MonospinnerConfig`, or a mapping (or an
     object with ``to_dict()``) validated into one."""
     if not isinstance(config, MonospinnerConfig):
         data = config.to_dict() if hasattr(config, "to_dict") else config
         config = validate_config(MonospinnerConfig, data)
-    return analyze.Setup.of(config), config.montecarlo.settings(), int(config.sweep.seed)
+    return analyze.Setup.of(config), config.montecarlo.settings(), config
 
 
-def simulate(config: Any, out: Path | None = None, *, vehicles: int = 20, seed: int | None = None,
-             settle_tol_m: float = 0.05) -> dict:
+def simulate(config: Any, out: Path | None = None, *, vehicles: int | None = None, seed: int | None = None,
+             settle_tol_m: float | None = None) -> dict:
     """``mcdesign simulate`` for a Monospinner config: the Fig. 8 step and the Fig. 9 hand launch.
 
     ``config``: a :class:`mcdesign.monospinner.schema.MonospinnerConfig` or a config mapping. Its ``montecarlo``
     block sets the duration (s), the step (time s, size m in the E frame, ramp s), the launch (rate fraction,
     roll/pitch deg), the perturbation, the failure distance (m), the noise switch, the record interval and the
-    precision; ``vehicles`` perturbed vehicles per scenario; ``seed`` (default: ``sweep.seed``).
+    precision; its ``simulate`` block the number of perturbed vehicles per scenario, their seed (default:
+    ``sweep.seed``) and the settling band (m); the keyword arguments override that block.
     With ``out``: ``fig8_step`` and ``fig9_launch`` (png + svg) and ``simulate.json`` there.
     Returns the JSON-able summary ``{"model", "seed", "vehicles", "duration_s", "control_rate_hz", "step": {...},
     "launch": {...}}`` (see :func:`summarize_scenario`; plus ``"figures"`` with ``out``).
     """
-    setup, mc_base, sweep_seed = resolve(config)
-    seed = sweep_seed if seed is None else int(seed)
+    setup, mc_base, config = resolve(config)
+    sim = config.simulate
+    vehicles = sim.vehicles if vehicles is None else int(vehicles)
+    settle_tol_m = sim.settle_tol_m if settle_tol_m is None else float(settle_tol_m)
+    seed = (config.sweep.seed if sim.seed is None else sim.seed) if seed is None else int(seed)
     dtype = jnp.float32 if mc_base["precision"] == "float32" else jnp.float64
     runs = run_scenarios(setup, mc_base, vehicles=vehicles, seed=seed, dtype=dtype)
     summary = {"model": "monospinner", "seed": seed, "vehicles": vehicles, "duration_s": mc_base["duration_s"],

@@ -41,6 +41,7 @@ RES = 0.02
 # size at which the kernels split.
 CHUNK = 16
 N_CHUNKS = 25
+N_CELLS = 399
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -158,7 +159,7 @@ def test_results_file_is_self_describing(coarse):
             assert v in ds and ds[v].dims == ("y", "x"), v
         assert ds["f_bar"].attrs["units"] == "N" and ds["std_u"].attrs["units"] == "N"
         assert ds.attrs["mcdesign_version"] == mcdesign.__version__
-        assert yaml.safe_load(ds.attrs["config_yaml"]) == yaml.safe_load(path.read_text())
+        assert yaml.safe_load(ds.attrs["config_yaml"]) == mcdesign.load_config(path).to_dict()  # resolved
         assert ds.attrs["control_rate_hz"] == 1000.0
         assert json.loads(ds.attrs["noise_measurement_std"]) == cfg["noise"]["measurement"]
         assert (ds.attrs["chosen_x"], ds.attrs["chosen_y"]) == (-0.32, -0.03)
@@ -307,18 +308,18 @@ def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
     budget["n"] = 10
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 130 and "interrupted" in err
-    assert sorted(p.name for p in ck.glob("*.npz")) == [f"hover1_{i:05d}.npz" for i in range(10)]
+    assert sorted(p.name for p in ck.glob("*.npz")) == [f"hover1_c{i * CHUNK:09d}_n{CHUNK}.npz" for i in range(10)]
     assert not (out / "results.nc").exists()
-    (ck / ".design_00000.npz.x1y2.tmp").write_bytes(b"PK\x03\x04 half a file")
+    (ck / ".design_c000000000_n16.npz.x1y2.tmp").write_bytes(b"PK\x03\x04 half a file")
     budget["n"] = 20
     rc, _, err = run_cli(["sweep", path, "--out", out])
-    assert rc == 130 and f"hover1: resuming, 10/{N_CHUNKS} chunks already done" in err
+    assert rc == 130 and f"hover1: resuming, {10 * CHUNK}/{N_CELLS} cells already done" in err
     assert len(list(ck.glob("hover1_*.npz"))) == N_CHUNKS and len(list(ck.glob("design_*.npz"))) == 5
     assert not (out / "results.nc").exists()
     monkeypatch.setattr(CheckpointStore, "save", real_save)
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 0, err
-    assert f"design: resuming, 5/{N_CHUNKS} chunks already done" in err
+    assert f"design: resuming, {5 * CHUNK}/{N_CELLS} cells already done" in err
     assert_identical(read_dataset(out / "results.nc"), ref)
 
 
@@ -327,7 +328,7 @@ def test_changed_config_discards_stale_checkpoints(coarse, tmp_path):
     out = tmp_path / "run"
     shutil.copytree(done / "checkpoints", out / "checkpoints")
     # Tamper with one checkpoint: the same config reuses it (the resume is real) ...
-    ck = out / "checkpoints" / "design_00000.npz"
+    ck = out / "checkpoints" / f"design_c{0:09d}_n{CHUNK}.npz"
     arrays = load_npz(ck)
     arrays["f_bar"] = arrays["f_bar"] + 1.0
     save_npz(ck, **arrays)
@@ -343,7 +344,8 @@ def test_changed_config_discards_stale_checkpoints(coarse, tmp_path):
     assert "discarding checkpoints" in err and "the config changed" in err
     assert "resuming" not in err
     fresh = read_dataset(out / "results.nc")
-    assert fresh.attrs["seed"] == 1 and yaml.safe_load(fresh.attrs["config_yaml"]) == cfg2
+    assert fresh.attrs["seed"] == 1 and yaml.safe_load(fresh.attrs["config_yaml"]) == \
+        mcdesign.load_config(cfg2).to_dict()
     for name in ref.data_vars:
         assert np.array_equal(fresh[name].values, ref[name].values, equal_nan=True), name
     manifest = json.loads((out / "checkpoints" / "manifest.json").read_text())
