@@ -8,7 +8,7 @@ import numpy as np
 import scipy.linalg
 
 import mcdesign  # noqa: F401  (float64)
-from mcdesign.engine import monte_carlo, rollout, vehicle_keys
+from mcdesign.engine import Controller, Plant, Scenario, monte_carlo, rollout, vehicle_keys
 
 
 @dataclass(frozen=True)
@@ -51,8 +51,8 @@ class Step:
     def reference(self, t):
         return jnp.zeros(())
 
-    def step_stats(self, params, x, command, u):
-        return {"steps": jnp.ones(()), "u2": u**2}
+    def step_stats(self, params, x, command, u, t):
+        return {"steps": jnp.ones(()), "u2": u**2, "t": t}
 
     def final_stats(self, params, x, ref):
         return {"failed": jnp.abs(x[0] - ref) > 0.5, "distance": jnp.abs(x[0] - ref)}
@@ -60,7 +60,7 @@ class Step:
     def diverged(self, params, x):
         return jnp.abs(x[0]) > 1e3
 
-    def record(self, params, x, command):
+    def record(self, params, x, command, t):
         return x[0]
 
 
@@ -102,3 +102,19 @@ def test_keys_do_not_depend_on_layout():
     a = vehicle_keys(3, jnp.arange(10), 5)
     b = vehicle_keys(3, jnp.arange(4, 7), 5)
     np.testing.assert_array_equal(np.asarray(a[4:7]), np.asarray(b))
+
+
+def test_the_pairs_satisfy_the_protocols_and_time_is_explicit():
+    """The seam's Protocols are checkable; step_stats sees t = k dt (the sum over k of k dt is known in closed
+    form), and explicit per-lane initial states replace the scenario's."""
+    plant, ctrl, sc = DoubleIntegrator(), StateFeedback(), Step()
+    assert isinstance(plant, Plant) and isinstance(ctrl, Controller) and isinstance(sc, Scenario)
+    res = rollout(plant, ctrl, sc, {"m": 1.0}, {"K": jnp.array([2.0, 3.0])}, jax.random.PRNGKey(0))
+    np.testing.assert_allclose(float(res.step_stats["t"]), sc.dt * sc.n_steps * (sc.n_steps - 1) / 2, rtol=1e-12)
+    keys = vehicle_keys(0, jnp.arange(1), 3)[0]
+    x0 = jnp.array([[1.0, 0.0], [0.0, 0.0], [-2.0, 1.0]])
+    both = monte_carlo(plant, ctrl, sc, {"m": 1.0}, {"K": jnp.array([2.0, 3.0])}, keys, x0=x0, perturb=False,
+                       record=True)
+    np.testing.assert_allclose(both.trajectory[:, 0], x0[:, 0])  # the first record is the given state
+    np.testing.assert_allclose(both.trajectory[1, :], 0.0, atol=1e-15)  # a lane at rest stays at rest
+    np.testing.assert_allclose(both.final_state[0], res.final_state, rtol=1e-12)  # x0 = the scenario's state
