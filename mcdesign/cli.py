@@ -64,7 +64,6 @@ def init_distributed(args) -> None:
 def cmd_sweep(args) -> int:
     timer = Timer()
     timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
-    init_distributed(args)
     api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
@@ -169,6 +168,8 @@ def main(argv=None) -> int:
     args.startup_s = startup
     configure(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
+        if args.command == "sweep":
+            init_distributed(args)  # before anything starts a JAX backend
         if args.command != "config":
             check_backend()
         return args.func(args)
