@@ -96,3 +96,23 @@ def test_the_graph_is_not_empty():
     graph = _graph()
     assert len(MODULES) > 20 and sum(map(len, graph.values())) > 40
     assert "mcdesign.engine" in graph["mcdesign.monospinner.loop"]
+
+
+def test_import_and_config_validation_start_no_jax_backend():
+    """``jax.distributed.initialize`` must run before any backend starts, so neither importing the package nor
+    validating any shipped config may start one (checked in a fresh interpreter)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import jax._src.xla_bridge as xb\n"
+        "def trap(*a, **k):\n"
+        "    raise SystemExit('a JAX backend was started')\n"
+        "xb.backends = trap\n"
+        "import mcdesign\n"
+        "for name in mcdesign.example_configs():\n"
+        "    mcdesign.load_config(mcdesign.example_config(name))\n"
+        "print('ok')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mcdesign.rotations import inv3, quat_multiply, quat_normalize, quat_to_rotmat, rotation_about_axis
+from mcdesign.rotations import inv3, quat_multiply, quat_normalize, quat_to_rotmat
 
 __all__ = ["HZ", "E_X", "E_Y", "E_Z", "star_geometry", "allocation_matrices", "MultirotorPerturbation", "MultirotorPlant",
            "nominal_params", "rotor_rates_hz", "quat_angle"]
@@ -47,8 +47,11 @@ E_X, E_Y, E_Z = np.eye(3)
 
 
 def _rot(axis, angle) -> np.ndarray:
-    """Active rotation by ``angle`` (rad) about the unit ``axis`` (numpy)."""
-    return np.asarray(rotation_about_axis(jnp.asarray(axis), np.sin(angle), np.cos(angle)))
+    """Active rotation by ``angle`` (rad) about the unit ``axis``: Rodrigues' formula of
+    :func:`mcdesign.rotations.rotation_about_axis` in numpy (geometry is set up before any JAX backend starts)."""
+    x, y, z = np.asarray(axis, dtype=float)
+    N = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * N + (1.0 - np.cos(angle)) * (N @ N)
 
 
 # ------------------------------------------------------------------------------------------------- geometry
@@ -70,14 +73,14 @@ def star_geometry(arm_length: float, alpha, beta, n: int = 6):
     return np.array(pos), np.array(axes)
 
 
-def allocation_matrices(positions, axes, c_f, c_tau_plus, sigma):
-    """``F, M`` (3 x n) of (9)-(11): force (N) and moment (N m) per unit generalized input, body frame. Works on
-    numpy and jax arrays (jnp ops)."""
-    positions, axes = jnp.asarray(positions), jnp.asarray(axes)
-    c_f = jnp.broadcast_to(jnp.asarray(c_f, dtype=float), axes.shape[:1])
-    c_tau = -jnp.asarray(sigma, dtype=float) * jnp.broadcast_to(jnp.asarray(c_tau_plus, dtype=float), axes.shape[:1])
+def allocation_matrices(positions, axes, c_f, c_tau_plus, sigma, xp=jnp):
+    """``F, M`` (3 x n) of (9)-(11): force (N) and moment (N m) per unit generalized input, body frame, with the
+    array module ``xp`` (``jax.numpy``, traceable; ``numpy`` for config validation)."""
+    positions, axes = xp.asarray(positions), xp.asarray(axes)
+    c_f = xp.broadcast_to(xp.asarray(c_f, dtype=float), axes.shape[:1])
+    c_tau = -xp.asarray(sigma, dtype=float) * xp.broadcast_to(xp.asarray(c_tau_plus, dtype=float), axes.shape[:1])
     F = (c_f[:, None] * axes).T
-    M = (c_f[:, None] * jnp.cross(positions, axes) + c_tau[:, None] * axes).T
+    M = (c_f[:, None] * xp.cross(positions, axes) + c_tau[:, None] * axes).T
     return F, M
 
 

@@ -124,8 +124,8 @@ def vehicle_analysis(vehicle: "Vehicle", alpha_deg=None, beta_deg=None, d_star=N
     """``(positions, axes, F, M, analysis)`` of the nominal ``vehicle`` (numpy; raises
     :class:`~mcdesign.hexarotor.controller.AssumptionError`)."""
     pos, axes = geometry(vehicle, alpha_deg, beta_deg)
-    F, M = allocation_matrices(pos, axes, vehicle.thrust_coefficient, vehicle.drag_coefficient, vehicle.spin_sign)
-    F, M = np.asarray(F), np.asarray(M)
+    F, M = allocation_matrices(pos, axes, vehicle.thrust_coefficient, vehicle.drag_coefficient, vehicle.spin_sign,
+                               xp=np)
     an = analyze(F, M, d_star, mass=vehicle.mass, gravity=vehicle.gravity)
     return pos, axes, F, M, an
 

@@ -354,14 +354,15 @@ def linearization_undesired(p, J, tau_hat_z=0.0, integral=True):
 # Parameters and the engine controller
 # ----------------------------------------------------------------------------------------------------------
 
-def controller_params(d) -> dict:
+def controller_params(d, array=jnp.asarray) -> dict:
     """The controller pytree from a parameter mapping with the keys of the ``parameters`` config block
     (:class:`mcdesign.quadrotor.schema.Parameters` as plain data): ``inertia`` (J1, J1, J2) kg m^2,
-    ``torque_bounds`` ``{xy, z}`` N m, angles ``phi_l_deg``, ``phi_u_deg``, ``delta_phi_deg`` in deg, gains."""
+    ``torque_bounds`` ``{xy, z}`` N m, angles ``phi_l_deg``, ``phi_u_deg``, ``delta_phi_deg`` in deg, gains.
+    ``array=np.asarray`` gives numpy leaves (config validation must not start a JAX backend)."""
     J = np.diag(np.asarray(d["inertia"], dtype=float))
-    f = lambda v: jnp.asarray(float(v))  # noqa: E731
+    f = lambda v: array(float(v))  # noqa: E731
     return {
-        "J_hat": jnp.asarray(J), "J1_hat": f(J[0, 0]),
+        "J_hat": array(J), "J1_hat": f(J[0, 0]),
         "tau_xy": f(d["torque_bounds"]["xy"]), "tau_z": f(d["torque_bounds"]["z"]),
         "phi_l": f(np.deg2rad(d["phi_l_deg"])), "phi_u": f(np.deg2rad(d["phi_u_deg"])),
         "dphi": f(np.deg2rad(d["delta_phi_deg"])),

@@ -18,6 +18,7 @@ import math
 from importlib import resources
 from typing import Annotated, Literal, NamedTuple, Union
 
+import numpy as np
 import pydantic
 import yaml
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
@@ -123,7 +124,8 @@ class Parameters(ConfigModel):
                                          f"{list(self.inertia)}")
         if J2 > 2 * J1:
             raise ConfigError("inertia", f"J2 <= 2 J1 holds for every rigid body; got {list(self.inertia)}")
-        for name, msg in td.check_constraints(self.gains(), self.disturbance_bound_b):
+        for name, msg in td.check_constraints(td.controller_params(self.to_dict(), np.asarray),
+                                              self.disturbance_bound_b):
             raise ConfigError(_CONFIG_NAME.get(name, name), msg)
         return self
 
@@ -385,7 +387,7 @@ class QuadrotorConfig(ConfigModel):
         sw = sw.resolved(info)
         params = info.data.get("parameters")
         if params is not None:  # every cell must satisfy the paper's constraints
-            gains, b = params.gains(), params.disturbance_bound_b
+            gains, b = td.controller_params(params.to_dict(), np.asarray), params.disturbance_bound_b
             for xv in sw.x.values:
                 for yv in sw.y.values:
                     bad = td.check_constraints(cell_gains(gains, {sw.x.param: xv, sw.y.param: yv}), b)
