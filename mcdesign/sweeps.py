@@ -383,6 +383,19 @@ def _gather(stage, grid, cells, store) -> dict:
 # the sweep
 # ------------------------------------------------------------------------------------------------------------
 
+def _merge(results: dict, stage: Stage, new: dict) -> None:
+    """Add a stage's per-cell arrays to ``results``; a stage limited to some cells (``select``) only overwrites
+    those cells of an output that an earlier stage of the same name pattern already made."""
+    cells = None
+    for k, v in new.items():
+        if stage.select is not None and k in results and results[k].shape == v.shape:
+            if cells is None:
+                cells = np.asarray(stage.select(results), dtype=np.int64)
+            results[k][cells] = v[cells]
+        else:
+            results[k] = v
+
+
 def _git_commit() -> str:
     here = Path(__file__).resolve().parent
     try:
@@ -433,7 +446,7 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
     store = CheckpointStore(out, config_hash(study.config), restart)
     results: dict[str, np.ndarray] = {}
     for stage in study.stages(grid):
-        results.update(_run_stage(stage, grid, results, store, progress, timer))
+        _merge(results, stage, _run_stage(stage, grid, results, store, progress, timer))
     with timer.section("record"):
         trajectories = study.trajectories(record, results) if record else None
     with timer.section("dataset"):
