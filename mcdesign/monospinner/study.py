@@ -131,6 +131,9 @@ class MonospinnerStudy:
             if setup.noise is None:
                 raise ConfigError("noise", "the montecarlo metric needs a noise block")
             self.mc_cfg = config.montecarlo
+            if self.backend == "mjx" and self.mc_cfg.precision == "float32":
+                raise ConfigError("montecarlo.precision", "float32 is not available with backend: mjx (MJX "
+                                  "integrates the plant in float64); use float64 or backend: native")
             if self.mc_cfg.implementation == "fused" and self.backend != "native":
                 raise ConfigError("montecarlo.implementation", "fused is a native-backend kernel; use "
                                   "implementation: engine with backend: mjx")
@@ -162,9 +165,13 @@ class MonospinnerStudy:
                 g = np.where((nb[cells] >= 0)[..., None] & ok1[n][..., None], done["omega_BE_B"][n], np.nan)
             else:
                 g = np.full((cells.size, 1, 3), np.nan)
-            r = f2(*shard((jnp.asarray(xy_all[cells], dtype), jnp.asarray(g, dtype))))
-            return jax.tree.map(np.asarray, r)
+            r = jax.tree.map(np.asarray, f2(*shard((jnp.asarray(xy_all[cells], dtype), jnp.asarray(g, dtype)))))
+            return self._precision_fallback(r, f64, xy_all[cells], g)
 
+        # float32 designs whose Riccati, Lyapunov or controllability test did not converge are evaluated
+        # again in float64 (needs jax_enable_x64; without it float64 is float32 and there is nothing to gain)
+        f64 = design_cells_fn(setup, dcfg.vary, dcfg.z, jnp.float64, setup.noise if "saturation" in scfg.metrics
+                              else None) if dtype != jnp.float64 and jax.config.jax_enable_x64 else None
         stages.append(Stage("design", "design + saturation", chunk, compute2))
         if self.mc_cfg is not None:
             simulate = mjx.montecarlo_simulator(setup, self.mc_cfg, dtype) if self.backend == "mjx" else None
@@ -174,6 +181,27 @@ class MonospinnerStudy:
                                                         simulate=simulate, name=name, label=label)
             stages.append(stage)
         return stages
+
+    def _precision_fallback(self, r: dict, f64, xy: np.ndarray, guesses: np.ndarray) -> dict:
+        """Merge float64 designs into the float32 results ``r`` of one chunk where the float32 solve failed.
+
+        A cell with a hover solution whose LQR (44) (Riccati), saturation (46)-(54) (Lyapunov) or
+        controllability (35)-(39) test failed in float32 is evaluated again in float64 (``f64``, the same design
+        function at float64) and takes those values, cast to the float32 dtypes. ``design_precision`` [bit]
+        records the precision each cell's design came from (32 or 64)."""
+        prec = np.full(np.shape(r["hover_ok"]), np.finfo(self.dtype).bits, np.int32)
+        if f64 is not None:
+            good = r["controllable"] & r["lqr_ok"] & r.get("saturation_ok", np.ones_like(r["lqr_ok"]))
+            bad = r["hover_ok"] & ~good
+            if bad.any():
+                r64 = jax.tree.map(np.asarray, f64(*shard((jnp.asarray(xy, jnp.float64),
+                                                            jnp.asarray(guesses, jnp.float64)))))
+                for k, v in r.items():
+                    mask = bad.reshape(bad.shape + (1,) * (v.ndim - 1))
+                    r[k] = np.where(mask, r64[k].astype(v.dtype), v)
+                prec[bad] = 64
+        r["design_precision"] = prec
+        return r
 
     def trajectories(self, n: int, results):
         if self._record is None or self.design_cfg.chosen is None:
