@@ -12,7 +12,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from .config import ConfigError, ConfigModel, apply_overrides, load_yaml, validate_config
+from .config import ConfigError, ConfigModel, ResultsError, apply_overrides, load_yaml, validate_config
+from .grids import GridStudy, plot_grid
 from .models import ModelSpec
 from .registry import model_of, model_spec
 from .results import read_dataset
@@ -77,18 +78,34 @@ def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
 
 
 def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
-          resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None):
+          resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None,
+          per_vehicle: bool = False):
     """Evaluate the config's grid study and return its ``xarray.Dataset``.
 
     With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; ``resume=False`` discards them),
-    ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``."""
+    ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``.
+    ``per_vehicle``: keep every Monte Carlo vehicle's outcome and perturbation draws (dims ``(y, x, vehicle)``;
+    models that do not offer it raise a :class:`ConfigError` naming ``--per-vehicle``)."""
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
     with timer.section("config"):
         spec, cfg = _resolve(config, overrides)
-        study = _offered(spec, "study")(cfg)
+        make = _offered(spec, "study")
+        options = _study_options(spec, per_vehicle=per_vehicle)
+        study = GridStudy(spec, cfg) if getattr(cfg, "grid", None) else make(cfg, **options)
     return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer)
+
+
+def _study_options(spec: ModelSpec, **options) -> dict:
+    """The options set (true) among ``options``, checked against what the model's study takes
+    (``ModelSpec.study_options``)."""
+    chosen = {k: v for k, v in options.items() if v}
+    for k in chosen:
+        if k not in spec.study_options:
+            flag = "--" + k.replace("_", "-")
+            raise ConfigError(flag, f"{spec.name} sweeps do not offer {flag}")
+    return chosen
 
 
 def simulate(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
@@ -110,12 +127,14 @@ def open_results(path: str | os.PathLike):
     if p.is_dir():
         p = p / "results.nc"
     if not p.is_file():
-        raise ConfigError(str(path), "no sweep results here (expected a results.nc written by mcdesign sweep)")
+        raise ResultsError(str(path), "no sweep results here (expected a results.nc written by mcdesign sweep)")
     return read_dataset(p)
 
 
-def plot(results: Any, out: str | os.PathLike | None = None) -> list[Path]:
-    """Redraw the figures of a sweep (a results folder, file or Dataset) into ``out`` (default: the folder)."""
+def plot(results: Any, out: str | os.PathLike | None = None, *, x: str | None = None, y: str | None = None,
+         facet: str | None = None) -> list[Path]:
+    """Redraw the figures of a sweep (a results folder, file or Dataset) into ``out`` (default: the folder).
+    ``x``, ``y``, ``facet`` (dim names) draw the generic N-D heatmaps of :func:`mcdesign.grids.plot_grid`."""
     if isinstance(results, (str, os.PathLike)):
         ds = open_results(results)
         folder = Path(results) if Path(results).is_dir() else Path(results).parent
@@ -124,4 +143,9 @@ def plot(results: Any, out: str | os.PathLike | None = None) -> list[Path]:
     target = Path(out) if out is not None else folder
     if target is None:
         raise ConfigError("out", "plotting a Dataset needs an output folder")
+    if x is not None or y is not None or facet is not None or "grid_json" in ds.attrs:
+        for name, d in (("--x", x), ("--y", y), ("--facet", facet)):
+            if d is not None and d not in ds.dims:
+                raise ConfigError(name, f"no dim {d!r} in these results (dims: {', '.join(map(str, ds.dims))})")
+        return plot_grid(ds, target, x=x, y=y, facet=facet)
     return model_spec(ds.attrs.get("model", "monospinner")).plot(ds, target)

@@ -21,7 +21,7 @@ import yaml
 
 from . import api
 from .version import __version__
-from .config import ConfigError
+from .config import ConfigError, ResultsError
 from .logs import configure
 from .metrics import to_jsonable
 from .registry import MODELS, model_spec
@@ -64,13 +64,14 @@ def init_distributed(args) -> None:
 def cmd_sweep(args) -> int:
     timer = Timer()
     timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
-    api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer)
+    api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer,
+              per_vehicle=args.per_vehicle)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
 
 def cmd_plot(args) -> int:
-    for p in api.plot(args.dir):
+    for p in api.plot(args.dir, x=args.x, y=args.y, facet=args.facet):
         print(p)
     return 0
 
@@ -120,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue from the checkpoints in --out (the default: rerunning always continues)")
     s.add_argument("--restart", action="store_true", help="discard existing checkpoints in --out")
     s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
+    s.add_argument("--per-vehicle", action="store_true",
+                   help="keep each Monte Carlo vehicle's final distance, failure and perturbation draws")
     s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (auto-detects SLURM)")
     s.add_argument("--coordinator", help="HOST:PORT of process 0 for jax.distributed")
     s.add_argument("--num-processes", type=int, default=0)
@@ -128,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sweep)
     p = sub.add_parser("plot", help="redraw the figures of a results folder")
     p.add_argument("dir")
+    p.add_argument("--x", help="dim on the horizontal axis (N-D results)")
+    p.add_argument("--y", help="dim on the vertical axis")
+    p.add_argument("--facet", help="one panel per value of this dim")
     p.set_defaults(func=cmd_plot)
     m = sub.add_parser("simulate", help="closed-loop scenarios of one design (time histories + summary)")
     m.add_argument("config")
@@ -173,8 +179,9 @@ def main(argv=None) -> int:
         if args.command != "config":
             check_backend()
         return args.func(args)
-    except ConfigError as e:
-        print(f"mcdesign: config error: {e}", file=sys.stderr)
+    except ConfigError as e:  # a ResultsError (missing or unreadable results) is no config error
+        kind = "error" if isinstance(e, ResultsError) else "config error"
+        print(f"mcdesign: {kind}: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mcdesign: interrupted (completed chunks are checkpointed; rerun the same command to continue)",

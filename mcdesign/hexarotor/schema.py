@@ -21,6 +21,7 @@ import yaml
 from pydantic import Field, FiniteFloat, ValidationInfo, field_validator, model_validator
 
 from mcdesign.config import ConfigError, ConfigModel
+from mcdesign.grids import AxisSpec
 
 from .controller import AssumptionError, analyze
 from .plant import allocation_matrices, star_geometry
@@ -323,6 +324,7 @@ class HexarotorConfig(ConfigModel):
     """The whole config; missing keys take :func:`defaults`."""
 
     model: Literal["hexarotor_michieletto"]
+    grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
     vehicle: Vehicle
     controller: Controller
     effects: Effects

@@ -19,6 +19,7 @@ import pydantic
 from pydantic import Field
 
 from ..config import ConfigError, ConfigModel
+from ..grids import AxisSpec
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
 
@@ -633,6 +634,7 @@ class MonospinnerConfig(Block):
     (``design``/``sweep``/``montecarlo``/``backend`` for the design study, ``optimize`` for the optimizer)."""
 
     model: Literal["monospinner"] = "monospinner"
+    grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
     description: str | None = None
     vehicle: VehicleConfig
     noise: NoiseConfig | None = None

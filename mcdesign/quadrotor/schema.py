@@ -24,6 +24,7 @@ import yaml
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
 from ..config import ConfigError, ConfigModel
+from ..grids import AxisSpec
 from . import controller as td
 
 __all__ = ["QuadrotorConfig", "Parameters", "TorqueBounds", "Simulation", "SetPointReference", "ConeReference",
@@ -366,6 +367,7 @@ class QuadrotorConfig(ConfigModel):
     """A ``model: quadrotor_fritsch`` config: scenarios (``simulate``) and the design sweep (``sweep``)."""
 
     model: Literal["quadrotor_fritsch"]
+    grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
     seed: Annotated[int, Field(ge=0)] = 0
     integral: bool = True  # integral action (14), (20); False drops E_Omega and E_tau_hat
     parameters: Parameters = Parameters()

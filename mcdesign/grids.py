@@ -1,0 +1,214 @@
+"""Sweeps over any config value: a ``grid:`` block maps dotted config paths to axes, and every model's study runs
+once per combination of their values, through the one driver (:func:`mcdesign.sweeps.run_sweep`).
+
+.. code-block:: yaml
+
+    grid:
+      noise.actuator: {values: [0.1, 0.2, 0.4]}                        # N
+      montecarlo.perturbation.inertia: {start: 0.0, stop: 0.1, step: 0.05}
+      control.rate_hz: {start: 250, stop: 2000, num: 4, log: true}       # Hz
+      vehicle.components.points.electronics.position.0: {values: [-0.36, -0.32]}   # list entries by index
+
+The results are N-dimensional: one dim per ``grid`` path (named by the path; its coordinate carries the path as
+``long_name`` and the units), followed by the model's own grid dims (the Monospinner's design ``y``, ``x``).
+
+How the work is organised: each combination of ``grid`` values is a *group*, the model's study of the config
+with those values set (the same config a single run with ``--set PATH=VALUE`` would get). A group's cells are one
+contiguous block of the N-D grid, its stages are checkpointed under their own names, and its random keys come
+from the seed and the cell index inside the model's own grid: a cell's numbers do not depend on the grid it sits
+in, and equal those of the single run. A value that changes shapes or static structure (the control rate changes
+the step count; the vehicle count) gets its own compiled program; groups that differ only in traced numbers
+still compile separately today, because each group's study closes over its config (a cost in compile time, not
+in results).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pydantic
+import xarray as xr
+
+from .config import ConfigError, ConfigModel, apply_overrides, validate_config
+from .plots import heatmap, line_plot, save_figure
+from .sweeps import Axis, Grid, Stage
+
+__all__ = ["AxisSpec", "GridStudy", "axis_units", "PREFERRED_VARIABLES"]
+
+#: Variables the generic N-D figures draw when a results file has them (first the Monte Carlo, then the closed form).
+PREFERRED_VARIABLES = ("failure_fraction", "failures", "failure_count", "log10_p_sat")
+
+_UNITS_BY_SUFFIX = (("_hz", "Hz"), ("_s", "s"), ("_m", "m"), ("_deg", "deg"), ("_rad", "rad"), ("_n", "N"),
+                    ("_kg", "kg"), ("_rel", "1"), ("vehicles", "1"), ("seed", "1"))
+_UNITS_BY_PATH = {"noise.actuator": "N", "noise.measurement": "m, rad, rad/s or N (by entry)", "vehicle.mass": "kg",
+                  "vehicle.max_thrust": "N", "vehicle.gravity": "m/s^2", "vehicle.motor_time_constant": "s",
+                  "control.rate_hz": "Hz"}
+
+
+def axis_units(path: str) -> str:
+    """Units of a grid path (best knowledge: positions m, ``*_hz`` Hz, relative perturbations and costs 1)."""
+    if path in _UNITS_BY_PATH:
+        return _UNITS_BY_PATH[path]
+    parts = path.split(".")
+    if "position" in parts:
+        return "m"
+    if parts[0] == "montecarlo" and "perturbation" in parts:
+        return "deg" if parts[-1].endswith("_deg") else "1"
+    if "lqr_costs" in parts:
+        return "1"
+    for suffix, unit in _UNITS_BY_SUFFIX:
+        if parts[-1].endswith(suffix):
+            return unit
+    return "1"
+
+
+class AxisSpec(ConfigModel):
+    """One grid axis: ``{values: [...]}``, ``{start, stop, step}`` (``stop`` included when it falls on the
+    grid), or ``{start, stop, num}`` with ``log: true`` for logarithmic spacing."""
+
+    values: list[Any] | None = None
+    start: float | None = None
+    stop: float | None = None
+    step: float | None = None
+    num: int | None = None
+    log: bool = False
+
+    @pydantic.model_validator(mode="after")
+    def _one_form(self):
+        if self.values is not None:
+            if self.start is not None or self.stop is not None or self.step is not None or self.num is not None:
+                raise ValueError("give either values, or start/stop with step or num")
+            if not self.values:
+                raise ValueError("values must not be empty")
+            return self
+        if self.start is None or self.stop is None or (self.step is None) == (self.num is None):
+            raise ValueError("give values, or start and stop with exactly one of step and num")
+        if self.step is not None and (self.step <= 0 or self.log):
+            raise ValueError("step must be positive (and log spacing needs num)")
+        if self.num is not None and not 1 <= self.num <= 100_000:
+            raise ValueError("num must be between 1 and 100000")
+        if self.log and (self.start <= 0 or self.stop <= 0):
+            raise ValueError("log spacing needs positive start and stop")
+        if self.stop < self.start:
+            raise ValueError(f"stop ({self.stop}) is below start ({self.start})")
+        if self.step is not None and (self.stop - self.start) / self.step > 100_000:
+            raise ValueError("more than 100000 values")
+        return self
+
+    def grid_values(self) -> np.ndarray:
+        if self.values is not None:
+            return np.asarray(self.values)
+        if self.num is not None:
+            f = np.geomspace if self.log else np.linspace
+            return f(self.start, self.stop, self.num)
+        n = int(np.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+        return self.start + self.step * np.arange(n)
+
+
+def _group_label(paths, values) -> str:
+    return ", ".join(f"{p}={v:g}" if isinstance(v, (int, float)) else f"{p}={v}" for p, v in zip(paths, values))
+
+
+class GridStudy:
+    """The :class:`mcdesign.sweeps.Study` of a config with a ``grid:`` block: the model's study of every
+    combination of the grid values (see the module docstring)."""
+
+    def __init__(self, spec, config, **study_options):
+        self.spec, self.config, self.model = spec, config, spec.name
+        grid = config.grid
+        base = config.to_dict()
+        base.pop("grid", None)
+        self.paths = list(grid)
+        self.values = [grid[p].grid_values() for p in self.paths]
+        self.groups = list(itertools.product(*[v.tolist() for v in self.values]))
+        if len(self.groups) > 100_000:
+            raise ConfigError("grid", f"{len(self.groups)} combinations of grid values (at most 100000)")
+        self.studies = []
+        for combo in self.groups:
+            sets = [f"{p}={json.dumps(v)}" for p, v in zip(self.paths, combo)]
+            try:
+                cfg = validate_config(spec.schema, apply_overrides(base, sets))
+            except ConfigError as e:
+                raise ConfigError(f"grid.{e.field}", f"{e.message} (at {_group_label(self.paths, combo)})") from None
+            self.studies.append(spec.study(cfg, **study_options))
+        self.seed = self.studies[0].seed
+        self.inner_axes = list(self.studies[0].axes())
+        for s, combo in zip(self.studies, self.groups):
+            if [(a.name, np.asarray(a.values).shape) for a in s.axes()] != \
+                    [(a.name, np.asarray(a.values).shape) for a in self.inner_axes]:
+                raise ConfigError("grid", f"the model's own grid changes with {_group_label(self.paths, combo)}; "
+                                          "grid values must not change the design block")
+        self.n_inner = Grid(self.inner_axes).n
+
+    def axes(self):
+        outer = [Axis(p, v, {"long_name": p, "units": axis_units(p), "grid_path": p})
+                 for p, v in zip(self.paths, self.values)]
+        return outer + self.inner_axes
+
+    def stages(self, grid: Grid):
+        n = self.n_inner
+        stages = []
+        for g, (study, combo) in enumerate(zip(self.studies, self.groups)):
+            inner_grid = Grid(study.axes())
+            lo = g * n
+            for st in study.stages(inner_grid):
+                stages.append(self._wrap(st, lo, n, _group_label(self.paths, combo), g))
+        return stages
+
+    @staticmethod
+    def _wrap(st: Stage, lo: int, n: int, label: str, g: int) -> Stage:
+        def part(done):
+            return {k: v[lo:lo + n] for k, v in done.items()}
+
+        def compute(cells, done):
+            return st.compute(np.asarray(cells) - lo, part(done))
+
+        def select(done):
+            local = np.arange(n) if st.select is None else np.asarray(st.select(part(done)), dtype=np.int64)
+            return local + lo
+
+        return Stage(f"{st.name}.g{g:05d}", f"{st.label} [{label}]", st.chunk_size, compute, select=select,
+                     fill=st.fill, unit=st.unit)
+
+    def to_dataset(self, grid: Grid, results):
+        n = self.n_inner
+        parts = []
+        for g, (study, combo) in enumerate(zip(self.studies, self.groups)):
+            ds = study.to_dataset(Grid(study.axes()), {k: v[g * n:(g + 1) * n] for k, v in results.items()})
+            parts.append(ds.expand_dims({p: [v] for p, v in zip(self.paths, combo)}))
+        out = xr.combine_by_coords(parts, combine_attrs="drop_conflicts")
+        for a in self.axes()[: len(self.paths)]:
+            out[a.name].attrs.update(a.attrs)
+        out = out.transpose(*self.paths, *[a.name for a in self.inner_axes], ...)
+        out.attrs["grid_json"] = json.dumps({p: np.asarray(v).tolist() for p, v in zip(self.paths, self.values)})
+        return out
+
+    def trajectories(self, n: int, results):
+        return self.studies[0].trajectories(n, {k: v[: self.n_inner] for k, v in results.items()})
+
+    def plot(self, ds, out: Path) -> list[Path]:
+        return plot_grid(ds, out)
+
+
+def plot_grid(ds, out: Path, *, x: str | None = None, y: str | None = None, facet: str | None = None) -> list[Path]:
+    """The generic figures of an N-D results file: for each preferred variable, a heatmap over two dims
+    (default: the last two) faceted by a third, or a line plot with 95 % bands over a single varying dim."""
+    made = []
+    varying = [d for d in ds[next(iter(v for v in PREFERRED_VARIABLES if v in ds), list(ds.data_vars)[0])].dims
+               if ds.sizes[d] > 1]
+    for var in (v for v in PREFERRED_VARIABLES if v in ds):
+        if x is not None and y is not None or len(varying) >= 2:
+            xx = x or varying[-1]
+            yy = y or varying[-2]
+            ff = facet if facet is not None else next((d for d in varying if d not in (xx, yy)), None)
+            fig = heatmap(ds, var, x=xx, y=yy, facet=ff)
+        elif varying:
+            fig = line_plot(ds, var, x=x or varying[0])
+        else:
+            continue
+        made += save_figure(fig, Path(out) / f"grid_{var}")
+    return made

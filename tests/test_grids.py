@@ -1,0 +1,86 @@
+"""Sweeps over any config value (``grid:``): N-D results with one named dim per path, and every cell equal to a
+single run of the same config with that value set by ``--set`` (same seed, same numbers)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mcdesign
+from mcdesign.config import ConfigError, load_yaml
+from mcdesign.grids import AxisSpec
+from tests.conftest import REPO
+
+SMOKE = REPO / "tests" / "configs" / "smoke_mc.yaml"
+SMALL = ["montecarlo.vehicles=4", "montecarlo.duration_s=1.0"]
+
+
+def _grid_cfg(grid: dict) -> dict:
+    cfg = load_yaml(SMOKE)
+    cfg["montecarlo"].update(vehicles=4, duration_s=1.0)
+    cfg["grid"] = grid
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def noise_by_inertia(tmp_path_factory):
+    out = tmp_path_factory.mktemp("grid")
+    cfg = _grid_cfg({"noise.actuator": {"values": [0.1, 0.3]},
+                     "montecarlo.perturbation.inertia": {"start": 0.05, "stop": 0.2, "step": 0.15}})
+    return out, mcdesign.sweep(cfg, out=out, progress=False)
+
+
+def test_grid_dims_and_coordinates(noise_by_inertia):
+    _, ds = noise_by_inertia
+    assert ds["failures"].dims == ("noise.actuator", "montecarlo.perturbation.inertia", "y", "x")
+    np.testing.assert_allclose(ds["noise.actuator"].values, [0.1, 0.3])
+    np.testing.assert_allclose(ds["montecarlo.perturbation.inertia"].values, [0.05, 0.2])
+    assert ds["noise.actuator"].attrs["units"] == "N" and ds["noise.actuator"].attrs["long_name"] == "noise.actuator"
+    assert ds["montecarlo.perturbation.inertia"].attrs["units"] == "1"
+    assert "grid_json" in ds.attrs
+
+
+@pytest.mark.parametrize("act,inertia", [(0.3, 0.05), (0.1, 0.2)])
+def test_each_cell_equals_a_single_run_with_set(noise_by_inertia, act, inertia):
+    _, ds = noise_by_inertia
+    one = mcdesign.sweep(SMOKE, overrides=SMALL + [f"noise.actuator={act}", f"montecarlo.perturbation.inertia={inertia}"],
+                         progress=False)
+    cell = ds.sel({"noise.actuator": act, "montecarlo.perturbation.inertia": inertia})
+    for name in ("failures", "median_final_distance", "log10_p_sat", "hover_ok"):
+        np.testing.assert_array_equal(cell[name].values, one[name].values, err_msg=name)
+
+
+def test_grid_values_change_the_numbers(noise_by_inertia):
+    """The axes are real: more actuator noise gives a larger Monte Carlo std(u) in the same cells."""
+    _, ds = noise_by_inertia
+    var = "std_u_montecarlo" if "std_u_montecarlo" in ds else "u_std"
+    lo, hi = (ds[var].sel({"noise.actuator": a, "montecarlo.perturbation.inertia": 0.05}).values for a in (0.1, 0.3))
+    ok = np.isfinite(lo) & np.isfinite(hi)
+    assert ok.any() and np.all(hi[ok] > lo[ok])
+
+
+def test_plot_any_two_dims(noise_by_inertia, tmp_path):
+    out, _ = noise_by_inertia
+    made = mcdesign.plot(out, tmp_path, x="noise.actuator", y="montecarlo.perturbation.inertia", facet="x")
+    assert any(p.name == "grid_failures.png" for p in made)
+    with pytest.raises(ConfigError) as e:
+        mcdesign.plot(out, tmp_path, x="nonsense")
+    assert e.value.field == "--x"
+
+
+def test_axis_forms():
+    np.testing.assert_allclose(AxisSpec(start=250, stop=2000, num=4, log=True).grid_values(),
+                               [250, 500, 1000, 2000])
+    np.testing.assert_allclose(AxisSpec(start=0.0, stop=0.1, step=0.05).grid_values(), [0.0, 0.05, 0.1])
+    assert AxisSpec(values=["a", "b"]).grid_values().tolist() == ["a", "b"]
+
+
+@pytest.mark.parametrize("grid,field", [
+    ({"noise.actuator": {"start": 1.0}}, "grid.noise.actuator"),
+    ({"noise.actuator": {"values": [-1.0]}}, "grid.noise.actuator"),
+    ({"noise.actuatr": {"values": [0.1]}}, "grid.noise.actuatr"),
+])
+def test_bad_grids_name_the_field(grid, field):
+    with pytest.raises(ConfigError) as e:
+        mcdesign.sweep(_grid_cfg(grid), progress=False)
+    assert e.value.field.startswith(field), str(e.value)
