@@ -31,6 +31,10 @@ class ConfigError(ValueError):
         super().__init__(f"{field}: {message}")
 
 
+class ResultsError(ConfigError):
+    """Missing or unreadable sweep results: ``field`` is the path (the CLI exits 2 with ``mcdesign: error:``)."""
+
+
 class _Loader(yaml.SafeLoader):
     """SafeLoader that also reads ``6e-06`` / ``1E5`` as floats (YAML 1.1 needs a dot; YAML 1.2 does not)."""
 

@@ -20,7 +20,8 @@ class ModelSpec(NamedTuple):
 
     ``schema``: the top-level :class:`~mcdesign.config.ConfigModel` (its ``model`` field names the model);
     ``analyze(config) -> dict`` and ``format_report(dict) -> str``: one design's report (``mcdesign analyze``);
-    ``study(config) -> mcdesign.sweeps.Study``: the grid study that :func:`mcdesign.sweeps.run_sweep` runs;
+    ``study(config, **options) -> mcdesign.sweeps.Study``: the grid study that :func:`mcdesign.sweeps.run_sweep`
+    runs; ``study_options``: the keyword options it takes (``per_vehicle``: ``mcdesign sweep --per-vehicle``);
     ``simulate(config, out: Path | None) -> dict``: closed-loop scenarios (JSON-able summary; figures in ``out``);
     ``optimize(config, out: Path | None) -> dict``: continuous design optimization;
     ``plot(dataset, out: Path) -> list[Path]``: the figures of a sweep's results (``mcdesign plot``).
@@ -30,8 +31,9 @@ class ModelSpec(NamedTuple):
     description: str
     schema: type[ConfigModel]
     plot: Callable[[Any, Path], list[Path]]
-    study: Callable[[Any], Any] | None = None
+    study: Callable[..., Any] | None = None
     simulate: Callable[[Any, Path | None], dict] | None = None
     analyze: Callable[[Any], dict] | None = None
     format_report: Callable[[dict], str] | None = None
     optimize: Callable[[Any, Path | None], dict] | None = None
+    study_options: tuple[str, ...] = ()

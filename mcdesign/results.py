@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .config import ConfigError
+from .config import ResultsError
 
 __all__ = ["atomic_write_bytes", "write_dataset", "read_dataset", "save_npz", "load_npz",
            "remove_stale_temporaries", "NETCDF_ENGINE"]
@@ -89,14 +89,14 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike) -> None:
 
 def read_dataset(path: str | os.PathLike) -> xr.Dataset:
     """Open a results file written by :func:`write_dataset` (bool variables restored). A missing, empty or
-    corrupt file is a :class:`mcdesign.config.ConfigError` naming it."""
+    corrupt file is a :class:`mcdesign.config.ResultsError` naming it."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(str(path), "no such results file")
+        raise ResultsError(str(path), "no such results file")
     try:
         ds = xr.open_dataset(path).load()
     except Exception as e:  # noqa: BLE001 - whatever the netCDF backends raise for a damaged file
-        raise ConfigError(str(path), f"not a readable results file ({type(e).__name__})") from None
+        raise ResultsError(str(path), f"not a readable results file ({type(e).__name__})") from None
     for name, var in list(ds.variables.items()):
         if var.attrs.get("dtype") == "bool":
             ds[name] = var.astype(bool)

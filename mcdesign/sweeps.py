@@ -42,6 +42,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .version import __version__
+from .cf import CONVENTIONS
 from .config import ConfigError
 from .logs import Progress, logger
 from .timing import Timer
@@ -452,7 +453,7 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
     with timer.section("dataset"):
         ds = study.to_dataset(grid, results)
         cfg = study.config.to_dict() if hasattr(study.config, "to_dict") else study.config
-        ds.attrs.update({"model": study.model, "seed": int(study.seed),
+        ds.attrs.update({"Conventions": CONVENTIONS, "model": study.model, "seed": int(study.seed),
                          "config_yaml": yaml.safe_dump(cfg, sort_keys=False), **provenance()})
     if out is not None and jax.process_index() == 0:
         with timer.section("write"):

@@ -135,7 +135,7 @@ def test_fused_sweep_agrees_with_engine_and_ignores_chunks_and_devices(tmp_path)
     diff = np.abs(fu.failures.values.astype(int) - eng.failures.values.astype(int))
     assert diff.max() <= 2, diff
     assert (fu.failures.values >= 0).all() and fu.failures.values.max() > 0
-    assert abs(float(fu.u_std.mean()) / float(eng.u_std.mean()) - 1) < 0.05
+    assert abs(float(fu.std_u_montecarlo.mean()) / float(eng.std_u_montecarlo.mean()) - 1) < 0.05
     four = copy.deepcopy(fused)
     four["montecarlo"]["chunk_cells"] = 4
     cfg_path = tmp_path / "four.yaml"
@@ -148,7 +148,7 @@ def test_fused_sweep_agrees_with_engine_and_ignores_chunks_and_devices(tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
     d4 = read_dataset(tmp_path / "dev4" / "results.nc")
     np.testing.assert_array_equal(d4.failures.values, fu.failures.values)
-    np.testing.assert_allclose(d4.u_std.values, fu.u_std.values, rtol=1e-9)
+    np.testing.assert_allclose(d4.std_u_montecarlo.values, fu.std_u_montecarlo.values, rtol=1e-9)
 
 
 def test_bad_implementation_and_mjx_combination_are_config_errors(tmp_path):

@@ -41,4 +41,5 @@ MODEL = ModelSpec(
     analyze=analyze_config,
     format_report=format_report,
     optimize=run_optimize,
+    study_options=("per_vehicle",),
 )

@@ -38,7 +38,8 @@ from ..sweeps import Stage, shard
 from .schema import ControlConfig, DesignConfig, MonteCarloConfig
 
 __all__ = ["PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
-           "MonospinnerPerturbation", "nominal_closed_loop", "build", "summarize", "cell_montecarlo", "montecarlo_stage"]
+           "MonospinnerPerturbation", "nominal_closed_loop", "build", "summarize", "vehicle_outcomes", "perturbation_draws", "cell_montecarlo",
+           "montecarlo_stage"]
 
 
 class PlantParams(NamedTuple):
@@ -268,6 +269,30 @@ def summarize(res, n_steps: int) -> dict:
             "nonfinite": jnp.sum(~res.finite).astype(jnp.int32)}
 
 
+def vehicle_outcomes(res) -> dict:
+    """Per-vehicle outcomes of a batch of rollouts (leading vehicle axis): ``final_distance`` (m) from the
+    reference at the end of the run and ``failed`` (the failure criterion of Section 5.2.2)."""
+    return {"final_distance": res.final_stats["distance"], "failed": res.failed}
+
+
+def perturbation_draws(plant: MonospinnerPlant, pp: PlantParams, keys) -> dict:
+    """The perturbed parameters of the vehicles ``keys`` (``(V, 2)``) of one cell, drawn as the engine draws them
+    (:func:`mcdesign.engine.monte_carlo` splits each key into a perturbation key and a rollout key):
+    ``vehicle_mass`` (kg), ``vehicle_inertia_moments`` (the principal moments of I_B in ascending order, kg m^2)
+    and ``vehicle_drag_factor`` (the factor on each diagonal entry of K_d^B in (7), 1; NaN where the nominal
+    entry is zero)."""
+    nominal_drag = pp.vehicle.drag_B
+
+    def one(key):
+        kp, _ = jax.random.split(key)
+        v = plant.perturb(pp, kp).vehicle
+        factor = jnp.where(nominal_drag != 0, v.drag_B / jnp.where(nominal_drag != 0, nominal_drag, 1.0), jnp.nan)
+        return {"vehicle_mass": v.mass, "vehicle_inertia_moments": jnp.linalg.eigvalsh(v.inertia_B),
+                "vehicle_drag_factor": factor}
+
+    return jax.vmap(one)(keys)
+
+
 def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: ControllerParams, keys, mc_dtype,
                     record: bool = False):
     """All vehicles of one cell (cast to ``mc_dtype`` for the simulation)."""
@@ -277,12 +302,16 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
     return summarize(res, scenario.n_steps), res
 
 
-def _fused_cells(plant, scen, mc_dtype):
-    """Per-cell summaries of :func:`mcdesign.monospinner.fused.fused_monte_carlo` for a chunk of cells; over several local
-    devices the chunk is split with ``shard_map`` (the kernel is one custom call that XLA cannot partition)."""
+def _fused_cells(plant, scen, mc_dtype, per_vehicle: bool = False):
+    """Per-cell summaries (and with ``per_vehicle`` the :func:`vehicle_outcomes`) of
+    :func:`mcdesign.monospinner.fused.fused_monte_carlo` for a chunk of cells; over several local devices the
+    chunk is split with ``shard_map`` (the kernel is one custom call that XLA cannot partition)."""
+    def per_cell(r):
+        return {**summarize(r, scen.n_steps), **(vehicle_outcomes(r) if per_vehicle else {})}
+
     def run(pp, cp, keys):
         res = fused_monte_carlo(plant, scen, pp, cp, keys, mc_dtype)
-        return jax.vmap(lambda r: summarize(r, scen.n_steps))(res)
+        return jax.vmap(per_cell)(res)
 
     devs = jax.local_devices()
     if len(devs) == 1:
@@ -292,13 +321,18 @@ def _fused_cells(plant, scen, mc_dtype):
 
 
 def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
-                     name: str = "montecarlo", label: str = "Monte Carlo"):
+                     name: str = "montecarlo", label: str = "Monte Carlo", per_vehicle: bool = False):
     """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
     controllable linear model, and ``record(n) -> dict`` recording ``n`` closed loops of ``design.chosen``.
 
     ``xy_all`` (n_cells, 2) holds every cell's position (m). ``simulate(pp, cp, keys, mc_dtype, record) ->
     (summary, rollouts)`` runs the vehicles of one cell; the default is the native engine
     (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
+
+    With ``per_vehicle`` each cell's arrays also hold one row per vehicle (shape ``(V,)`` or ``(V, 3)`` per
+    cell): :func:`vehicle_outcomes` (``final_distance``, ``failed``) and :func:`perturbation_draws`
+    (``vehicle_mass``, ``vehicle_inertia_moments``, ``vehicle_drag_factor``); the stage name gets the suffix
+    ``_per_vehicle`` so checkpoints of a run without them are never reused.
     """
     comp, aero = setup.vehicle_data
     mc_dtype = jnp.float32 if mc.precision == "float32" else jnp.float64
@@ -311,9 +345,13 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
         def simulate(pp, cp, keys, mc_dtype, record=False):
             return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
     if fused:
-        simulate_cells = _fused_cells(plant, scen, mc_dtype)
+        simulate_cells = _fused_cells(plant, scen, mc_dtype, per_vehicle)
     else:
-        simulate_cells = jax.vmap(lambda pp, cp, keys: simulate(pp, cp, keys, mc_dtype)[0])
+        def simulate_cell(pp, cp, keys):
+            summary, res = simulate(pp, cp, keys, mc_dtype)
+            return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
+
+        simulate_cells = jax.vmap(simulate_cell)
     nveh = mc.vehicles
 
     def nominal(xy, guess):
@@ -331,6 +369,8 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
         pp, cp, ok, keys = jax.vmap(cell)(xy, guess, cell_index)
         s = simulate_cells(pp, cp, keys)
         s["mc_controller_ok"] = ok
+        if per_vehicle:
+            s.update(jax.vmap(lambda p, k: perturbation_draws(plant, p, k))(pp, keys))
         return s
 
     fn = jax.jit(cells_fn)
@@ -343,6 +383,8 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     def select(done):
         return np.flatnonzero(done["hover_ok"] & done["controllable"])
 
+    if per_vehicle:
+        name, label = f"{name}_per_vehicle", f"{label}, per vehicle"
     stage = Stage(name, f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)", mc.chunk_cells, compute,
                   select=select)
 

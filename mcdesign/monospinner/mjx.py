@@ -69,6 +69,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..config import ConfigError
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
 from ..engine import monte_carlo
 from ..rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
@@ -79,7 +80,7 @@ from .vehicle import Components, VehicleParams
 __all__ = ["vehicle_xml", "model_from_vehicle", "model_from_components", "compiled_mass_properties",
            "state_to_mujoco", "state_from_mujoco", "force_law", "model_fields", "set_model_fields",
            "simulate_open_loop_c", "closed_loop_c", "MjxParams", "MjxPlant", "MjxScenario", "mjx_closed_loop",
-           "rollout_closed_loop", "montecarlo_simulator", "versions"]
+           "rollout_closed_loop", "montecarlo_simulator", "versions", "require_mujoco"]
 
 SPIN_TIME_CONSTANT = 0.005  # s: the drift-removing propeller speed servo (zero on the exact manifold)
 _GEOM_RADIUS = 1e-6  # m: thin rods as cylinder geoms (inertia error ~ m r^2, below 1e-10 relative)
@@ -87,16 +88,29 @@ AIRFRAME, PROPELLER = 1, 2  # body ids
 MOTOR, SPIN, THRUST = 0, 1, 2  # actuator ids
 
 
-def _mujoco():
-    import mujoco
+_INSTALL = "backend: mjx needs MuJoCo and MJX, which the core install leaves out: install mcdesign[mjx]"
 
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError:
+        raise ConfigError("backend", _INSTALL) from None
     return mujoco
 
 
 def _mjx():
-    from mujoco import mjx
-
+    try:
+        from mujoco import mjx
+    except ImportError:
+        raise ConfigError("backend", _INSTALL) from None
     return mjx
+
+
+def require_mujoco() -> None:
+    """Raise a :class:`mcdesign.config.ConfigError` naming ``backend`` when MuJoCo or MJX is not installed."""
+    _mujoco()
+    _mjx()
 
 
 def versions() -> dict:

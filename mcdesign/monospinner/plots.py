@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cf import clopper_pearson
 from ..plots import cell_edges, new_figure, save_figure
 
-__all__ = ["plot_results", "saturation_map", "failure_map", "chosen_cell", "plot_time_history"]
+__all__ = ["plot_results", "saturation_map", "failure_map", "interval_width_map", "failure_interval", "chosen_cell",
+           "plot_time_history"]
 
 
 def chosen_cell(ds) -> dict | None:
@@ -147,6 +149,41 @@ def failure_map(ds, ax=None):
         v = f[cell["iy"], cell["ix"]]
         title += f"\nchosen cell ({cell['x']:.3f}, {cell['y']:.3f}) m: " + (f"{int(v)} of {nveh} failed" if v >= 0
                                                                             else "no Monte Carlo")
+    ax.set_title(f"{title}\n{_subtitle(ds)}", fontsize=9)
+    return fig
+
+
+def failure_interval(ds) -> tuple[np.ndarray, np.ndarray]:
+    """The 95 % Clopper-Pearson interval ``(lower, upper)`` of each cell's failure fraction (Section 5.2.2):
+    the ``failure_fraction_lower``/``_upper`` variables, or computed from ``failures`` and the number of vehicles
+    (the ``montecarlo`` attribute) for results without them; NaN where no Monte Carlo ran."""
+    if "failure_fraction_lower" in ds and "failure_fraction_upper" in ds:
+        return np.asarray(ds["failure_fraction_lower"].values), np.asarray(ds["failure_fraction_upper"].values)
+    nveh = int(json.loads(ds.attrs.get("montecarlo", "{}")).get("vehicles", 0))
+    return clopper_pearson(np.asarray(ds["failures"].values), nveh)
+
+
+def interval_width_map(ds, ax=None):
+    """The width ``upper - lower`` of the 95 % Clopper-Pearson interval of each cell's Monte Carlo failure
+    fraction (how far the Fig. 7 counts pin down the failure probability), over the design grid; cells without
+    a Monte Carlo are drawn apart. Returns the Figure."""
+    fig, ax = new_figure(ax, figsize=(7.2, 6.2), constrained_layout=True)
+    lower, upper = failure_interval(ds)
+    hover = np.asarray(ds["hover_ok"].values, bool)
+    width = np.where(hover, upper - lower, np.nan)
+    skipped = hover & ~np.isfinite(width)
+    m = ax.pcolormesh(cell_edges(ds["x"].values), cell_edges(ds["y"].values), np.ma.masked_invalid(width),
+                      cmap="cividis", vmin=0.0, vmax=float(np.nanmax(width)) if np.isfinite(width).any() else 1.0,
+                      shading="flat")
+    cb = fig.colorbar(m, ax=ax, shrink=0.9)
+    cb.set_label("width of the 95 % Clopper-Pearson interval of the failure fraction")
+    _decorate(ax, ds, hover, [(skipped, "#7fb3d5", "no Monte Carlo (linear model not controllable)")])
+    mc = json.loads(ds.attrs.get("montecarlo", "{}"))
+    title = f"Uncertainty of the Monte Carlo failure fraction ({mc.get('vehicles', '?')} vehicles per cell)"
+    cell = chosen_cell(ds)
+    if cell is not None:
+        lo, hi = lower[cell["iy"], cell["ix"]], upper[cell["iy"], cell["ix"]]
+        title += f"\nchosen cell: [{lo:.3f}, {hi:.3f}]" if np.isfinite(lo) else "\nchosen cell: no Monte Carlo"
     ax.set_title(f"{title}\n{_subtitle(ds)}", fontsize=9)
     return fig
 

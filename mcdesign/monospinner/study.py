@@ -24,21 +24,20 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from ..cf import clopper_pearson
 from ..config import ConfigError
 from ..sweeps import Axis, Grid, Stage, pad_rows, shard
 from . import loop, mjx
 from .analysis import design
 from .analyze import Setup
 from .hover import HOVER_REASONS, solve_hover
+from .metadata import RENAMES, attrs_of
 from .plots import plot_results
 from .saturation import saturation_of_design
 from .schema import DesignConfig, MonospinnerConfig
 from .vehicle import vehicle_with_point
 
 __all__ = ["MonospinnerStudy", "design_cells_fn", "evaluate_design_cells", "neighbours"]
-
-UNITS = {"f_bar": "N", "omega_bar": "rad/s", "Omega_bar": "rad/s", "std_u": "N", "mass": "kg", "r_P_x": "m",
-         "r_P_y": "m", "median_final_distance": "m"}
 
 
 def neighbours(shape: tuple[int, int]) -> np.ndarray:
@@ -106,12 +105,16 @@ def evaluate_design_cells(setup: Setup, design_cfg: DesignConfig, xy: np.ndarray
 
 
 class MonospinnerStudy:
-    """The :class:`mcdesign.sweeps.Study` of a Monospinner config with a ``design:`` block."""
+    """The :class:`mcdesign.sweeps.Study` of a Monospinner config with a ``design:`` block.
+
+    ``per_vehicle``: keep every Monte Carlo vehicle's final distance (m), failure and perturbation draws in the
+    results (dims ``(y, x, vehicle)``; see :func:`mcdesign.monospinner.loop.montecarlo_stage`)."""
 
     model = "monospinner"
 
-    def __init__(self, config: MonospinnerConfig):
+    def __init__(self, config: MonospinnerConfig, per_vehicle: bool = False):
         self.config = config
+        self.per_vehicle = bool(per_vehicle)
         self.setup = setup = Setup.of(config)
         if setup.vehicle_kind != "components":
             raise ConfigError("vehicle", "a sweep needs the components form of the vehicle (vehicle.components)")
@@ -126,6 +129,8 @@ class MonospinnerStudy:
         if "saturation" in metrics and setup.noise is None:
             raise ConfigError("noise", "the saturation metric needs a noise block")
         self.backend = config.backend
+        if self.backend == "mjx":
+            mjx.require_mujoco()
         self.mc_cfg = None
         if "montecarlo" in metrics:
             if setup.noise is None:
@@ -137,6 +142,9 @@ class MonospinnerStudy:
             if self.mc_cfg.implementation == "fused" and self.backend != "native":
                 raise ConfigError("montecarlo.implementation", "fused is a native-backend kernel; use "
                                   "implementation: engine with backend: mjx")
+        if self.per_vehicle and self.mc_cfg is None:
+            raise ConfigError("--per-vehicle", "keeps the vehicles of the Monte Carlo: it needs the montecarlo "
+                              "metric (sweep.metrics)")
         self.dtype = jnp.float32 if scfg.precision == "float32" else jnp.float64
         self._record = None
 
@@ -178,7 +186,8 @@ class MonospinnerStudy:
             name, label = ("montecarlo_mjx", "Monte Carlo on MJX") if self.backend == "mjx" else \
                 ("montecarlo", "Monte Carlo")
             stage, self._record = loop.montecarlo_stage(setup, dcfg, self.mc_cfg, xy_all, self.seed, dtype,
-                                                        simulate=simulate, name=name, label=label)
+                                                        simulate=simulate, name=name, label=label,
+                                                        per_vehicle=self.per_vehicle)
             stages.append(stage)
         return stages
 
@@ -209,16 +218,19 @@ class MonospinnerStudy:
         return self._record(n)
 
     def to_dataset(self, grid: Grid, res):
-        ny, nx = grid.shape
         data_vars = {}
         for k, v in res.items():
             if k == "code":  # the first hover pass only seeds the second
                 continue
-            if k == "omega_BE_B":
-                data_vars["omega_bar_BE_B"] = (("y", "x", "axis"), v.reshape(ny, nx, 3), {"units": "rad/s"})
-                continue
-            data_vars[k] = (("y", "x"), v.reshape(ny, nx), {"units": UNITS[k]} if k in UNITS else {})
-        ds = xr.Dataset(data_vars, coords={**grid.coords(), "axis": ("axis", np.array(["x", "y", "z"]))})
+            name = RENAMES.get(k, k)
+            data_vars[name] = (_dims(k, v), grid.reshape(v), attrs_of(name))
+        if "failures" in res:
+            data_vars.update(self._failure_fraction(grid, res["failures"]))
+        coords = {**grid.coords(), "axis": ("axis", np.array(["x", "y", "z"]), attrs_of("axis"))}
+        if self.per_vehicle and self.mc_cfg is not None:
+            coords["vehicle"] = ("vehicle", np.arange(self.mc_cfg.vehicles), attrs_of("vehicle"))
+            coords["principal"] = ("principal", np.arange(1, 4), attrs_of("principal"))
+        ds = xr.Dataset(data_vars, coords=coords)
         setup, dcfg, scfg = self.setup, self.design_cfg, self.sweep_cfg
         ds.attrs.update({
             "title": "mcdesign sweep over the " + dcfg.vary + " position",
@@ -235,5 +247,29 @@ class MonospinnerStudy:
             ds.attrs["montecarlo"] = json.dumps(self.mc_cfg.settings(), default=str)
         return ds
 
+    def _failure_fraction(self, grid: Grid, failures: np.ndarray) -> dict:
+        """``failure_fraction = failures / vehicles`` of each cell and its 95 % Clopper-Pearson interval
+        (:func:`mcdesign.cf.clopper_pearson`); NaN where no Monte Carlo ran (``failures < 0``)."""
+        n = self.mc_cfg.vehicles
+        k = grid.reshape(failures).astype(float)
+        lower, upper = clopper_pearson(k, n, 0.95)
+        frac = np.where(k >= 0, k / n, np.nan)
+        return {name: (("y", "x"), v, attrs_of(name)) for name, v in
+                (("failure_fraction", frac), ("failure_fraction_lower", lower), ("failure_fraction_upper", upper))}
+
     def plot(self, ds, out: Path):
         return plot_results(ds, out)
+
+
+_VEHICLE_DIMS = {"final_distance": ("vehicle",), "failed": ("vehicle",), "vehicle_mass": ("vehicle",),
+                 "vehicle_inertia_moments": ("vehicle", "principal"), "vehicle_drag_factor": ("vehicle", "axis")}
+
+
+def _dims(name: str, v: np.ndarray) -> tuple[str, ...]:
+    """The dims of a per-cell output ``v`` (leading axis: cells) in the results: ``(y, x)`` and its own."""
+    if name == "omega_BE_B":
+        return ("y", "x", "axis")
+    extra = _VEHICLE_DIMS.get(name, ())
+    if len(extra) != np.ndim(v) - 1:
+        raise ValueError(f"results variable {name}: per-cell shape {np.shape(v)[1:]} does not fit dims {extra}")
+    return ("y", "x", *extra)

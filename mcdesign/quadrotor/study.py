@@ -534,7 +534,8 @@ class QuadrotorStudy:
                                     {"units": "1", "long_name": "fraction of the cell's vehicles that failed"})
         data["settle_time_percentile"] = ((xn, yn, "percentile"), perc, {
             "units": "s", "long_name": "percentile of the convergence time over the vehicles (failed = +inf)"})
-        coords = {**grid.coords(), "vehicle": ("vehicle", np.arange(nv), {"long_name": "vehicle index in its cell"}),
+        coords = {**grid.coords(),
+                  "vehicle": ("vehicle", np.arange(nv), {"units": "1", "long_name": "vehicle index in its cell"}),
                   "percentile": ("percentile", pct, {"units": "%", "long_name": "percentile over the vehicles"})}
         sc = self.scenario
         return xr.Dataset(data, coords=coords, attrs={

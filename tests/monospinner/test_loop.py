@@ -130,7 +130,7 @@ def _same_mc(a, b, exact=False):
     """Failure counts identical; continuous metrics identical (same chunk shapes) or equal to rounding (other
     batch shapes vectorize differently)."""
     np.testing.assert_array_equal(a["failures"].values, b["failures"].values)
-    for v in ("median_final_distance", "saturated_fraction", "u_std"):
+    for v in ("median_final_distance", "saturated_fraction", "std_u_montecarlo"):
         if exact:
             np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
         else:

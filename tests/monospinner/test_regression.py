@@ -21,10 +21,13 @@ from tests.conftest import REPO
 
 DATA = Path(__file__).parent / "data"
 
+# names in the stored files -> names in the results now
+RENAMED = {"std_u": "std_u_closed_form", "u_std": "std_u_montecarlo"}
+
 
 def _compare(new, old, names):
     for name in names:
-        a, b = old[name].values, new[name].values
+        a, b = old[name].values, new[RENAMED.get(name, name)].values
         assert a.shape == b.shape, name
         if a.dtype.kind == "f":
             np.testing.assert_allclose(b, a, rtol=1e-12, atol=0, equal_nan=True, err_msg=name)
@@ -36,7 +39,7 @@ def _compare(new, old, names):
 def test_smoke_sweeps_equal_the_stored_numbers(name):
     old = read_dataset(DATA / f"premove_{name}.nc")
     new = mcdesign.sweep(REPO / "tests" / "configs" / f"{name}.yaml", progress=False)
-    assert set(old.data_vars) <= set(new.data_vars)
+    assert {RENAMED.get(str(k), str(k)) for k in old.data_vars} <= set(new.data_vars)
     _compare(new, old, old.data_vars)
     if "failures" in old:
         assert int((old["failures"].values > 0).sum()) >= 2  # the stored counts are not trivial

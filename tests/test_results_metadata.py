@@ -1,0 +1,164 @@
+"""The results file is read by the scientific Python ecosystem: CF-1.10 attributes on every variable and
+coordinate, provenance, a plain ``xarray.open_dataset``; the Clopper-Pearson interval of the failure fraction;
+per-vehicle outcomes (``--per-vehicle``); file permissions and stale temporaries; one-line errors for missing
+and corrupt results."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+from scipy import stats
+
+import mcdesign
+from mcdesign.cf import CONVENTIONS, clopper_pearson, missing_attributes
+from mcdesign.cli import main
+from mcdesign.config import ConfigError
+from mcdesign.monospinner.hover import HOVER_REASONS
+from tests.conftest import REPO
+
+SMOKE_MC = REPO / "tests" / "configs" / "smoke_mc.yaml"
+CHEAP = ["montecarlo.vehicles=4", "montecarlo.duration_s=0.3"]
+PROVENANCE = ("mcdesign_version", "git_commit", "jax_version", "jaxlib_version", "numpy_version", "platform",
+              "device_kind", "device_count", "command_line", "date_created", "seed", "config_yaml")
+
+
+def run_cli(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in argv])
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _one_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def per_vehicle_run(tmp_path_factory):
+    """One tiny Monte Carlo sweep through the CLI (3 x 3 cells, 4 vehicles, 0.3 s) with --per-vehicle, under
+    umask 022, into a folder holding a stale temporary of a killed write."""
+    out = tmp_path_factory.mktemp("pv") / "out"
+    out.mkdir()
+    stale = out / ".results.nc.abc123.tmp"
+    stale.write_bytes(b"half a file")
+    old = os.umask(0o022)
+    try:
+        rc, so, err = run_cli(["-q", "sweep", SMOKE_MC, "--out", out, "--per-vehicle",
+                               *[a for o in CHEAP for a in ("--set", o)]])
+    finally:
+        os.umask(old)
+    assert rc == 0, err
+    return out, stale
+
+
+def test_results_file_passes_the_cf_check(per_vehicle_run):
+    out, _ = per_vehicle_run
+    ds = xr.open_dataset(out / "results.nc")  # no engine, no arguments
+    try:
+        assert missing_attributes(ds) == []
+        assert ds.attrs["Conventions"] == CONVENTIONS == "CF-1.10"
+        for key in PROVENANCE:
+            assert key in ds.attrs, key
+        assert ds.attrs["device_count"] >= 1 and ds.attrs["jax_version"]
+        assert "std_u_closed_form" in ds and "std_u_montecarlo" in ds
+        assert "std_u" not in ds and "u_std" not in ds
+        code = ds["hover_code"]
+        np.testing.assert_array_equal(code.attrs["flag_values"], sorted(HOVER_REASONS))
+        assert len(code.attrs["flag_meanings"].split()) == len(HOVER_REASONS)
+        np.testing.assert_array_equal(ds["hover_ok"].attrs["flag_values"], [0, 1])
+        assert len(ds["hover_ok"].attrs["flag_meanings"].split()) == 2
+        assert ds["failure_fraction"].attrs["units"] == "1" and ds["final_distance"].attrs["units"] == "m"
+    finally:
+        ds.close()
+
+
+def test_per_vehicle_failures_add_up(per_vehicle_run):
+    out, _ = per_vehicle_run
+    with xr.open_dataset(out / "results.nc") as ds:
+        ran = ds["failures"].values >= 0
+        assert ran.sum() >= 5
+        for name in ("final_distance", "failed", "vehicle_mass"):
+            assert ds[name].dims == ("y", "x", "vehicle"), name
+        assert ds["vehicle_inertia_moments"].dims == ("y", "x", "vehicle", "principal")
+        assert ds["vehicle_drag_factor"].dims == ("y", "x", "vehicle", "axis")
+        np.testing.assert_array_equal(ds["failed"].sum("vehicle").values[ran], ds["failures"].values[ran])
+        # the draws are the Section 5.2.2 perturbations: factors within the configured half-ranges
+        half = json.loads(ds.attrs["montecarlo"])["perturbation"]
+        drag = ds["vehicle_drag_factor"].values[ran]
+        assert np.all(np.abs(drag - 1) <= half["drag"] + 1e-12) and np.ptp(drag) > 0
+        assert np.unique(ds["vehicle_mass"].values[ran]).size == ran.sum() * ds.sizes["vehicle"]
+        d = ds["final_distance"].values[ran]
+        assert np.all(np.isfinite(d) & (d >= 0))
+        lo, hi = ds["failure_fraction_lower"].values, ds["failure_fraction_upper"].values
+        frac = ds["failure_fraction"].values
+        assert np.all((lo[ran] <= frac[ran]) & (frac[ran] <= hi[ran]))
+        assert np.all(np.isnan(frac[~ran]) & np.isnan(lo[~ran]))
+
+
+def test_results_file_mode_and_stale_temporaries(per_vehicle_run):
+    out, stale = per_vehicle_run
+    assert (os.stat(out / "results.nc").st_mode & 0o777) == 0o644
+    assert not stale.exists()
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_clopper_pearson_exact_cases():
+    n, a = 20, 0.05
+    lo, hi = clopper_pearson(np.array([0, n, 7, -1]), n)
+    # k = 0: [0, 1 - (a/2)^(1/n)]; k = n: [(a/2)^(1/n), 1] (the binomial tail equations solve in closed form)
+    assert lo[0] == 0.0 and hi[0] == pytest.approx(1 - (a / 2) ** (1 / n), rel=1e-12)
+    assert hi[1] == 1.0 and lo[1] == pytest.approx((a / 2) ** (1 / n), rel=1e-12)
+    # 0 < k < n: the ends are where the binomial tails equal a/2
+    assert stats.binom.sf(6, n, lo[2]) == pytest.approx(a / 2, rel=1e-9)
+    assert stats.binom.cdf(7, n, hi[2]) == pytest.approx(a / 2, rel=1e-9)
+    assert np.isnan(lo[3]) and np.isnan(hi[3])
+
+
+def test_interval_width_map(per_vehicle_run):
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mcdesign.monospinner.plots import interval_width_map
+
+    out, _ = per_vehicle_run
+    with xr.open_dataset(out / "results.nc") as ds:
+        fig = interval_width_map(ds)
+    assert isinstance(fig, matplotlib.figure.Figure)
+
+
+def test_per_vehicle_is_refused_by_models_without_it(tmp_path):
+    rc, _, err = run_cli(["sweep", REPO / "configs" / "quadrotor_sweep.yaml", "--out", tmp_path / "q",
+                          "--per-vehicle"])
+    assert rc == 2
+    line = _one_line(err)
+    assert "--per-vehicle" in line and "quadrotor" in line
+
+
+def test_mjx_backend_without_mujoco_names_backend(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco raises ImportError
+    with pytest.raises(ConfigError) as e:
+        mcdesign.sweep(SMOKE_MC, overrides=["backend=mjx"], progress=False)
+    assert e.value.field == "backend" and "mcdesign[mjx]" in str(e.value)
+
+
+def test_plot_without_results_and_with_a_corrupt_file(tmp_path):
+    rc, _, err = run_cli(["plot", tmp_path])
+    assert rc == 2
+    line = _one_line(err)
+    assert line.startswith("mcdesign: error:") and "config error" not in line and str(tmp_path) in line
+    bad = tmp_path / "results.nc"
+    bad.write_bytes(b"\x89HDF\r\n\x1a\n not really")
+    rc, _, err = run_cli(["plot", tmp_path])
+    assert rc == 2
+    line = _one_line(err)
+    assert line.startswith("mcdesign: error:") and str(bad) in line
