@@ -14,8 +14,8 @@ def test_notebook_executes(tmp_path, monkeypatch):
     monkeypatch.setenv("MCDESIGN_NOTEBOOK_OUT", str(tmp_path))
     nb = nbformat.read(ROOT / "notebooks" / "design_study.ipynb", as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
-    assert (tmp_path / "study" / "fig6_saturation.png").exists()
-    assert (tmp_path / "study" / "fig7_montecarlo.png").exists()
-    assert (tmp_path / "fig8_step.png").exists()
+    for name in ("study/fig6_saturation.png", "study/fig7_montecarlo.png", "study/results.nc", "maps.png",
+                 "fig8_step.png"):
+        assert (tmp_path / name).exists(), name
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
