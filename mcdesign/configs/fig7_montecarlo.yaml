@@ -58,6 +58,6 @@ montecarlo:
   perturbation: {inertia: 0.03, inertia_axes_deg: 0.0, mass: 0.05, drag: 0.2}
   chunk_cells: 225
   precision: float32
-  # engine: the general vmap + scan path (the committed figure); fused: the one-kernel GPU path of
-  # mcdesign.fused (4.7e9 vs 5.0e8 vehicle-steps/s on an H100; same vehicles, other noise draws)
-  implementation: engine
+  # auto: the fused one-kernel path of mcdesign.monospinner.fused on a GPU, the general vmap + scan engine on
+  # CPUs (the committed figure was made with the engine); same vehicles, other noise draws
+  implementation: auto

@@ -37,7 +37,7 @@ from .vehicle import VehicleParams, vehicle_with_point
 from ..sweeps import Stage, shard
 from .schema import ControlConfig, DesignConfig, MonteCarloConfig
 
-__all__ = ["PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
+__all__ = ["choose_implementation", "PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
            "MonospinnerPerturbation", "nominal_closed_loop", "build", "summarize", "vehicle_outcomes", "perturbation_draws", "cell_montecarlo",
            "montecarlo_stage"]
 
@@ -320,6 +320,16 @@ def _fused_cells(plant, scen, mc_dtype, per_vehicle: bool = False):
                          out_specs=PartitionSpec("cells"))
 
 
+def choose_implementation(requested: str, opts: ModelOptions, native: bool, backend: str | None = None) -> str:
+    """The Monte Carlo implementation a sweep uses: ``engine`` or ``fused`` as requested, and for ``auto`` the
+    fused kernel where it is faster end to end (a GPU backend, the native plant with the default model options),
+    the engine elsewhere (on CPUs the two run at the same rate and the engine compiles faster)."""
+    if requested != "auto":
+        return requested
+    backend = jax.default_backend() if backend is None else backend
+    return "fused" if backend in ("gpu", "cuda", "rocm") and native and opts == DEFAULT_OPTIONS else "engine"
+
+
 def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
                      name: str = "montecarlo", label: str = "Monte Carlo", per_vehicle: bool = False):
     """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
@@ -336,7 +346,7 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     """
     comp, aero = setup.vehicle_data
     mc_dtype = jnp.float32 if mc.precision == "float32" else jnp.float64
-    fused = mc.implementation == "fused"
+    fused = choose_implementation(mc.implementation, setup.opts, simulate is None) == "fused"
     if fused and (simulate is not None or setup.opts != DEFAULT_OPTIONS):
         raise ConfigError("montecarlo.implementation", "fused runs the native backend with the default model "
                           "options (norm drag, spin-up torque); use implementation: engine here")

@@ -433,7 +433,7 @@ class MonteCarloConfig(Block):
     precision: Precision = "float64"
     noise: bool = True
     record_every: Annotated[int, Field(ge=1)] = 10
-    implementation: Literal["engine", "fused"] = "engine"
+    implementation: Literal["auto", "engine", "fused"] = "auto"  # auto: see loop.choose_implementation
 
     def settings(self) -> dict:
         """The flat settings :func:`mcdesign.monospinner.loop.build` takes (and the sweep records)."""
