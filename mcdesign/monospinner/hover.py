@@ -4,7 +4,7 @@ The unknowns of (11)-(12) are ``omega_bar_BE^B`` and ``Omega_bar``; eliminating 
 ``f_bar = m g |w| / (n_P . w)``, and ``n_P . omega_PE = -sqrt(f_bar / kappa_f)`` (the sign convention of
 :mod:`mcdesign.monospinner.dynamics`) leaves the three torque equations (12) in the three body rates. They are solved by a
 damped Newton method with a fixed iteration count (so that it vmaps without lanes waiting for each other),
-from the planar closed form (B.7) (with the K that (B.7) drops, see ERRATA) generalized to any propeller
+from the planar closed form (B.7) (with the K that the printed (B.7) drops) generalized to any propeller
 offset, plus two scaled restarts.
 
 Several solutions may exist (the paper vehicle has a second, unstable one needing about 15.5 N); among the

@@ -10,7 +10,7 @@ Closed loop at the control rate (zero-order hold, ``substeps`` RK4 steps per per
   is taken relative to the reference ``s_ref^E``: ``s^C = R^CE (s^E - s_ref^E)``;
 * estimator (49): ``x_hat = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z`` with ``u_prev`` the command the
   controller sent (after clipping): the physically realizable variant (the estimator cannot know the actuator
-  noise; eq. (52) as printed feeds it the true input, the difference in std(u) is ~1e-5 N, see ERRATA);
+  noise; eq. (52) as printed feeds it the true input, the difference in std(u) is ~1e-5 N);
 * control (50): ``u = -K_d x_hat``; the plant receives ``f_com = clip(f_bar + u + w_act, 0, max_thrust)``;
 * failure: the final distance to the reference exceeds ``failure_distance`` (5 m), or the lane diverged or
   became non-finite (frozen in its lane by the engine).
