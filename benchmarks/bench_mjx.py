@@ -1,5 +1,5 @@
 """Vehicle-steps per second on the Monte Carlo workload: native engine vs MJX (jit + vmap) vs MuJoCo C through
-``mujoco.rollout`` (threads), side by side in one run (issue 6).
+``mujoco.rollout`` (threads), side by side in one run.
 
 Workload: the paper vehicle (configs/monospinner_paper.yaml) with its LQG controller at 1 kHz, hover scenario,
 measurement and actuator noise on, perturbed vehicles (the default perturbation), one RK4 step per control

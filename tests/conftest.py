@@ -1,4 +1,4 @@
-"""Shared fixtures for the Monospinner core tests (issue 2).
+"""Shared fixtures for the Monospinner core tests.
 
 Everything expensive is computed once per session: the paper vehicle, its jitted design (hover ->
 equilibrium -> linear model -> LQR), and one in-process run of ``mcdesign analyze --json`` on the shipped

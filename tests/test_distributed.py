@@ -1,4 +1,4 @@
-"""Multi-process sweeps with JAX's distributed runtime (issue 7): two processes on localhost (CPU, gloo) give
+"""Multi-process sweeps with JAX's distributed runtime: two processes on localhost (CPU, gloo) give
 results identical to a single-process run."""
 
 from __future__ import annotations

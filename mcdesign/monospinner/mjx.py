@@ -1,4 +1,4 @@
-"""MuJoCo and MJX as an independent physics backend for the Monospinner (issue 6).
+"""MuJoCo and MJX as an independent physics backend for the Monospinner.
 
 Every ``mujoco`` import is inside a function of this module, so the rest of mcdesign runs without MuJoCo.
 

@@ -1,4 +1,4 @@
-"""Monte Carlo engine for the Monospinner (issue 5): closed-loop behaviour against independent references,
+"""Monte Carlo engine for the Monospinner: closed-loop behaviour against independent references,
 determinism across chunking, devices and resume, float32 vs float64."""
 
 from __future__ import annotations

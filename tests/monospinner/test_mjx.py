@@ -1,4 +1,4 @@
-"""MuJoCo / MJX as an independent physics backend (issue 6): mass properties, open- and closed-loop agreement
+"""MuJoCo / MJX as an independent physics backend: mass properties, open- and closed-loop agreement
 with mcdesign's own model, batched MJX fields vs per-candidate compiled models, and the MJX sweep stage
 against the native one on a smoke grid. Small models and short horizons (the whole file is well under a
 minute on 2 CPU cores)."""

@@ -1,4 +1,4 @@
-"""Design optimization (issue 8): gradients vs central differences, the hover margin, the optimizer vs a grid.
+"""Design optimization: gradients vs central differences, the hover margin, the optimizer vs a grid.
 
 One small problem for the whole module: the paper's 2-D design space (electronics x, y) with the combined
 objective (closed-form log10 P(sat) + a tiny Monte Carlo term: 2 perturbed vehicles x 50 ms, fixed common random

@@ -1,4 +1,4 @@
-"""Closed-form input-saturation probability of Section 5.2.1, eqs. (46)-(54) (issue 4).
+"""Closed-form input-saturation probability of Section 5.2.1, eqs. (46)-(54).
 
 Every check is against a reference written here without the library's solvers:
 

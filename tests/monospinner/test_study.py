@@ -1,4 +1,4 @@
-"""``mcdesign sweep`` over the electronics position (issue 4): the Fig. 6 map, its results file, resume after a
+"""``mcdesign sweep`` over the electronics position: the Fig. 6 map, its results file, resume after a
 kill, stale checkpoints, and bad input.
 
 One coarse sweep (``configs/fig6_saturation.yaml`` at 0.02 m over the paper's extent, 19 x 21 cells, chunks of
