@@ -79,13 +79,14 @@ def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
 
 def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
           resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None,
-          per_vehicle: bool = False):
+          per_vehicle: bool = False, force: bool = False):
     """Evaluate the config's grid study and return its ``xarray.Dataset``.
 
     With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; ``resume=False`` discards them),
     ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``.
     ``per_vehicle``: keep every Monte Carlo vehicle's outcome and perturbation draws (dims ``(y, x, vehicle)``;
-    models that do not offer it raise a :class:`ConfigError` naming ``--per-vehicle``)."""
+    models that do not offer it raise a :class:`ConfigError` naming ``--per-vehicle``). ``force``: run beyond
+    the sanity limits on cells and vehicle-steps (:data:`mcdesign.sweeps.LIMITS`)."""
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
@@ -93,8 +94,8 @@ def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides
         spec, cfg = _resolve(config, overrides)
         make = _offered(spec, "study")
         options = _study_options(spec, per_vehicle=per_vehicle)
-        study = GridStudy(spec, cfg) if getattr(cfg, "grid", None) else make(cfg, **options)
-    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer)
+        study = GridStudy(spec, cfg, **options) if getattr(cfg, "grid", None) else make(cfg, **options)
+    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer, force=force)
 
 
 def _study_options(spec: ModelSpec, **options) -> dict:

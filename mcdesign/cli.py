@@ -65,7 +65,7 @@ def cmd_sweep(args) -> int:
     timer = Timer()
     timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
     api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer,
-              per_vehicle=args.per_vehicle)
+              per_vehicle=args.per_vehicle, force=args.force)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
@@ -121,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue from the checkpoints in --out (the default: rerunning always continues)")
     s.add_argument("--restart", action="store_true", help="discard existing checkpoints in --out")
     s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
+    s.add_argument("--force", action="store_true",
+                   help="run beyond the sanity limits on cells and vehicle-steps (a deliberately large sweep)")
     s.add_argument("--per-vehicle", action="store_true",
                    help="keep each Monte Carlo vehicle's final distance, failure and perturbation draws")
     s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (auto-detects SLURM)")

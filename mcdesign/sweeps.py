@@ -49,7 +49,8 @@ from .timing import Timer
 from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, save_npz, write_dataset
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
-           "padded_chunk_size", "config_hash", "check_output_folder", "provenance"]
+           "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "check_workload",
+           "memory_bytes", "LIMITS"]
 
 Arrays = Mapping[str, np.ndarray]
 
@@ -381,6 +382,74 @@ def _gather(stage, grid, cells, store) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------------------
+# resources: refuse what cannot run, warn about what runs long
+# ------------------------------------------------------------------------------------------------------------
+
+LIMITS = {"cells": 10_000_000, "vehicle_steps": 10**13}
+"""Sanity limits of one sweep (above them ``force`` is needed): grid cells, and vehicle-steps (simulated
+vehicles x integration steps, summed over the cells)."""
+
+VEHICLE_STEPS_PER_S = 2e7
+"""A rough throughput of the closed-loop engine per device [vehicle-steps/s] (CPU core order), for the ETA."""
+
+LONG_RUN_S = 3600.0
+"""Runs estimated longer than this [s] are announced with a warning and their ETA."""
+
+
+def memory_bytes() -> tuple[int | None, str]:
+    """The memory one chunk must fit in [B] and where it is: the first device's memory limit when JAX reports
+    one (GPUs), else the machine's physical RAM (``os.sysconf``); ``None`` when neither is known."""
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+    except Exception:  # noqa: BLE001 - backends without memory statistics raise various errors
+        stats = {}
+    if stats.get("bytes_limit"):
+        return int(stats["bytes_limit"]), f"{jax.devices()[0].device_kind} memory"
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")), "RAM"
+    except (ValueError, OSError, AttributeError):
+        return None, "RAM"
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2**30:.3g} GiB"
+
+
+def check_workload(study: Study, grid: Grid, *, force: bool = False) -> dict:
+    """Refuse a sweep that cannot or should not run, before any stage; return its workload.
+
+    ``study.workload(grid)`` (optional) gives ``cells``, ``vehicle_steps`` (vehicles x integration steps over
+    every cell), ``bytes_per_chunk`` (the largest working set of one chunk) [B] and ``fields`` (which config
+    field sets each of them). A chunk larger than the memory of :func:`memory_bytes` is a :class:`ConfigError`
+    naming its field; more than :data:`LIMITS` cells or vehicle-steps one unless ``force``; a run estimated
+    longer than :data:`LONG_RUN_S` at :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
+    """
+    w = dict(study.workload(grid)) if callable(getattr(study, "workload", None)) else {}
+    w.setdefault("cells", grid.n)
+    fields = {"cells": "grid", "vehicle_steps": "montecarlo", "bytes_per_chunk": "chunk_size",
+              **w.pop("fields", {})}
+    mem, where = memory_bytes()
+    need = w.get("bytes_per_chunk")
+    if need is not None and mem is not None and need > 0.8 * mem:
+        raise ConfigError(fields["bytes_per_chunk"], f"one chunk needs about {_gib(need)}, more than the "
+                          f"{_gib(mem)} of {where} allows; make it smaller")
+    for key, limit in LIMITS.items():
+        n = w.get(key)
+        if n is not None and n > limit and not force:
+            raise ConfigError(fields[key], f"{key.replace('_', '-')} {float(n):.3g} exceed the sanity limit "
+                              f"{float(limit):.3g}; check the config, or pass --force (force=True) for a "
+                              f"deliberately large run")
+    if w.get("vehicle_steps"):
+        eta = float(w["vehicle_steps"]) / (VEHICLE_STEPS_PER_S * max(1, jax.device_count()))
+        w["eta_s"] = eta
+        if eta > LONG_RUN_S:
+            _log(f"a long run: {float(w['vehicle_steps']):.3g} vehicle-steps over {w['cells']} cells, estimated "
+                 f"{eta / 3600:.3g} h on {jax.device_count()} {jax.devices()[0].device_kind} device(s)",
+                 logging.WARNING)
+    return w
+
+
+# ------------------------------------------------------------------------------------------------------------
 # the sweep
 # ------------------------------------------------------------------------------------------------------------
 
@@ -418,7 +487,7 @@ def provenance() -> dict:
 
 
 def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = False, record: int = 0,
-              progress: bool = True, timer: Timer | None = None):
+              progress: bool = True, timer: Timer | None = None, force: bool = False):
     """Evaluate every cell of ``study`` and return its ``xarray.Dataset``.
 
     With ``out``: the folder is checked and locked first (one sweep per folder), checkpoints go to
@@ -426,24 +495,28 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and the study's figures
     next to them. Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
     it) go to the attribute ``timing_json`` (``timer`` may hold sections timed before, e.g. config loading).
+    Before any stage, :func:`check_workload` refuses a chunk that cannot fit in memory and, unless ``force``,
+    runs beyond :data:`LIMITS`.
     """
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
     out = None if out is None else Path(out)
     if out is None:
-        return _sweep(study, None, restart, record, progress, timer)
+        return _sweep(study, None, restart, record, progress, timer, force)
     if jax.process_index() == 0:
         check_output_folder(out)
         remove_stale_temporaries(out)
         with OutputLock(out):
-            return _sweep(study, out, restart, record, progress, timer)
-    return _sweep(study, out, restart, record, progress, timer)
+            return _sweep(study, out, restart, record, progress, timer, force)
+    return _sweep(study, out, restart, record, progress, timer, force)
 
 
-def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer):
+def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer,
+           force: bool = False):
     t0 = time.time()
     grid = Grid(study.axes())
+    check_workload(study, grid, force=force)
     store = CheckpointStore(out, config_hash(study.config), restart)
     results: dict[str, np.ndarray] = {}
     for stage in study.stages(grid):

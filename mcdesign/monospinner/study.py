@@ -148,6 +148,32 @@ class MonospinnerStudy:
         self.dtype = jnp.float32 if scfg.precision == "float32" else jnp.float64
         self._record = None
 
+    DESIGN_CELL_BYTES = 256 * 1024
+    """Working set of one design cell [B]: hover starts, the 12-state linear model, Riccati (44) and Lyapunov
+    (46)-(54) iterations, with XLA's temporaries (an upper estimate)."""
+    VEHICLE_BYTES = 4096
+    """Working set of one Monte Carlo vehicle [B]: plant, controller and noise state with their RK4 stages."""
+
+    def workload(self, grid: Grid) -> dict:
+        """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``; ``vehicle_steps``
+        = cells x vehicles x duration_s x rate_hz x substeps (every cell counted, as hover is unknown before
+        the run); ``bytes_per_chunk`` [B], the larger of a design chunk (``sweep.chunk_size`` cells) and a Monte
+        Carlo chunk (``montecarlo.chunk_cells`` x ``vehicles``); ``fields``: the config fields behind them."""
+        itemsize = 4 if self.sweep_cfg.precision == "float32" else 8
+        design_bytes = min(self.sweep_cfg.chunk_size, grid.n) * self.DESIGN_CELL_BYTES * itemsize // 8
+        out = {"cells": grid.n, "bytes_per_chunk": design_bytes,
+               "fields": {"cells": "design.resolution", "bytes_per_chunk": "sweep.chunk_size",
+                          "vehicle_steps": "montecarlo.vehicles"}}
+        mc = self.mc_cfg
+        if mc is not None:
+            steps = int(round(mc.duration_s * self.setup.control["rate_hz"])) * mc.substeps
+            out["vehicle_steps"] = grid.n * mc.vehicles * steps
+            mc_bytes = min(mc.chunk_cells, grid.n) * mc.vehicles * self.VEHICLE_BYTES
+            if mc_bytes > design_bytes:
+                out["bytes_per_chunk"] = mc_bytes
+                out["fields"]["bytes_per_chunk"] = "montecarlo.chunk_cells"
+        return out
+
     def axes(self):
         v = self.design_cfg.vary
         return [Axis("y", self.design_cfg.y_values, {"units": "m", "long_name": f"{v} y (design frame)"}),

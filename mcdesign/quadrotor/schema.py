@@ -81,6 +81,7 @@ def _as_tuple(n: int):
 
 Num = Annotated[float, Field(allow_inf_nan=False)]
 PosNum = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Horizon = Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)]  # s: at most an hour of flight
 NonNegNum = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Vec3 = Annotated[tuple[Num, Num, Num], _as_tuple(3)]
 Loop = Literal["continuous", "sampled"]
@@ -155,7 +156,7 @@ class Simulation(ConfigModel):
     loop: Loop = "continuous"
     dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = 0.002  # s, control period
     substeps: Annotated[int, Field(ge=1)] = 1  # RK4 steps per control period
-    horizon: PosNum = 4.0  # s
+    horizon: Horizon = 4.0  # s
     record_every: Annotated[int, Field(ge=1)] = 5  # control steps per recorded sample
     tol_deg: Annotated[float, Field(gt=0, le=90, allow_inf_nan=False)] = 1.0  # converged: phi < tol
 
@@ -287,7 +288,7 @@ class _Batch(ConfigModel):
     disturbance_z: NonNegNum | None = None  # N m
     disturbance_xy: NonNegNum = 0.0  # N m
     reference: Reference = SetPointReference()
-    horizon: PosNum | None = None  # s
+    horizon: Horizon | None = None  # s
 
     def resolved(self, info: ValidationInfo):
         """This block with the inherited defaults filled in and checked against the other blocks."""

@@ -499,6 +499,16 @@ class QuadrotorStudy:
         self.tol = math.radians(config.simulation.tol_deg)
         self.record_dt = self.scenario.dt * self.scenario.record_every
 
+    def workload(self, grid: Grid) -> dict:
+        """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``, ``vehicle_steps`` (cells
+        x ``sweep.n_vehicles`` x control steps x RK4 substeps) and ``bytes_per_chunk`` [B] (``sweep.chunk_cells``
+        x vehicles x 4 KiB of state, RK4 stages and step statistics per vehicle)."""
+        sw, sc = self.config.sweep, self.scenario
+        return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * sc.n_steps * max(1, sc.substeps),
+                "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * 4096,
+                "fields": {"cells": "sweep.x", "vehicle_steps": "sweep.n_vehicles",
+                           "bytes_per_chunk": "sweep.chunk_cells"}}
+
     def axes(self) -> list[Axis]:
         sw = self.config.sweep
         return [Axis(a.param, np.asarray(a.values, dtype=float),
