@@ -29,7 +29,7 @@ from jax.sharding import Mesh, PartitionSpec
 from ..config import ConfigError
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from ..engine import monte_carlo, vehicle_keys
-from ..rotations import inv3, quat_to_rotmat
+from ..rotations import inv3, quat_to_rotmat, uniform_rotation
 from .saturation import MEASURED, DiscreteController, discrete_controller
 from .analysis import design
 from .fused import fused_monte_carlo
@@ -38,7 +38,7 @@ from ..sweeps import Stage, shard
 from .schema import ControlConfig, DesignConfig, MonteCarloConfig
 
 __all__ = ["choose_implementation", "PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
-           "MonospinnerPerturbation", "nominal_closed_loop", "build", "summarize", "vehicle_outcomes", "perturbation_draws", "cell_montecarlo",
+           "MonospinnerPerturbation", "inertia_nonphysical", "nonphysical_count", "nominal_closed_loop", "build", "summarize", "vehicle_outcomes", "perturbation_draws", "cell_montecarlo",
            "montecarlo_stage"]
 
 
@@ -66,30 +66,72 @@ def _mask():
     return np.array(MEASURED)
 
 
+#: Relative tolerance of :func:`inertia_nonphysical` (times the trace of I_B): absorbs the rounding of a planar body
+#: that sits on the triangle bound (float32 eigenvalues are good to a few 1e-7 of the trace).
+NONPHYSICAL_RTOL = 1e-5
+
+
+def inertia_nonphysical(inertia_B) -> jax.Array:
+    """Whether an inertia matrix I_B (kg m^2, B frame, symmetrized) is not that of a rigid body: not positive
+    definite (smallest eigenvalue <= 0) or its principal moments break the triangle inequality
+    ``lam_3 <= lam_1 + lam_2`` (ascending; a planar body has equality) by more than :data:`NONPHYSICAL_RTOL`
+    times the trace."""
+    lam = jnp.linalg.eigvalsh(0.5 * (inertia_B + inertia_B.T))
+    tol = NONPHYSICAL_RTOL * jnp.sum(jnp.abs(lam))
+    return (lam[0] <= 0) | (lam[2] - lam[0] - lam[1] > tol)
+
+
 @dataclasses.dataclass(frozen=True)
 class MonospinnerPerturbation:
-    """Relative half-ranges of the uniform perturbations of Section 5.2.2 (a documented choice, not the paper's).
+    """Relative half-ranges of the uniform perturbations of Section 5.2.2 (a documented choice, not the paper's),
+    and the model of the inertia perturbation (``inertia_model``; ``a = inertia``, ``U`` uniform draws):
 
-    ``inertia``: each principal moment times ``1 + U(-a, a)``, the largest capped at the sum of the other two
-    (a planar body sits on that bound), so the perturbed inertia stays symmetric positive definite and
-    physical; ``inertia_axes_deg``: the principal axes turned by a random rotation of up to this angle;
-    ``mass``, ``drag``: ``1 + U(-a, a)`` factors (drag per axis).
+    * ``principal``: each principal moment of I_B times ``1 + U(-a, a)``, the largest capped at the sum of the
+      other two (a planar body sits on that bound), so the perturbed inertia stays symmetric positive definite
+      and physical; ``inertia_axes_deg``: the principal axes turned by a random rotation (axis uniform on the
+      sphere, angle ``U(0, inertia_axes_deg)``);
+    * ``entries``: each independent entry of I_B (Ixx, Iyy, Izz, Ixy, Ixz, Iyz, in the B frame; in that order
+      from one ``(6,)`` uniform draw) times ``1 + a U(-1, 1)``; zero entries stay zero. The draw is simulated
+      *as drawn*, as studies that perturb entries do: a draw that breaks the triangle inequality (about half of
+      them for this nearly planar body, whose Izz is Ixx + Iyy) still flies with positive moments, a draw that
+      is not positive definite has a body axis with negative or zero inertia and typically diverges, which
+      counts as a failure. :func:`inertia_nonphysical` flags both; the Monte Carlo stage counts them per cell
+      (``inertia_draws_nonphysical``);
+    * ``rotated``: the principal moments as in ``principal`` (capped), with uniformly random principal axes
+      (:func:`mcdesign.rotations.uniform_rotation`, Haar measure on SO(3)): physical, but the products of
+      inertia can be as large as the moments allow.
+
+    ``mass``, ``drag``: ``1 + U(-a, a)`` factors (drag per axis). Keys: ``split(key, 5)`` gives the inertia
+    draw (k1), mass (k2), drag (k3), the rotation angle or the uniform rotation (k4), the rotation axis (k5).
     """
 
     inertia: float = 0.03
     inertia_axes_deg: float = 0.0
     mass: float = 0.05
     drag: float = 0.2
+    inertia_model: str = "principal"
 
     def apply(self, v: VehicleParams, key) -> VehicleParams:
         dt = v.inertia_B.dtype
         k1, k2, k3, k4, k5 = jax.random.split(key, 5)
         u = lambda k, shape, a: 1.0 + a * jax.random.uniform(k, shape, dt, -1.0, 1.0)  # noqa: E731
+        mass, drag = v.mass * u(k2, (), self.mass), v.drag_B * u(k3, (3,), self.drag)
+        if self.inertia_model == "entries":
+            f = u(k1, (6,), self.inertia)
+            I = v.inertia_B
+            d = jnp.diag(I) * f[0:3]
+            xy, xz, yz = I[0, 1] * f[3], I[0, 2] * f[4], I[1, 2] * f[5]
+            inertia = jnp.stack([jnp.stack([d[0], xy, xz]), jnp.stack([xy, d[1], yz]), jnp.stack([xz, yz, d[2]])])
+            return v._replace(inertia_B=inertia, mass=mass, drag_B=drag)
+        if self.inertia_model not in ("principal", "rotated"):
+            raise ValueError(f"inertia_model must be principal, entries or rotated, got {self.inertia_model!r}")
         lam, Q = jnp.linalg.eigh(v.inertia_B)
         lam = lam * u(k1, (3,), self.inertia)
         lam = jnp.sort(lam)
         lam = lam.at[2].set(jnp.minimum(lam[2], lam[0] + lam[1]))
-        if self.inertia_axes_deg > 0:
+        if self.inertia_model == "rotated":
+            Q = uniform_rotation(k4).astype(dt) @ Q
+        elif self.inertia_axes_deg > 0:
             axis = jax.random.normal(k5, (3,), dt)
             axis = axis / jnp.linalg.norm(axis)
             ang = jnp.deg2rad(self.inertia_axes_deg) * jax.random.uniform(k4, (), dt)
@@ -98,7 +140,7 @@ class MonospinnerPerturbation:
             Q = Rr @ Q
         inertia = (Q * lam) @ Q.T
         inertia = 0.5 * (inertia + inertia.T)
-        return v._replace(inertia_B=inertia, mass=v.mass * u(k2, (), self.mass), drag_B=v.drag_B * u(k3, (3,), self.drag))
+        return v._replace(inertia_B=inertia, mass=mass, drag_B=drag)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,6 +335,17 @@ def perturbation_draws(plant: MonospinnerPlant, pp: PlantParams, keys) -> dict:
     return jax.vmap(one)(keys)
 
 
+def nonphysical_count(plant: MonospinnerPlant, pp: PlantParams, keys) -> jax.Array:
+    """How many of the vehicles ``keys`` (``(V, 2)``) of one cell get a perturbed inertia that is not physical
+    (:func:`inertia_nonphysical`), drawn as the engine draws them (perturbation key = first half of each key's
+    split); int32. Zero for the ``principal`` and ``rotated`` models by construction."""
+    def one(key):
+        kp, _ = jax.random.split(key)
+        return inertia_nonphysical(plant.perturb(pp, kp).vehicle.inertia_B)
+
+    return jnp.sum(jax.vmap(one)(keys)).astype(jnp.int32)
+
+
 def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: ControllerParams, keys, mc_dtype,
                     record: bool = False):
     """All vehicles of one cell (cast to ``mc_dtype`` for the simulation)."""
@@ -379,6 +432,8 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
         pp, cp, ok, keys = jax.vmap(cell)(xy, guess, cell_index)
         s = simulate_cells(pp, cp, keys)
         s["mc_controller_ok"] = ok
+        pp_mc = jax.tree.map(lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, pp)
+        s["inertia_draws_nonphysical"] = jax.vmap(lambda p, k: nonphysical_count(plant, p, k))(pp_mc, keys)
         if per_vehicle:
             s.update(jax.vmap(lambda p, k: perturbation_draws(plant, p, k))(pp, keys))
         return s

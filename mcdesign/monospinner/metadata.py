@@ -54,6 +54,10 @@ VARIABLES = {
     "std_u_montecarlo": _q("standard deviation of the thrust input u_true in the Monte Carlo test, Section 5.2.2",
                            "N"),
     "nonfinite": _q("number of vehicles whose state became non-finite", "1"),
+    "inertia_draws_nonphysical": {**_q("number of vehicles of the cell whose perturbed inertia I_B is not physical "
+                                       "(not positive definite or breaking the triangle inequality of the "
+                                       "principal moments), simulated as drawn, Section 5.2.2", "1"),
+                                  "comment": "nonzero only for montecarlo.perturbation.inertia_model: entries"},
     "mc_controller_ok": bool_attrs("the Monte Carlo found the nominal LQG controller (49)-(50)",
                                    "no controller", "controller"),
     "failure_fraction": _q("fraction of failed vehicles of the cell, Section 5.2.2", "1"),

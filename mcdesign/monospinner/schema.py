@@ -389,15 +389,26 @@ class SweepConfig(Block):
 # ----------------------------------------------------------------------------------------------------------
 
 class PerturbationConfig(Block):
-    """Relative half-ranges of the uniform perturbations (:class:`mcdesign.monospinner.loop.MonospinnerPerturbation`)."""
+    """Relative half-ranges of the uniform perturbations and the inertia model ``inertia_model``: ``principal``
+    (principal moments, capped; the default), ``entries`` (each entry of I_B, simulated as drawn, nonphysical
+    draws counted) or ``rotated`` (principal moments with uniformly random axes); see
+    :class:`mcdesign.monospinner.loop.MonospinnerPerturbation` and ``docs/sensitivity.md``."""
 
     inertia: Annotated[float, Field(ge=0, le=0.5)] = 0.03
     inertia_axes_deg: Annotated[float, Field(ge=0, le=90)] = 0.0
     mass: Annotated[float, Field(ge=0, le=0.5)] = 0.05
     drag: Annotated[float, Field(ge=0, le=0.9)] = 0.2
+    inertia_model: Literal["principal", "entries", "rotated"] = "principal"
+
+    @pydantic.model_validator(mode="after")
+    def _axes_only_principal(self):
+        if self.inertia_axes_deg > 0 and self.inertia_model != "principal":
+            raise config_error("inertia_axes_deg", f"turns the principal axes of the principal model; "
+                               f"inertia_model: {self.inertia_model} sets the axes itself (use 0)")
+        return self
 
     def as_dict(self) -> dict:
-        return {k: float(v) for k, v in self}
+        return {k: (v if isinstance(v, str) else float(v)) for k, v in self}
 
 
 class StepConfig(Block):
