@@ -84,7 +84,8 @@ def cmd_simulate(args) -> int:
 
 def cmd_optimize(args) -> int:
     summary = api.optimize(args.config, out=args.out, overrides=args.set)
-    print(json.dumps(to_jsonable({k: summary[k] for k in ("best", "best_loss", "evaluations") if k in summary})))
+    print(json.dumps(to_jsonable({k: summary[k] for k in ("best", "best_loss", "evaluations", "comparison")
+                                  if k in summary})))
     return 0
 
 

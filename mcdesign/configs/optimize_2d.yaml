@@ -56,5 +56,5 @@ optimize:
   starts: 8
   initial: [[-0.32, -0.03]]  # the paper's choice is one of the starts; the others are uniform in the box
   seed: 0
-  evaluate: {vehicles: 200, duration_s: 10.0, seed: 20260}
+  evaluate: {vehicles: 2000, duration_s: 10.0, seed: 20260}   # enough vehicles to separate the designs (Fisher exact test)
   heatmap: {resolution: 0.005}

@@ -66,5 +66,5 @@ optimize:
     duration_s: 3.0
     measure: log_distance
     seed: 1
-  evaluate: {vehicles: 200, duration_s: 10.0, seed: 20260}
+  evaluate: {vehicles: 2000, duration_s: 10.0, seed: 20260}   # enough vehicles to separate the designs (Fisher exact test)
   heatmap: {resolution: 0.005, montecarlo_resolution: 0.04, slice: best}

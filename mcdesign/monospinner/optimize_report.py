@@ -2,6 +2,11 @@
 best and the reference design exactly (closed form (46)-(54) and a fresh Monte Carlo of Section 5.2.2 on new
 seeds), and draw the optimizer paths over a Fig. 6 map (and a Fig. 7-style Monte Carlo map).
 
+The fresh Monte Carlo judges the two designs by their uncertainty (:func:`failure_comparison`): per design the
+failures of ``optimize.evaluate.vehicles`` vehicles with their 95 % Clopper-Pearson interval
+(:func:`mcdesign.cf.clopper_pearson`), and Fisher's exact test (two-sided) of equal failure probabilities; the
+summary key ``comparison`` holds them.
+
 Outputs in ``OUT``: ``optimize.json`` (the summary), ``optimize_path.npz`` (every trial point: normalized ``u``,
 physical ``x``, loss, accepted, terms) and ``optimize_paths.png``/``.svg``.
 """
@@ -15,7 +20,9 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
+from ..cf import clopper_pearson
 from ..engine import vehicle_keys
 from ..metrics import to_jsonable
 from ..plots import cell_edges, save_figure
@@ -25,7 +32,38 @@ from .optimize import Compiled, Problem, closed_form, draw_starts, fresh_monteca
 from .schema import DesignConfig, MonospinnerConfig
 from .study import design_cells_fn
 
-__all__ = ["run_optimize", "saturation_map", "montecarlo_map", "plot_paths"]
+__all__ = ["failure_comparison", "run_optimize", "saturation_map", "montecarlo_map", "plot_paths"]
+
+
+def failure_comparison(failures: dict, vehicles: int, confidence: float = 0.95, alpha: float = 0.05) -> dict:
+    """Two designs judged by their Monte Carlo failure counts (Section 5.2.2): ``failures`` maps the two design
+    names (``best``, ``reference``) to the number of failed vehicles of ``vehicles`` each.
+
+    Per design: ``failures``, ``failure_fraction`` and its two-sided ``confidence`` Clopper-Pearson interval
+    ``interval`` = [lower, upper]. ``test``: Fisher's exact test of the 2 x 2 table (failed, held) x (design),
+    two-sided (``scipy.stats.fisher_exact``), its ``p_value``, the sample ``odds_ratio`` and whether the
+    difference is significant at ``alpha``; ``verdict`` says which design has fewer failures, or that the test
+    does not separate them."""
+    names = list(failures)
+    if len(names) != 2:
+        raise ValueError(f"failure_comparison compares two designs, got {names}")
+    n = int(vehicles)
+    out = {"vehicles": n, "confidence": confidence, "interval_method": "Clopper-Pearson"}
+    for name in names:
+        k = int(failures[name])
+        lo, hi = clopper_pearson(k, n, confidence)
+        out[name] = {"failures": k, "failure_fraction": k / n, "interval": [float(lo), float(hi)]}
+    (a, b), (ka, kb) = names, (int(failures[names[0]]), int(failures[names[1]]))
+    odds, p = stats.fisher_exact([[ka, n - ka], [kb, n - kb]], alternative="two-sided")
+    significant = bool(p < alpha)
+    if significant:
+        winner = a if ka < kb else b
+        verdict = f"{winner} has fewer failures (Fisher exact, two-sided p = {p:.3g} < {alpha:g})"
+    else:
+        verdict = f"not separated: {ka} vs {kb} failures of {n} (Fisher exact, two-sided p = {p:.3g} >= {alpha:g})"
+    out["test"] = {"name": "Fisher exact, two-sided", "p_value": float(p), "odds_ratio": float(odds),
+                   "alpha": alpha, "significant": significant, "verdict": verdict}
+    return out
 
 
 def _np(tree):
@@ -220,6 +258,8 @@ def run_optimize(config: MonospinnerConfig, out: Path | None = None, *, verbose:
             "vehicles": ev.vehicles, "duration_s": ev.duration_s, "seed": ev.seed,
             "failure_distance": ev.failure_distance, "best": to_jsonable(mb), "reference": to_jsonable(mr),
             "time_s": round(time.time() - te, 2)}
+        summary["comparison"] = failure_comparison({"best": int(mb["failures"]), "reference": int(mr["failures"])},
+                                                   ev.vehicles)
     if out is not None:
         save_npz(out / "optimize_path.npz", u=res["u"], x=np.asarray(prob.to_x(jnp.asarray(res["u"]))),
                  loss=res["loss"], accepted=res["accepted"], lo=prob.lo, hi=prob.hi, best_x=x_best,

@@ -536,11 +536,14 @@ class OptimizeMonteCarloConfig(Block):
 
 
 class EvaluateConfig(Block):
-    """The fresh Monte Carlo re-check of the optimized and the reference design (new seeds); ``perturbation``
-    defaults to ``optimize.montecarlo.perturbation``."""
+    """The fresh Monte Carlo re-check of the optimized and the reference design (new seeds): ``vehicles`` per
+    design, enough to separate designs whose failure fractions differ by a few percent (at 2000 vehicles the 95 %
+    Clopper-Pearson interval of a 15 % failure fraction is about +-1.6 %; the comparison uses Fisher's exact
+    test, :func:`mcdesign.monospinner.optimize_report.failure_comparison`); ``perturbation`` defaults to
+    ``optimize.montecarlo.perturbation``."""
 
     enabled: bool = True
-    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 200
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 2000
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 10.0
     failure_distance: Positive = 5.0
     seed: Annotated[int, Field(ge=0)] = 20260

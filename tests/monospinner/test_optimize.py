@@ -16,10 +16,12 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy import stats
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.cli import main
 from mcdesign.config import ConfigError, load_yaml, validate_config
+from mcdesign.monospinner.optimize_report import failure_comparison
 from mcdesign.monospinner.optimize import Compiled, Problem, closed_form, draw_starts, make_problem, optimize
 from mcdesign.monospinner.schema import OptimizeConfig
 
@@ -178,12 +180,30 @@ def test_config_errors_name_the_field(block, field):
     assert e.value.field == field
 
 
+@pytest.mark.parametrize("kb, kr, n", [(22, 34, 200), (0, 5, 20), (3, 3, 10), (7, 0, 7), (0, 0, 5)])
+def test_failure_comparison_matches_scipy(kb, kr, n):
+    """Clopper-Pearson intervals from the beta quantiles and Fisher's two-sided exact test, against scipy."""
+    c = failure_comparison({"best": kb, "reference": kr}, n)
+    for name, k in (("best", kb), ("reference", kr)):
+        ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+        np.testing.assert_allclose(c[name]["interval"], [ci.low, ci.high], rtol=1e-10, atol=1e-14)
+        assert c[name]["failures"] == k and c[name]["failure_fraction"] == k / n
+    odds, p = stats.fisher_exact([[kb, n - kb], [kr, n - kr]], alternative="two-sided")
+    assert c["test"]["p_value"] == pytest.approx(p, rel=1e-12) and c["test"]["name"] == "Fisher exact, two-sided"
+    assert c["test"]["significant"] == (p < 0.05)
+    if (kb, kr, n) == (22, 34, 200):  # docs/optimize.md's 200-vehicle numbers: not separated
+        assert 0.10 < p < 0.12 and not c["test"]["significant"] and "not separated" in c["test"]["verdict"]
+    if (kb, kr, n) == (7, 0, 7):
+        assert c["test"]["significant"] and c["test"]["verdict"].startswith("reference")
+
+
 def test_command_writes_path_and_summary(comp, tmp_path):
     """``mcdesign optimize`` on the module's problem (same program: compiled once per CI run), few iterations."""
     import yaml
 
     cfg = small_cfg()
     cfg["optimize"]["iterations"] = 3
+    cfg["optimize"]["evaluate"] = {"enabled": True, "vehicles": 6, "duration_s": 0.3, "failure_distance": 0.004}
     path = tmp_path / "opt.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))  # same point order: same program
     buf = io.StringIO()
@@ -193,6 +213,12 @@ def test_command_writes_path_and_summary(comp, tmp_path):
     printed = json.loads(buf.getvalue().strip().splitlines()[-1])
     s = json.loads((tmp_path / "out" / "optimize.json").read_text())
     assert printed["best"] == s["best"] and s["evaluations"]["value_and_gradient"] == B * 4
+    c, fm = s["comparison"], s["fresh_montecarlo"]
+    assert printed["comparison"] == c and c["vehicles"] == 6
+    for name in ("best", "reference"):
+        assert c[name]["failures"] == fm[name]["failures"]
+    kb, kr = c["best"]["failures"], c["reference"]["failures"]
+    assert c["test"]["p_value"] == pytest.approx(stats.fisher_exact([[kb, 6 - kb], [kr, 6 - kr]])[1], rel=1e-12)
     z = np.load(tmp_path / "out" / "optimize_path.npz")
     assert z["u"].shape == (4, B, 2) and z["x"].shape == (4, B, 2) and z["accepted"].shape == (4, B)
     ref = s["closed_form"]["reference"]  # the combined loss of the reference (penalty 0 at 62 % thrust)
