@@ -1,0 +1,400 @@
+"""Fault injection through the CLI: kills at random points of every stage, damaged and foreign checkpoints,
+concurrent runs, unwritable outputs, garbage results, a device count that changes between runs, a damaged
+manifest, two configs into one folder; and the errors a user can reach (one line, exit 2).
+
+Every case ends with results identical to an uninterrupted run (nothing lost, nothing mixed) or with one line
+and exit code 2 before any computation. ``docs/faults.md`` tabulates the cases.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+import mcdesign
+from mcdesign.cli import main
+from mcdesign.config import ConfigError, load_yaml
+from mcdesign.monospinner.study import MonospinnerStudy
+from mcdesign.results import load_npz, read_dataset, save_npz
+from mcdesign.sweeps import check_workload, Grid
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
+STAGES = ("hover1", "design", "montecarlo")
+
+
+def _config(**sweep) -> dict:
+    """The Monte Carlo smoke grid (3 x 3 cells) at the smallest useful size: 3 vehicles, 0.5 s, chunks of two
+    cells (design) and one cell (Monte Carlo), so that every stage writes several checkpoints."""
+    cfg = copy.deepcopy(load_yaml(SMOKE))
+    cfg["montecarlo"].update({"vehicles": 3, "duration_s": 0.5, "chunk_cells": 1})
+    cfg["sweep"].update({"chunk_size": 2, "hover_continuation": True, **sweep})
+    return cfg
+
+
+def run_cli(argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in argv])
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _lines(text: str) -> list[str]:
+    return [ln for ln in text.splitlines() if ln.strip()]
+
+
+def _cli_proc(args, env_extra=None) -> subprocess.Popen:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
+    return subprocess.Popen([sys.executable, "-m", "mcdesign", *map(str, args)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+
+
+def assert_same(a, b, exact: bool = True):
+    """Every data variable equal (NaN where NaN); ``exact=False``: floats to rounding (other batch shapes)."""
+    assert set(a.data_vars) == set(b.data_vars)
+    for v in a.data_vars:
+        x, y = a[v].values, b[v].values
+        if exact or x.dtype.kind != "f":
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), v
+        else:
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=v)
+
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory):
+    """``(config path, uninterrupted results folder, Dataset)`` of the smoke config."""
+    tmp = tmp_path_factory.mktemp("faults")
+    path = tmp / "smoke.yaml"
+    path.write_text(yaml.safe_dump(_config()))
+    out = tmp / "ref"
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    ds = read_dataset(out / "results.nc")
+    assert 0 < ds["failures"].values.sum() < ds["failures"].size * 3  # some vehicles fail, some do not
+    return path, out, ds
+
+
+def _wait_for(proc, pattern_dir: Path, glob: str, n: int, timeout: float = 300) -> int:
+    t0 = time.time()
+    while time.time() - t0 < timeout and proc.poll() is None:
+        if pattern_dir.is_dir() and len(list(pattern_dir.glob(glob))) >= n:
+            break
+        time.sleep(0.02)
+    return len(list(pattern_dir.glob(glob))) if pattern_dir.is_dir() else 0
+
+
+# ----------------------------------------------------------------------------------------------------------
+# kills
+# ----------------------------------------------------------------------------------------------------------
+
+KILLS = np.random.default_rng(20260).integers(1, 4, size=len(STAGES))  # checkpoints of the stage before SIGKILL
+DELAYS = np.random.default_rng(20261).uniform(0.0, 0.3, size=len(STAGES))  # s after them
+
+
+@pytest.mark.parametrize("i", range(len(STAGES)), ids=STAGES)
+def test_sigkill_in_a_stage_then_rerun_is_identical(ref, tmp_path, i):
+    path, _, ds = ref
+    out = tmp_path / "run"
+    p = _cli_proc(["sweep", path, "--out", out])
+    _wait_for(p, out / "checkpoints", f"{STAGES[i]}_c*.npz", int(KILLS[i]))
+    time.sleep(DELAYS[i])
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert not (out / "results.nc").exists() or p.returncode == 0
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    assert "stale lock" in err  # a SIGKILL leaves the lock of a process that is gone
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# damaged and foreign checkpoints, manifests, configs
+# ----------------------------------------------------------------------------------------------------------
+
+def _copy(ref_out: Path, tmp: Path) -> Path:
+    out = tmp / "run"
+    shutil.copytree(ref_out / "checkpoints", out / "checkpoints")
+    return out
+
+
+def test_truncated_checkpoint_is_named_and_recomputed(ref, tmp_path):
+    path, ref_out, ds = ref
+    out = _copy(ref_out, tmp_path)
+    ck = sorted((out / "checkpoints").glob("design_*.npz"))[1]
+    ck.write_bytes(ck.read_bytes()[: ck.stat().st_size // 2])
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    assert any(ck.name in ln and "unreadable" in ln for ln in err.splitlines()), err
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+def test_foreign_checkpoints_are_named_and_recomputed(ref, tmp_path):
+    """A hover1 checkpoint under a design name (another stage) and a design checkpoint of another config."""
+    path, ref_out, ds = ref
+    out = _copy(ref_out, tmp_path)
+    ck = out / "checkpoints"
+    designs = sorted(ck.glob("design_*.npz"))
+    shutil.copy(sorted(ck.glob("hover1_*.npz"))[0], designs[0])
+    other = load_npz(designs[2])
+    other["_config_hash"] = np.array("0123456789abcdef")
+    other["f_bar"] = other["f_bar"] + 1.0
+    save_npz(designs[2], **other)
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    for f in (designs[0], designs[2]):
+        assert any(f.name in ln and "another sweep" in ln for ln in err.splitlines()), err
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+@pytest.mark.parametrize("damage", ["deleted", "garbage"])
+def test_damaged_manifest_discards_the_checkpoints(ref, tmp_path, damage):
+    path, ref_out, ds = ref
+    out = _copy(ref_out, tmp_path)
+    manifest = out / "checkpoints" / "manifest.json"
+    if damage == "deleted":
+        manifest.unlink()
+    else:
+        manifest.write_bytes(b"\x00{not json")
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    assert "discarding checkpoints" in err and "resuming" not in err, err
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+def test_second_config_into_the_same_folder_holds_only_its_numbers(ref, tmp_path):
+    path, ref_out, ds = ref
+    out = tmp_path / "run"
+    shutil.copytree(ref_out, out)
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump(_config(seed=11)))
+    fresh = mcdesign.api.sweep(other, progress=False)  # the second config alone, nothing written
+    rc, _, err = run_cli(["sweep", other, "--out", out])
+    assert rc == 0, err
+    assert "discarding checkpoints" in err and "the config changed" in err
+    got = read_dataset(out / "results.nc")
+    assert got.attrs["seed"] == 11
+    assert_same(got, fresh)
+    assert not np.array_equal(got["median_final_distance"].values, ds["median_final_distance"].values,
+                              equal_nan=True)
+
+
+def test_device_count_change_between_runs(ref, tmp_path):
+    """Hover and design on 4 (forced host) devices, killed in the Monte Carlo; resumed on 1 device."""
+    path, _, ds = ref
+    out = tmp_path / "run"
+    p = _cli_proc(["sweep", path, "--out", out], {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+    n = _wait_for(p, out / "checkpoints", "montecarlo_c*.npz", 2)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert n >= 1 and len(list((out / "checkpoints").glob("design_c*.npz"))) > 0
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    assert "design: resuming" in err
+    assert_same(read_dataset(out / "results.nc"), ds, exact=False)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# locks and unwritable outputs
+# ----------------------------------------------------------------------------------------------------------
+
+def test_concurrent_run_is_refused_naming_the_holder(ref, tmp_path):
+    path, _, _ = ref
+    out = tmp_path / "run"
+    p = _cli_proc(["sweep", path, "--out", out])
+    try:
+        t0 = time.time()
+        while not (out / ".lock").exists() and time.time() - t0 < 120 and p.poll() is None:
+            time.sleep(0.02)
+        rc, _, err = run_cli(["sweep", path, "--out", out])
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+    assert rc == 2
+    lines = _lines(err)
+    assert len(lines) == 1 and f"pid {p.pid} on {socket.gethostname()}" in lines[0], err
+
+
+def test_stale_lock_is_taken_over(ref, tmp_path):
+    path, _, ds = ref
+    out = tmp_path / "run"
+    out.mkdir()
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    (out / ".lock").write_text(json.dumps({"host": socket.gethostname(), "pid": gone.pid}))
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    assert "taking over the stale lock" in err
+    assert not (out / ".lock").exists()
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+def _out_is_file(tmp: Path) -> Path:
+    f = tmp / "a_file"
+    f.write_text("x")
+    return f
+
+
+def _out_under_a_file(tmp: Path) -> Path:
+    return _out_is_file(tmp) / "sub" / "dir"
+
+
+def _out_read_only(tmp: Path) -> Path:
+    if os.geteuid() == 0:
+        pytest.skip("running as root: a read-only mode does not stop root's writes (covered by the path under a "
+                    "file)")
+    d = tmp / "ro"
+    d.mkdir()
+    d.chmod(0o500)
+    return d / "out"
+
+
+@pytest.mark.parametrize("make", [_out_is_file, _out_under_a_file, _out_read_only], ids=lambda f: f.__name__[5:])
+def test_unwritable_out_exits_2_before_any_work(ref, tmp_path, make):
+    path, _, _ = ref
+    out = make(tmp_path)
+    t0 = time.time()
+    rc, so, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 2
+    lines = _lines(err)
+    assert len(lines) == 1 and lines[0].startswith("mcdesign: config error: --out:"), err
+    assert time.time() - t0 < 10  # nothing was computed
+
+
+# ----------------------------------------------------------------------------------------------------------
+# garbage given to plot
+# ----------------------------------------------------------------------------------------------------------
+
+def _empty(d: Path, ref_nc: Path):
+    (d / "results.nc").write_bytes(b"")
+
+
+def _garbage(d: Path, ref_nc: Path):
+    (d / "results.nc").write_bytes(np.random.default_rng(0).bytes(4096))
+
+
+def _truncated(d: Path, ref_nc: Path):
+    data = ref_nc.read_bytes()
+    (d / "results.nc").write_bytes(data[: len(data) // 2])
+
+
+def _folder(d: Path, ref_nc: Path):
+    (d / "results.nc").mkdir()
+
+
+@pytest.mark.parametrize("make", [_empty, _garbage, _truncated, _folder], ids=lambda f: f.__name__[1:])
+@pytest.mark.parametrize("target", ["folder", "file"])
+def test_plot_of_garbage_is_one_line_exit_2(ref, tmp_path, make, target):
+    make(tmp_path, ref[1] / "results.nc")
+    rc, so, err = run_cli(["plot", tmp_path if target == "folder" else tmp_path / "results.nc"])
+    assert rc == 2
+    lines = _lines(err)
+    assert len(lines) == 1 and lines[0].startswith(("mcdesign: error:", "mcdesign: config error:")), err
+    assert "results.nc" in lines[0] and "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------------------------------------
+# errors a user can reach, resource limits
+# ----------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("sets,field", [
+    (["backend=mjx", "montecarlo.precision=float32"], "montecarlo.precision"),
+    (['montecarlo.step.size_m=["a", 1, 0]'], "montecarlo.step.size_m"),
+    (["montecarlo.vehicles=20000", "montecarlo.duration_s=3600", "design.resolution=0.01"],
+     "montecarlo.vehicles"),
+    (["montecarlo.chunk_cells=100000000", "montecarlo.vehicles=1000000"], "montecarlo.chunk_cells"),
+    (["sweep.chunk_size=100000000", "design.resolution=0.0001"], "sweep.chunk_size"),
+], ids=["mjx_float32", "step_size_garbage", "vehicle_steps", "mc_chunk_memory", "design_chunk_memory"])
+def test_bad_input_is_one_line_exit_2(tmp_path, sets, field):
+    out = tmp_path / "out"
+    argv = ["sweep", ROOT / "configs" / "default.yaml", "--out", out]
+    for s in sets:
+        argv += ["--set", s]
+    rc, _, err = run_cli(argv)
+    assert rc == 2
+    lines = [ln for ln in _lines(err) if "Failed to import" not in ln]  # mujoco's optional warp backend
+    assert len(lines) == 1 and lines[0].startswith(f"mcdesign: config error: {field}"), err
+    assert not (out / "checkpoints").exists()
+
+
+def test_record_negative_names_record(tmp_path):
+    rc, _, err = run_cli(["sweep", ROOT / "configs" / "default.yaml", "--out", tmp_path, "--record", "-3"])
+    assert rc == 2 and _lines(err) == [_lines(err)[0]] and "--record" in err
+
+
+def test_quadrotor_horizon_has_an_upper_limit(tmp_path):
+    rc, _, err = run_cli(["sweep", ROOT / "configs" / "quadrotor_sweep.yaml", "--out", tmp_path, "--set",
+                          "simulation.horizon=1e8"])
+    assert rc == 2 and len(_lines(err)) == 1 and "simulation.horizon" in err, err
+
+
+def test_cell_limit_and_force():
+    study = mcdesign.api.load_config(ROOT / "configs" / "default.yaml", ["design.resolution=0.0001",
+                                                                         "sweep.metrics=[saturation]",
+                                                                         "sweep.chunk_size=1000"])
+    s = MonospinnerStudy(study)
+    grid = Grid(s.axes())
+    with pytest.raises(ConfigError, match="design.resolution"):
+        check_workload(s, grid)
+    w = check_workload(s, grid, force=True)
+    assert w["cells"] == grid.n > 10_000_000
+
+
+def test_long_run_has_an_eta():
+    cfg = mcdesign.api.load_config(ROOT / "configs" / "default.yaml", ["montecarlo.vehicles=2000",
+                                                                       "montecarlo.duration_s=3600"])
+    s = MonospinnerStudy(cfg)
+    w = check_workload(s, Grid(s.axes()))
+    assert w["eta_s"] > 3600
+
+
+def _subprocess(args, env):
+    return subprocess.run([sys.executable, "-m", "mcdesign", *map(str, args)], env={**os.environ, **env},
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_jax_platforms_cuda_on_a_cpu_machine_is_one_line():
+    if any(d.platform == "gpu" for d in jax.devices()):
+        pytest.skip("this machine has a GPU")
+    r = _subprocess(["analyze", ROOT / "configs" / "default.yaml"], {"JAX_PLATFORMS": "cuda"})
+    assert r.returncode == 2
+    assert len(_lines(r.stderr)) == 1 and "JAX_PLATFORMS" in r.stderr, r.stderr
+
+
+def test_configs_validate_without_x64():
+    """``MCDESIGN_X64=0``: the shipped configs validate (inertia checks in numpy float64) and analyze runs."""
+    code = ("import mcdesign, jax; assert not jax.config.jax_enable_x64; "
+            "[mcdesign.load_config(f'configs/{n}.yaml') for n in ('default', 'optimize_2d', 'monospinner_paper')]; "
+            "r = mcdesign.api.analyze('configs/default.yaml'); assert r['hover_ok'], r; print('ok')")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, "MCDESIGN_X64": "0"},
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-2000:]
+
+
+def test_float32_design_falls_back_to_float64_where_it_fails():
+    """The default grid in float32: the cells whose float32 controllability, Riccati or Lyapunov test fails are
+    designed again in float64, so float32 and float64 give the same cells with ``controllable`` and a Monte
+    Carlo (a minimal one: 1 vehicle, 10 control steps)."""
+    sets = ["montecarlo.vehicles=1", "montecarlo.duration_s=0.01", "montecarlo.chunk_cells=128"]
+    got = {p: mcdesign.api.sweep(ROOT / "configs" / "default.yaml", overrides=[*sets, f"sweep.precision={p}"],
+                                 progress=False) for p in ("float64", "float32")}
+    a, b = got["float64"], got["float32"]
+    assert (b["design_precision"].values == 64).any(), "no float32 failure left to fall back from"
+    assert set(np.unique(a["design_precision"].values)) == {64}
+    np.testing.assert_array_equal(a["controllable"].values, b["controllable"].values)
+    np.testing.assert_array_equal(a["failures"].values >= 0, b["failures"].values >= 0)
+    assert (b["failures"].values >= 0).sum() == (b["hover_ok"].values & b["controllable"].values).sum() > 0
