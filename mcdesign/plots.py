@@ -115,7 +115,9 @@ def line_plot(ds, var: str, *, x: str, ax=None):
     xs = np.asarray(ds[x].values, float)
     for i in range(da.sizes[other]) if other else [None]:
         sel = (lambda a: a) if i is None else (lambda a, i=i: a.isel({other: i}))
-        label = None if i is None else f"{other} = {ds[other].values[i]:g}"
+        v = None if i is None else ds[other].values[i]
+        label = None if i is None else (f"{other} = {v:g}" if np.issubdtype(np.asarray(v).dtype, np.number)
+                                        else f"{other} = {v}")
         (line,) = ax.plot(xs, np.asarray(sel(da).values, float), marker="o", ms=3, label=label)
         if lo_hi is not None:
             ax.fill_between(xs, np.asarray(sel(lo_hi[0]).values, float), np.asarray(sel(lo_hi[1]).values, float),
