@@ -1,0 +1,62 @@
+# docs/sensitivity.md: Fig. 7-style failure maps under each inertia model (montecarlo.perturbation.inertia_model),
+# over the electronics position box of configs/fig7_montecarlo.yaml. The paper's 0.02 m grid, 200 vehicles x 10 s per cell
+# (3 x 399 cells, 2.4e9 vehicle-steps: a GPU job).
+model: monospinner
+grid:
+  montecarlo.perturbation.inertia_model: {values: [principal, entries, rotated]}
+vehicle:
+  components:
+    points:
+      motor:
+        position: [0.0, 0.0, 0.0]
+        mass: 0.04
+      hub:
+        position: [-0.15, 0.0, 0.0]
+        mass: 0.0
+      battery:
+        position: [-0.225, 0.12990381, 0.0]
+        mass: 0.06
+      electronics:
+        position: [-0.32, -0.03, 0.0]
+        mass: 0.045
+    rods:
+    - [hub, motor]
+    - [hub, battery]
+    - [hub, electronics]
+    rod_density: 0.06
+    propeller_at: motor
+    thrust_direction: [0.0, 0.0, 1.0]
+  thrust_coefficient: 6e-06
+  torque_to_thrust: 0.016471
+  propeller_inertia: 8.8208e-06
+  motor_time_constant: 0.075
+  gravity: 9.81
+  max_thrust: 2.8267
+  drag_coefficients_B: [7.0e-05, 7.0e-05, 7.0e-05]
+control:
+  rate_hz: 1000
+  lqr_costs: {position: 1.0, roll_pitch: 10.0, input: 1.0, others: 0.0}
+noise:
+  measurement: [0.005, 0.005, 0.005, 0.005, 0.005, 0.05, 0.05, 0.05, 0.05]
+  actuator: 0.2
+design:
+  vary: electronics
+  x: [-0.44, -0.08]
+  y: [-0.24, 0.16]
+  resolution: 0.02
+  chosen: [-0.32, -0.03]
+sweep:
+  metrics: [montecarlo]
+  chunk_size: 4096
+  seed: 0
+  precision: float64
+montecarlo:
+  vehicles: 200
+  duration_s: 10.0
+  substeps: 1
+  failure_distance: 5.0
+  scenario: hover
+  perturbation: {inertia: 0.03, inertia_axes_deg: 0.0, mass: 0.05, drag: 0.2, inertia_model: principal}
+  chunk_cells: 225
+  precision: float32
+  implementation: engine
