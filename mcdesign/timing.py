@@ -1,5 +1,5 @@
-"""Where a run's wall time goes: seconds per stage, and the part of each stage that JAX spent tracing,
-lowering and compiling (or loading compiled programs from the persistent cache).
+"""Where a run's wall time goes: seconds per stage, and the part of each stage that JAX spent lowering and
+compiling (or loading compiled programs from the persistent cache); tracing is not counted, its events nest.
 
 JAX reports its compile events through ``jax.monitoring``; one listener, registered on import, adds their
 durations to the innermost open :class:`Timer` section.
@@ -18,8 +18,13 @@ __all__ = ["Timer", "process_age_s"]
 _OPEN: list["Timer"] = []
 
 
+_COMPILE_EVENTS = frozenset({"/jax/core/compile/jaxpr_to_mlir_module_duration",
+                             "/jax/core/compile/backend_compile_duration",
+                             "/jax/compilation_cache/cache_retrieval_time_sec"})
+
+
 def _on_event(name: str, seconds: float, **_) -> None:
-    if _OPEN and (name.startswith("/jax/core/compile/") or name.startswith("/jax/compilation_cache/")):
+    if _OPEN and name in _COMPILE_EVENTS:
         _OPEN[-1]._compile += seconds
 
 

@@ -105,3 +105,17 @@ def test_unknown_model(tmp_path):
     p.write_text("model: tricopter\n")
     rc, _, err = run_cli(["sweep", p, "--out", tmp_path / "o"])
     assert rc == 2 and "config error: model:" in _one_error_line(err)
+
+
+def test_results_carry_the_wall_time_of_every_stage(tmp_path):
+    """The breakdown of a sweep's wall time by stage (startup, config, each stage with its compilation, gather,
+    dataset, plot; the write of the file itself only in the printed table) is stored in the results and printed
+    with -v."""
+    rc, out, err = run_cli(["-v", "sweep", SMOKE, "--out", tmp_path])
+    assert rc == 0, err
+    timing = json.loads(read_dataset(tmp_path / "results.nc").attrs["timing_json"])
+    for stage in ("startup", "config", "design", "gather", "dataset", "plot"):
+        assert stage in timing, timing
+        assert timing[stage]["wall_s"] >= 0 and timing[stage]["compile_s"] >= 0
+    assert timing["design"]["compile_s"] <= timing["design"]["wall_s"] + 1e-6
+    assert "wall time by stage" in err and "design" in err
