@@ -1,0 +1,65 @@
+# Section 5 design study: the simplified mechanical model of 5.1 (data/monospinner.yaml, design_study:
+# inferred frame, component masses, rods) with the electronics position gridded over the design frame.
+# The Monte Carlo map at Fig. 6's resolution (0.001 m: ~145,000 cells, ~90,900 of them with a hover solution,
+# x 200 vehicles x 10 s at 1 kHz = ~1.8e11 vehicle-steps): 400 times denser than the paper's Fig. 7. A GPU job
+# (the fused kernel, chunked to bounded memory and checkpointed: rerunning continues); days on 2 CPU cores.
+# Perturbation ranges are a documented choice (docs/monospinner.md, Monte Carlo).
+model: monospinner
+vehicle:
+  components:
+    points:
+      motor:
+        position: [0.0, 0.0, 0.0]
+        mass: 0.04
+      hub:
+        position: [-0.15, 0.0, 0.0]
+        mass: 0.0
+      battery:
+        position: [-0.225, 0.12990381, 0.0]
+        mass: 0.06
+      electronics:
+        position: [-0.32, -0.03, 0.0]
+        mass: 0.045
+    rods:
+    - [hub, motor]
+    - [hub, battery]
+    - [hub, electronics]
+    rod_density: 0.06
+    propeller_at: motor
+    thrust_direction: [0.0, 0.0, 1.0]
+  thrust_coefficient: 6e-06
+  torque_to_thrust: 0.016471
+  propeller_inertia: 8.8208e-06
+  motor_time_constant: 0.075
+  gravity: 9.81
+  max_thrust: 2.8267
+  drag_coefficients_B: [7.0e-05, 7.0e-05, 7.0e-05]
+control:
+  rate_hz: 1000
+  lqr_costs: {position: 1.0, roll_pitch: 10.0, input: 1.0, others: 0.0}
+noise:
+  measurement: [0.005, 0.005, 0.005, 0.005, 0.005, 0.05, 0.05, 0.05, 0.05]
+  actuator: 0.2
+design:
+  vary: electronics
+  x: [-0.44, -0.08]
+  y: [-0.24, 0.16]
+  resolution: 0.001
+  chosen: [-0.32, -0.03]
+sweep:
+  metrics: [saturation, montecarlo]
+  chunk_size: 8192
+  seed: 0
+  precision: float64
+montecarlo:
+  vehicles: 200
+  duration_s: 10.0
+  substeps: 1
+  failure_distance: 5.0
+  scenario: hover
+  perturbation: {inertia: 0.03, inertia_axes_deg: 0.0, mass: 0.05, drag: 0.2}
+  chunk_cells: 2000
+  precision: float32
+  # auto: the fused one-kernel path of mcdesign.monospinner.fused on a GPU, the general vmap + scan engine on
+  # CPUs (the committed figure was made with the engine); same vehicles, other noise draws
+  implementation: auto
