@@ -271,6 +271,11 @@ def test_sweep_small_and_resume_identical(tmp_path):
     assert set(ds2.data_vars) == set(ds.data_vars)
     for v in ds.data_vars:
         np.testing.assert_array_equal(ds[v].values, ds2[v].values)
+    # `mcdesign plot DIR` redraws this study's figures from its results
+    (tmp_path / "hexarotor_tilt_heatmaps.png").unlink()
+    from mcdesign.cli import main
+
+    assert main(["plot", str(tmp_path)]) == 0 and (tmp_path / "hexarotor_tilt_heatmaps.png").exists()
     # --record 1: the paper's cell, the same vehicle (same keys) as the sweep's vehicle 0
     tr = np.load(tmp_path / "trajectories.npz")
     assert float(tr["alpha_deg"]) == 30 and float(tr["beta_deg"]) == 10

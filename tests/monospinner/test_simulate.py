@@ -131,3 +131,26 @@ def test_simulate_writes_figures_and_json(cfg, tmp_path):
     # the typed config gives the same numbers; without out nothing is written
     again = simulate(monospinner_config(cfg), None, vehicles=N, seed=SEED)
     assert again["step"] == summary["step"] and "figures" not in again
+
+
+def test_the_cli_writes_the_fig8_fig9_plots_and_the_summary(tmp_path):
+    """``mcdesign simulate configs/monospinner_paper.yaml --out D`` (shortened with --set): Fig. 8/9 time
+    histories and the JSON summary, the same summary on stdout."""
+    import contextlib
+    import io
+    import json as _json
+
+    from mcdesign.cli import main
+    from tests.conftest import PAPER_CONFIG
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["simulate", str(PAPER_CONFIG), "--out", str(tmp_path), "--set", "montecarlo.duration_s=2.0",
+                   "--set", "simulate.vehicles=2"])
+    assert rc == 0
+    for name in ("fig8_step.png", "fig8_step.svg", "fig9_launch.png", "fig9_launch.svg", "simulate.json"):
+        assert (tmp_path / name).exists(), name
+    printed, stored = _json.loads(buf.getvalue()), _json.loads((tmp_path / "simulate.json").read_text())
+    assert printed["step"] == stored["step"] and printed["vehicles"] == 2
+    for key in ("settle_time_s", "recovered_fraction"):
+        assert any(key in k for k in stored["step"]), stored["step"].keys()

@@ -238,6 +238,11 @@ def test_sweep_writes_the_grid_and_resume_gives_identical_results(tiny_sweep):
     assert kept.stat().st_mtime_ns == stamp and lost.exists()
     for name in ds.data_vars:
         np.testing.assert_array_equal(ds[name].values, ds2[name].values)
+    # `mcdesign plot DIR` redraws this study's figures from its results
+    (out / "quadrotor_sweep.png").unlink()
+    from mcdesign.cli import main
+
+    assert main(["plot", str(out)]) == 0 and (out / "quadrotor_sweep.png").exists()
 
 
 def test_sweep_matches_the_numbers_stored_before_the_package_move(tiny_sweep):
