@@ -190,12 +190,13 @@ def test_sweep_cell_equals_analyze_and_scipy(coarse, tmp_path):
     assert bool(cell["hover_ok"]) and js["hover_ok"]
     assert float(cell["f_bar"]) == pytest.approx(js["hover"]["f_bar"], rel=1e-10)
     s = js["saturation"]
-    for k in ("std_u", "log10_p_sat", "log10_p_below_zero", "spectral_radius"):
-        assert float(cell[k]) == pytest.approx(s[k], rel=1e-9), k
+    for k, j in (("std_u_closed_form", "std_u"), ("log10_p_sat", "log10_p_sat"),
+                 ("log10_p_below_zero", "log10_p_below_zero"), ("spectral_radius", "spectral_radius")):
+        assert float(cell[k]) == pytest.approx(s[j], rel=1e-9), k
     ref = scipy_reference(js["A_c"], js["B_c"], js["hover"]["f_bar"], cfg["vehicle"]["max_thrust"],
                           cfg["control"]["rate_hz"], cfg["control"]["lqr_costs"], cfg["noise"]["measurement"],
                           cfg["noise"]["actuator"])
-    assert float(cell["std_u"]) == pytest.approx(ref["std_u"], rel=1e-8)
+    assert float(cell["std_u_closed_form"]) == pytest.approx(ref["std_u"], rel=1e-8)
     assert float(cell["log10_p_sat"]) == pytest.approx(ref["log10_p_sat"], abs=1e-6)
 
 
