@@ -3,7 +3,7 @@
 # compile (second process, same cache), a Pallas-vs-scan check, an Nsight Compute profile of the new kernel.
 # usage (repo root, device machine): bash benchmarks/run_fused_gpu.sh      logs: $OUT/ (6 files)
 set -u
-export PYTHONUNBUFFERED=1 PYTHONPATH=$PWD
+export PYTHONUNBUFFERED=1 PYTHONPATH=${PYTHONPATH:-}:$PWD  # carried wheels (pydantic, h5netcdf) first
 OUT=${OUT:-/tmp/fused_out}; mkdir -p "$OUT"
 export JAX_COMPILATION_CACHE_DIR=$(mktemp -d /tmp/jaxcache.XXXX)
 V="new:f32:64:2:reload base:f32:64:2 new:f32:64:2:hoist new:f32:32:1:reload new:f32:128:4:reload new:f64:64:2:reload base:f64:64:2 engine:f32"
