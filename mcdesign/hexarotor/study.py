@@ -493,6 +493,16 @@ class HexarotorStudy:
                 Axis("beta", np.asarray(sw.beta_deg, float),
                      {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "deg"})]
 
+    def workload(self, grid: Grid) -> dict:
+        """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``, ``vehicle_steps`` (cells
+        x ``sweep.n_vehicles`` x control steps x RK4 substeps) and ``bytes_per_chunk`` [B] (``sweep.chunk_cells``
+        x vehicles x 8 KiB of state, controller memory, RK4 stages and step statistics per vehicle)."""
+        sw, sc = self.config.sweep, self.scenario
+        return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * sc.n_steps * max(1, sc.substeps),
+                "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * 8192,
+                "fields": {"cells": "sweep.alpha_deg", "vehicle_steps": "sweep.n_vehicles",
+                           "bytes_per_chunk": "sweep.chunk_cells"}}
+
     def stages(self, grid: Grid):
         alphas, betas = grid.values("alpha"), grid.values("beta")
         n, nv = self.n_rotors, self.config.sweep.n_vehicles

@@ -328,3 +328,29 @@ def test_regression_tilt_small_equals_the_numbers_before_the_package_move():
     old_quantization = typed({**raw, "effects": {"rate_max_hz": 122.88, "quantization_bits": 11}})
     new = run_sweep(MODEL.study(old_quantization), None, progress=False)
     _compare(new, old, {"position_error_m": no_a1})
+
+
+def test_workload_counts_the_vehicle_steps_and_the_limit_names_the_field():
+    """The resource estimate before running: cells x vehicles x steps x substeps, and a chunk that cannot fit
+    is refused naming sweep.chunk_cells."""
+    from mcdesign.config import ConfigError
+    from mcdesign.sweeps import Grid, check_workload
+
+    conf = typed(load("hexarotor_tilt_small.yaml"))
+    study = MODEL.study(conf)
+    grid = Grid(study.axes())
+    w = check_workload(study, grid)
+    sc = study.scenario
+    assert w["cells"] == grid.n == 4
+    assert w["vehicle_steps"] == 4 * conf.sweep.n_vehicles * sc.n_steps * max(1, sc.substeps)
+
+    class Huge:  # the same study, with a chunk far beyond any memory
+        def __getattr__(self, name):
+            return getattr(study, name)
+
+        def workload(self, grid):
+            return {**study.workload(grid), "bytes_per_chunk": 1 << 62}
+
+    with pytest.raises(ConfigError) as e:
+        check_workload(Huge(), grid)
+    assert e.value.field == "sweep.chunk_cells"
