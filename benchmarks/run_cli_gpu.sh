@@ -25,12 +25,12 @@ except Exception as e:  # noqa: BLE001
 print(f"{name:18} rc={rc} wall={t1 - t0:6.1f}s  {stages}")
 PY
 }
-run fig7_engine_cold 240 configs/fig7_montecarlo.yaml --out /tmp/r/f7e --set montecarlo.implementation=engine
-run fig7_engine_warm 240 configs/fig7_montecarlo.yaml --out /tmp/r/f7e2 --set montecarlo.implementation=engine
-run fig7_fused_cold 240 configs/fig7_montecarlo.yaml --out /tmp/r/f7f --set montecarlo.implementation=fused
-run fig7_fused_warm 240 configs/fig7_montecarlo.yaml --out /tmp/r/f7f2 --set montecarlo.implementation=fused
-run fig6_cold 240 configs/fig6_saturation.yaml --out /tmp/r/f6
-run fig6_warm 240 configs/fig6_saturation.yaml --out /tmp/r/f6b
+run fig7_fused_cold ${LIMIT:-240} configs/fig7_montecarlo.yaml --out /tmp/r/f7f --set montecarlo.implementation=fused
+run fig7_fused_warm ${LIMIT:-240} configs/fig7_montecarlo.yaml --out /tmp/r/f7f2 --set montecarlo.implementation=fused
+run fig6_cold ${LIMIT:-240} configs/fig6_saturation.yaml --out /tmp/r/f6
+run fig6_warm ${LIMIT:-240} configs/fig6_saturation.yaml --out /tmp/r/f6b
+run fig7_engine_cold ${LIMIT:-240} configs/fig7_montecarlo.yaml --out /tmp/r/f7e --set montecarlo.implementation=engine
+run fig7_engine_warm ${LIMIT:-240} configs/fig7_montecarlo.yaml --out /tmp/r/f7e2 --set montecarlo.implementation=engine
 python3 - <<'PY' | tee -a "$OUT/cli_summary.txt"
 import numpy as np, xarray as xr
 a, b = xr.open_dataset("/tmp/r/f7e/results.nc"), xr.open_dataset("/tmp/r/f7f/results.nc")

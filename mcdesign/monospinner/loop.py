@@ -19,6 +19,7 @@ Closed loop at the control rate (zero-order hold, ``substeps`` RK4 steps per per
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -114,7 +115,7 @@ class MonospinnerPerturbation:
     def apply(self, v: VehicleParams, key) -> VehicleParams:
         dt = v.inertia_B.dtype
         k1, k2, k3, k4, k5 = jax.random.split(key, 5)
-        u = lambda k, shape, a: 1.0 + a * jax.random.uniform(k, shape, dt, -1.0, 1.0)  # noqa: E731
+        u = lambda k, shape, a: 1.0 + jnp.asarray(a, dt) * jax.random.uniform(k, shape, dt, -1.0, 1.0)  # noqa: E731
         mass, drag = v.mass * u(k2, (), self.mass), v.drag_B * u(k3, (3,), self.drag)
         if self.inertia_model == "entries":
             f = u(k1, (6,), self.inertia)
@@ -131,10 +132,10 @@ class MonospinnerPerturbation:
         lam = lam.at[2].set(jnp.minimum(lam[2], lam[0] + lam[1]))
         if self.inertia_model == "rotated":
             Q = uniform_rotation(k4).astype(dt) @ Q
-        elif self.inertia_axes_deg > 0:
+        else:  # a turn by U(0, inertia_axes_deg): exactly the identity when inertia_axes_deg is 0
             axis = jax.random.normal(k5, (3,), dt)
             axis = axis / jnp.linalg.norm(axis)
-            ang = jnp.deg2rad(self.inertia_axes_deg) * jax.random.uniform(k4, (), dt)
+            ang = jnp.deg2rad(jnp.asarray(self.inertia_axes_deg, dt)) * jax.random.uniform(k4, (), dt)
             K = jnp.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
             Rr = jnp.eye(3, dtype=dt) + jnp.sin(ang) * K + (1 - jnp.cos(ang)) * K @ K
             Q = Rr @ Q
@@ -383,6 +384,60 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool, back
     return "fused" if backend in ("gpu", "cuda", "rocm") and native and opts == DEFAULT_OPTIONS else "engine"
 
 
+class _MonteCarloProgram(NamedTuple):
+    nominal: object  # (numbers, xy, guess) -> (PlantParams, ControllerParams, ok)
+    cells: object    # jitted (numbers, xy, guess, cell_index) -> per-cell dict
+
+
+@functools.lru_cache(maxsize=32)
+def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh: int, vary: str, dtype, mc_dtype,
+                        fused: bool, per_vehicle: bool, rate_hz: float, estimator_input: str, simulate=None):
+    """The Monte Carlo stage's program for one static structure (plant options and perturbation model,
+    scenario, vehicle count, dtypes, implementation, control rate). Every number that is not structure (the
+    components, aerodynamic constants, design-frame z, LQR costs, noise, perturbation sizes and the seed's
+    root key) is an argument ``numbers``, so sweeps and grid groups that differ only in numbers share one
+    compilation (the perturbation sizes of ``plant`` are replaced by ``numbers["perturbation"]``)."""
+    ctrl = LQGController()
+
+    def plant_of(numbers):
+        return dataclasses.replace(plant, perturbation=dataclasses.replace(plant.perturbation, **numbers["perturbation"]))
+
+    def nominal(numbers, xy, guess):
+        z = jnp.asarray(numbers["z"], xy.dtype)
+        p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
+        d = design(p, numbers["lqr_costs"], plant.opts, omega_guess=guess)
+        control = {"rate_hz": rate_hz, "lqr_costs": numbers["lqr_costs"], "estimator_input": estimator_input}
+        pp, cp, ok = nominal_closed_loop(d, numbers["noise"], control)
+        return pp, cp, ok & d.hover.ok
+
+    def montecarlo_cells(numbers, xy, guess, cell_index):
+        plant_n = plant_of(numbers)
+        if simulate is None:
+            def sim(pp, cp, keys, mc_dtype, record=False):
+                return cell_montecarlo(plant_n, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
+        else:
+            sim = simulate
+        if fused:
+            simulate_cells = _fused_cells(plant_n, scen, mc_dtype, per_vehicle)
+        else:
+            def simulate_cell(pp, cp, keys):
+                summary, res = sim(pp, cp, keys, mc_dtype)
+                return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
+
+            simulate_cells = jax.vmap(simulate_cell)
+        pp, cp, ok = jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
+        keys = vehicle_keys(numbers["root_key"], cell_index, nveh)
+        s = simulate_cells(pp, cp, keys)
+        s["mc_controller_ok"] = ok
+        pp_mc = jax.tree.map(lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, pp)
+        s["inertia_draws_nonphysical"] = jax.vmap(lambda p, k: nonphysical_count(plant_n, p, k))(pp_mc, keys)
+        if per_vehicle:
+            s.update(jax.vmap(lambda p, k: perturbation_draws(plant_n, p, k))(pp, keys))
+        return s
+
+    return _MonteCarloProgram(nominal, jax.jit(montecarlo_cells))
+
+
 def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
                      name: str = "montecarlo", label: str = "Monte Carlo", per_vehicle: bool = False):
     """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
@@ -404,41 +459,21 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
         raise ConfigError("montecarlo.implementation", "fused runs the native backend with the default model "
                           "options (norm drag, spin-up torque); use implementation: engine here")
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
+    nveh = mc.vehicles
+    sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
+    numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z),
+               "lqr_costs": jax.tree.map(jnp.asarray, setup.control["lqr_costs"]),
+               "noise": jax.tree.map(jnp.asarray, setup.noise), "perturbation": jax.tree.map(jnp.asarray, sizes),
+               "root_key": jax.random.PRNGKey(seed)}
+    structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
+    program = _montecarlo_program(structure, scen, nveh, dcfg.vary, jnp.dtype(dtype), jnp.dtype(mc_dtype), fused,
+                                  bool(per_vehicle), float(setup.control["rate_hz"]),
+                                  str(setup.control.get("estimator_input", "true")), simulate)
+    fn = functools.partial(program.cells, numbers)
+    nominal = functools.partial(program.nominal, numbers)
     if simulate is None:
         def simulate(pp, cp, keys, mc_dtype, record=False):
             return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
-    if fused:
-        simulate_cells = _fused_cells(plant, scen, mc_dtype, per_vehicle)
-    else:
-        def simulate_cell(pp, cp, keys):
-            summary, res = simulate(pp, cp, keys, mc_dtype)
-            return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
-
-        simulate_cells = jax.vmap(simulate_cell)
-    nveh = mc.vehicles
-
-    def nominal(xy, guess):
-        p = vehicle_with_point(comp, aero, dcfg.vary, jnp.stack([xy[0], xy[1], jnp.asarray(dcfg.z, xy.dtype)]),
-                               dtype)
-        d = design(p, setup.control["lqr_costs"], setup.opts, omega_guess=guess)
-        pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
-        return pp, cp, ok & d.hover.ok
-
-    def cell(xy, guess, cell_index):
-        pp, cp, ok = nominal(xy, guess)
-        return pp, cp, ok, vehicle_keys(seed, cell_index[None], nveh)[0]
-
-    def cells_fn(xy, guess, cell_index):
-        pp, cp, ok, keys = jax.vmap(cell)(xy, guess, cell_index)
-        s = simulate_cells(pp, cp, keys)
-        s["mc_controller_ok"] = ok
-        pp_mc = jax.tree.map(lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, pp)
-        s["inertia_draws_nonphysical"] = jax.vmap(lambda p, k: nonphysical_count(plant, p, k))(pp_mc, keys)
-        if per_vehicle:
-            s.update(jax.vmap(lambda p, k: perturbation_draws(plant, p, k))(pp, keys))
-        return s
-
-    fn = jax.jit(cells_fn)
 
     def compute(cells, done):
         xy = jnp.asarray(xy_all[cells], dtype)

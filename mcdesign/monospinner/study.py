@@ -16,6 +16,7 @@ index (:func:`mcdesign.engine.vehicle_keys`).
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -56,26 +57,39 @@ def _position(xy, z):
     return jnp.stack([xy[0], xy[1], jnp.asarray(z, xy.dtype)])
 
 
-def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
-    """Jitted ``xy (n, 2) -> {omega_BE_B, code}``: hover from the closed-form guesses at each position."""
-    comp, aero = setup.vehicle_data
+def _numbers(comp, aero, z):
+    """The traced numbers of a cell function: the components (a pytree whose static fields are its
+    structure), the aerodynamic constants and the design-frame z (m), as arrays."""
+    return comp, jax.tree.map(jnp.asarray, aero), jnp.asarray(z)
 
-    def f(xy):
-        h = solve_hover(vehicle_with_point(comp, aero, vary, _position(xy, z), dtype), setup.opts)
+
+@functools.lru_cache(maxsize=64)
+def _hover_program(opts, vary: str, dtype):
+    def hover_cells(numbers, xy):
+        comp, aero, z = numbers
+        h = solve_hover(vehicle_with_point(comp, aero, vary, _position(xy, z), dtype), opts)
         return {"omega_BE_B": h.omega_BE_B, "code": h.code.astype(jnp.int32)}
 
-    return jax.jit(jax.vmap(f))
+    return jax.jit(jax.vmap(hover_cells, in_axes=(None, 0)))
 
 
-def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, components=None):
-    """Jitted ``(xy (n, 2), guesses (n, k, 3)) -> dict``: hover (with extra starts), the linear model,
-    controllability, LQR and (with ``noise``) the saturation metrics (46)-(54) at each position."""
-    comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
-    control = setup.control
+def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
+    """Jitted ``xy (n, 2) -> {omega_BE_B, code}``: hover from the closed-form guesses at each position.
 
-    def f(xy, guesses):
+    The compiled program depends only on the model options, the varied point, the dtype and the shapes; the
+    vehicle's numbers are its arguments, so configs that differ only in numbers share one compilation."""
+    prog = _hover_program(setup.opts, vary, jnp.dtype(dtype))
+    numbers = _numbers(*setup.vehicle_data, z)
+    return lambda xy: prog(numbers, xy)
+
+
+@functools.lru_cache(maxsize=64)
+def _design_program(opts, vary: str, dtype, saturation: bool, rate_hz: float, estimator_input: str):
+    def design_cells(numbers, xy, guesses):
+        comp, aero, z, lqr_costs, noise = numbers
+        control = {"rate_hz": rate_hz, "lqr_costs": lqr_costs, "estimator_input": estimator_input}
         p = vehicle_with_point(comp, aero, vary, _position(xy, z), dtype)
-        d = design(p, control["lqr_costs"], setup.opts, omega_guess=guesses)
+        d = design(p, lqr_costs, opts, omega_guess=guesses)
         h = d.hover
         out = {
             "omega_BE_B": h.omega_BE_B, "hover_code": h.code.astype(jnp.int32), "hover_ok": h.ok,
@@ -83,7 +97,7 @@ def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, compon
             "mass": p.mass, "r_P_x": p.r_P_B[0], "r_P_y": p.r_P_B[1],
             "controllable": d.controllable, "lqr_ok": d.lqr_ok,
         }
-        if noise is not None:
+        if saturation:
             s = saturation_of_design(d, noise, control)
             ok = s.ok & h.ok
             nan = jnp.asarray(jnp.nan, dtype)
@@ -92,7 +106,22 @@ def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, compon
                         "spectral_radius": jnp.where(ok, s.spectral_radius, nan), "saturation_ok": ok})
         return out
 
-    return jax.jit(jax.vmap(f))
+    return jax.jit(jax.vmap(design_cells, in_axes=(None, 0, 0)))
+
+
+def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, components=None):
+    """Jitted ``(xy (n, 2), guesses (n, k, 3)) -> dict``: hover (with extra starts), the linear model,
+    controllability, LQR and (with ``noise``) the saturation metrics (46)-(54) at each position.
+
+    As for :func:`hover_cells_fn`, the vehicle's numbers, the LQR costs and the noise are arguments of one
+    program per (model options, point, dtype, control rate, estimator input)."""
+    comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
+    control = setup.control
+    prog = _design_program(setup.opts, vary, jnp.dtype(dtype), noise is not None, float(control["rate_hz"]),
+                           str(control.get("estimator_input", "true")))
+    numbers = (*_numbers(comp, aero, z), jax.tree.map(jnp.asarray, control["lqr_costs"]),
+               None if noise is None else jax.tree.map(jnp.asarray, noise))
+    return lambda xy, guesses: prog(numbers, xy, guesses)
 
 
 def evaluate_design_cells(setup: Setup, design_cfg: DesignConfig, xy: np.ndarray, guesses: np.ndarray | None = None,
