@@ -17,9 +17,9 @@ with those values set (the same config a single run with ``--set PATH=VALUE`` wo
 contiguous block of the N-D grid, its stages are checkpointed under their own names, and its random keys come
 from the seed and the cell index inside the model's own grid: a cell's numbers do not depend on the grid it sits
 in, and equal those of the single run. A value that changes shapes or static structure (the control rate changes
-the step count; the vehicle count) gets its own compiled program; groups that differ only in traced numbers
-still compile separately today, because each group's study closes over its config (a cost in compile time, not
-in results).
+the step count; the vehicle count) gets its own compiled program; values that are traced numbers (noise levels,
+perturbation sizes, LQR costs, component masses and positions in the Monospinner study) are arguments of the
+same program, so groups that differ only in them compile once.
 """
 
 from __future__ import annotations

@@ -3,6 +3,10 @@ single run of the same config with that value set by ``--set`` (same seed, same 
 
 from __future__ import annotations
 
+import collections
+import logging
+
+import jax
 import numpy as np
 import pytest
 
@@ -84,3 +88,41 @@ def test_bad_grids_name_the_field(grid, field):
     with pytest.raises(ConfigError) as e:
         mcdesign.sweep(_grid_cfg(grid), progress=False)
     assert e.value.field.startswith(field), str(e.value)
+
+
+class _CompileLog(logging.Handler):
+    """Counts JAX's "Compiling <name> ..." records (``jax_log_compiles``) by program name."""
+
+    def __init__(self):
+        super().__init__()
+        self.names = collections.Counter()
+
+    def emit(self, record):
+        words = record.getMessage().split()
+        if words[:1] == ["Compiling"]:
+            self.names[words[1]] += 1
+
+
+def test_one_compile_per_rate():
+    """A grid over ``control.rate_hz`` x ``noise.actuator`` x ``montecarlo.perturbation.inertia`` (8 groups)
+    compiles the design and the Monte Carlo programs once per rate: the rate changes the step count (a shape),
+    the noise and the perturbation size are traced numbers of the same program. Five vehicles appear in no other
+    test, so no program is already compiled in this process."""
+    cfg = _grid_cfg({"control.rate_hz": {"values": [250, 500]}, "noise.actuator": {"values": [0.1, 0.3]},
+                     "montecarlo.perturbation.inertia": {"values": [0.05, 0.2]}})
+    cfg["montecarlo"].update(vehicles=5, duration_s=0.5)
+    log = _CompileLog()
+    logger = logging.getLogger("jax")
+    logger.addHandler(log)
+    try:
+        with jax.log_compiles(True):
+            ds = mcdesign.sweep(cfg, progress=False)
+    finally:
+        logger.removeHandler(log)
+    assert ds["failures"].dims[:3] == ("control.rate_hz", "noise.actuator", "montecarlo.perturbation.inertia")
+    assert log.names["jit(montecarlo_cells)"] == 2, log.names
+    assert log.names["jit(design_cells)"] == 2, log.names
+    # the traced numbers are used: more actuator noise, larger Monte Carlo std(u), at both rates
+    lo, hi = (ds["std_u_montecarlo"].sel({"noise.actuator": a}).values for a in (0.1, 0.3))
+    ok = np.isfinite(lo) & np.isfinite(hi)
+    assert ok.any() and np.all(hi[ok] > lo[ok])
