@@ -18,7 +18,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import mcdesign  # noqa: F401  (float64)
+# The suite is compile-bound on CPU: LLVM's expensive optimisations cost a third of its time and change no
+# result (no fast-math: the same HLO, the same IEEE arithmetic). Tests set them off before any backend starts;
+# users' runs keep XLA's defaults. Subprocesses the tests start inherit XLA_FLAGS unless a test replaces it.
+import os as _os
+
+_os.environ["XLA_FLAGS"] = " ".join(
+    [_os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true"]
+).strip()
+
+import mcdesign  # noqa: E402,F401  (float64)
 
 # A persistent compilation cache shared by this session and the CLI subprocesses the tests start (they inherit
 # JAX_COMPILATION_CACHE_DIR): identical programs compile once per CI run, which is most of the suite's time.

@@ -105,14 +105,14 @@ class _CompileLog(logging.Handler):
 
 def test_one_compile_per_rate():
     """A grid over ``control.rate_hz`` x ``noise.actuator`` x ``montecarlo.perturbation.inertia`` (8 groups)
-    compiles the design and the Monte Carlo programs once per rate: the rate changes the step count (a shape),
-    the noise and the perturbation size are traced numbers of the same program. Five vehicles appear in no other
-    test, so no program is already compiled in this process."""
-    cfg = _grid_cfg({"control.rate_hz": {"values": [250, 500]}, "noise.actuator": {"values": [0.1, 0.3]},
+    compiles the Monte Carlo program at most once per rate and the design program at most once: the rate
+    changes the step count (a shape), the noise, the perturbation size and (for the design) the rate itself are
+    traced numbers of the same program. 1000 Hz with 4 vehicles for 1 s is the program of the module's other
+    grid, which may already be compiled in this process (then it is not compiled again)."""
+    cfg = _grid_cfg({"control.rate_hz": {"values": [500, 1000]}, "noise.actuator": {"values": [0.1, 0.3]},
                      "montecarlo.perturbation.inertia": {"values": [0.05, 0.2]}})
-    cfg["montecarlo"].update(vehicles=5, duration_s=0.5)
     log = _CompileLog()
-    logger = logging.getLogger("jax")
+    logger = logging.getLogger("jax._src.interpreters.pxla")  # where JAX logs "Compiling ..."
     logger.addHandler(log)
     try:
         with jax.log_compiles(True):
@@ -120,8 +120,8 @@ def test_one_compile_per_rate():
     finally:
         logger.removeHandler(log)
     assert ds["failures"].dims[:3] == ("control.rate_hz", "noise.actuator", "montecarlo.perturbation.inertia")
-    assert log.names["jit(montecarlo_cells)"] == 2, log.names
-    assert log.names["jit(design_cells)"] == 2, log.names
+    assert 1 <= log.names["jit(montecarlo_cells)"] <= 2, log.names
+    assert log.names["jit(design_cells)"] <= 1, log.names
     # the traced numbers are used: more actuator noise, larger Monte Carlo std(u), at both rates
     lo, hi = (ds["std_u_montecarlo"].sel({"noise.actuator": a}).values for a in (0.1, 0.3))
     ok = np.isfinite(lo) & np.isfinite(hi)

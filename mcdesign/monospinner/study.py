@@ -84,10 +84,10 @@ def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
 
 
 @functools.lru_cache(maxsize=64)
-def _design_program(opts, vary: str, dtype, saturation: bool, rate_hz: float, estimator_input: str):
+def _design_program(opts, vary: str, dtype, saturation: bool, estimator_input: str):
     def design_cells(numbers, xy, guesses):
-        comp, aero, z, lqr_costs, noise = numbers
-        control = {"rate_hz": rate_hz, "lqr_costs": lqr_costs, "estimator_input": estimator_input}
+        comp, aero, z, lqr_costs, noise, rate_hz = numbers
+        control = {"rate_hz": rate_hz.astype(dtype), "lqr_costs": lqr_costs, "estimator_input": estimator_input}
         p = vehicle_with_point(comp, aero, vary, _position(xy, z), dtype)
         d = design(p, lqr_costs, opts, omega_guess=guesses)
         h = d.hover
@@ -114,13 +114,13 @@ def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, compon
     controllability, LQR and (with ``noise``) the saturation metrics (46)-(54) at each position.
 
     As for :func:`hover_cells_fn`, the vehicle's numbers, the LQR costs and the noise are arguments of one
-    program per (model options, point, dtype, control rate, estimator input)."""
+    program per (model options, point, dtype, estimator input); the control rate (Hz) is an argument too."""
     comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
     control = setup.control
-    prog = _design_program(setup.opts, vary, jnp.dtype(dtype), noise is not None, float(control["rate_hz"]),
+    prog = _design_program(setup.opts, vary, jnp.dtype(dtype), noise is not None,
                            str(control.get("estimator_input", "true")))
     numbers = (*_numbers(comp, aero, z), jax.tree.map(jnp.asarray, control["lqr_costs"]),
-               None if noise is None else jax.tree.map(jnp.asarray, noise))
+               None if noise is None else jax.tree.map(jnp.asarray, noise), jnp.asarray(float(control["rate_hz"])))
     return lambda xy, guesses: prog(numbers, xy, guesses)
 
 
