@@ -105,7 +105,7 @@ class _CompileLog(logging.Handler):
 
 def test_one_compile_per_rate():
     """A grid over ``control.rate_hz`` x ``noise.actuator`` x ``montecarlo.perturbation.inertia`` (8 groups)
-    compiles the Monte Carlo program at most once per rate and the design program at most once: the rate
+    compiles the Monte Carlo program at most once per rate and the design programs at most once: the rate
     changes the step count (a shape), the noise, the perturbation size and (for the design) the rate itself are
     traced numbers of the same program. 1000 Hz with 4 vehicles for 1 s is the program of the module's other
     grid, which may already be compiled in this process (then it is not compiled again)."""
@@ -121,7 +121,7 @@ def test_one_compile_per_rate():
         logger.removeHandler(log)
     assert ds["failures"].dims[:3] == ("control.rate_hz", "noise.actuator", "montecarlo.perturbation.inertia")
     assert 1 <= log.names["jit(montecarlo_cells)"] <= 2, log.names
-    assert log.names["jit(design_cells)"] <= 1, log.names
+    assert log.names["jit(design_cells)"] <= 1 and log.names["jit(nominal_cells)"] <= 1, log.names
     # the traced numbers are used: more actuator noise, larger Monte Carlo std(u), at both rates
     lo, hi = (ds["std_u_montecarlo"].sel({"noise.actuator": a}).values for a in (0.1, 0.3))
     ok = np.isfinite(lo) & np.isfinite(hi)

@@ -384,34 +384,46 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool, back
     return "fused" if backend in ("gpu", "cuda", "rocm") and native and opts == DEFAULT_OPTIONS else "engine"
 
 
-class _MonteCarloProgram(NamedTuple):
-    nominal: object  # (numbers, xy, guess) -> (PlantParams, ControllerParams, ok)
-    cells: object    # jitted (numbers, xy, guess, cell_index) -> per-cell dict
-
-
-@functools.lru_cache(maxsize=32)
-def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh: int, vary: str, dtype, mc_dtype,
-                        fused: bool, per_vehicle: bool, rate_hz: float, estimator_input: str, simulate=None):
-    """The Monte Carlo stage's program for one static structure (plant options and perturbation model,
-    scenario, vehicle count, dtypes, implementation, control rate). Every number that is not structure (the
-    components, aerodynamic constants, design-frame z, LQR costs, noise, perturbation sizes and the seed's
-    root key) is an argument ``numbers``, so sweeps and grid groups that differ only in numbers share one
-    compilation (the perturbation sizes of ``plant`` are replaced by ``numbers["perturbation"]``)."""
-    ctrl = LQGController()
-
-    def plant_of(numbers):
-        return dataclasses.replace(plant, perturbation=dataclasses.replace(plant.perturbation, **numbers["perturbation"]))
-
+def _nominal_fn(opts: ModelOptions, vary: str, dtype, estimator_input: str):
+    """``(numbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design of one cell (the
+    varied point at ``xy``, m) and its discrete controller (46), (49), (50) at ``numbers["rate_hz"]``."""
     def nominal(numbers, xy, guess):
         z = jnp.asarray(numbers["z"], xy.dtype)
         p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
-        d = design(p, numbers["lqr_costs"], plant.opts, omega_guess=guess)
-        control = {"rate_hz": rate_hz, "lqr_costs": numbers["lqr_costs"], "estimator_input": estimator_input}
+        d = design(p, numbers["lqr_costs"], opts, omega_guess=guess)
+        control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"],
+                   "estimator_input": estimator_input}
         pp, cp, ok = nominal_closed_loop(d, numbers["noise"], control)
         return pp, cp, ok & d.hover.ok
 
-    def montecarlo_cells(numbers, xy, guess, cell_index):
-        plant_n = plant_of(numbers)
+    return nominal
+
+
+@functools.lru_cache(maxsize=32)
+def _nominal_program(opts: ModelOptions, vary: str, dtype, estimator_input: str):
+    """Jitted :func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``. One program per
+    (model options, point, dtype, estimator input); every number, the control rate included, is an argument."""
+    nominal = _nominal_fn(opts, vary, dtype, estimator_input)
+
+    def nominal_cells(numbers, xy, guess):
+        return jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
+
+    return jax.jit(nominal_cells)
+
+
+@functools.lru_cache(maxsize=32)
+def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool,
+                        per_vehicle: bool, simulate=None):
+    """The Monte Carlo of a chunk of nominal cells for one static structure (plant options and perturbation
+    model, scenario, vehicle count, dtype, implementation): ``(numbers, pp, cp, ok, cell_index) -> dict``.
+    The perturbation sizes (``numbers["perturbation"]``, replacing those of ``plant``) and the seed's root key
+    (``numbers["root_key"]``) are arguments, so sweeps and grid groups that differ only in them share one
+    compilation."""
+    ctrl = LQGController()
+
+    def montecarlo_cells(numbers, pp, cp, ok, cell_index):
+        plant_n = dataclasses.replace(plant, perturbation=dataclasses.replace(plant.perturbation,
+                                                                               **numbers["perturbation"]))
         if simulate is None:
             def sim(pp, cp, keys, mc_dtype, record=False):
                 return cell_montecarlo(plant_n, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
@@ -425,7 +437,6 @@ def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh
                 return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
 
             simulate_cells = jax.vmap(simulate_cell)
-        pp, cp, ok = jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
         keys = vehicle_keys(numbers["root_key"], cell_index, nveh)
         s = simulate_cells(pp, cp, keys)
         s["mc_controller_ok"] = ok
@@ -435,7 +446,7 @@ def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh
             s.update(jax.vmap(lambda p, k: perturbation_draws(plant_n, p, k))(pp, keys))
         return s
 
-    return _MonteCarloProgram(nominal, jax.jit(montecarlo_cells))
+    return jax.jit(montecarlo_cells)
 
 
 def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
@@ -461,16 +472,23 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nveh = mc.vehicles
     sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
-    numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z),
-               "lqr_costs": jax.tree.map(jnp.asarray, setup.control["lqr_costs"]),
-               "noise": jax.tree.map(jnp.asarray, setup.noise), "perturbation": jax.tree.map(jnp.asarray, sizes),
-               "root_key": jax.random.PRNGKey(seed)}
+    estimator_input = str(setup.control.get("estimator_input", "true"))
+    design_numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z),
+                      "lqr_costs": jax.tree.map(jnp.asarray, setup.control["lqr_costs"]),
+                      "noise": jax.tree.map(jnp.asarray, setup.noise),
+                      "rate_hz": jnp.asarray(float(setup.control["rate_hz"]))}
+    mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
-    program = _montecarlo_program(structure, scen, nveh, dcfg.vary, jnp.dtype(dtype), jnp.dtype(mc_dtype), fused,
-                                  bool(per_vehicle), float(setup.control["rate_hz"]),
-                                  str(setup.control.get("estimator_input", "true")), simulate)
-    fn = functools.partial(program.cells, numbers)
-    nominal = functools.partial(program.nominal, numbers)
+    nominal_cells = functools.partial(_nominal_program(setup.opts, dcfg.vary, jnp.dtype(dtype), estimator_input),
+                                      design_numbers)
+    montecarlo_cells = functools.partial(_montecarlo_program(structure, scen, nveh, jnp.dtype(mc_dtype), fused,
+                                                             bool(per_vehicle), simulate), mc_numbers)
+    nominal = functools.partial(_nominal_fn(setup.opts, dcfg.vary, dtype, estimator_input), design_numbers)
+
+    def fn(xy, guess, cells):
+        pp, cp, ok = nominal_cells(xy, guess)
+        return montecarlo_cells(pp, cp, ok, cells)
+
     if simulate is None:
         def simulate(pp, cp, keys, mc_dtype, record=False):
             return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
