@@ -29,6 +29,10 @@ _os.environ["XLA_FLAGS"] = " ".join(
 
 import mcdesign  # noqa: E402,F401  (float64)
 
+#: XLA_FLAGS for a subprocess that simulates four CPU devices (the suite's flags kept, so its programs compile as
+#: fast as the suite's own).
+FOUR_DEVICES_XLA_FLAGS = _os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=4"
+
 # A persistent compilation cache shared by this session and the CLI subprocesses the tests start (they inherit
 # JAX_COMPILATION_CACHE_DIR): identical programs compile once per CI run, which is most of the suite's time.
 import os as _os

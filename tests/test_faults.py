@@ -31,6 +31,7 @@ from mcdesign.cli import main
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.monospinner.study import MonospinnerStudy
 from mcdesign.results import load_npz, read_dataset, save_npz
+from tests.conftest import FOUR_DEVICES_XLA_FLAGS
 from mcdesign.sweeps import check_workload, Grid
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,7 +198,7 @@ def test_device_count_change_between_runs(ref, tmp_path):
     """Hover and design on 4 (forced host) devices, killed in the Monte Carlo; resumed on 1 device."""
     path, _, ds = ref
     out = tmp_path / "run"
-    p = _cli_proc(["sweep", path, "--out", out], {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+    p = _cli_proc(["sweep", path, "--out", out], {"XLA_FLAGS": FOUR_DEVICES_XLA_FLAGS})
     n = _wait_for(p, out / "checkpoints", "montecarlo_c*.npz", 2)
     p.send_signal(signal.SIGKILL)
     p.wait()

@@ -23,7 +23,7 @@ from mcdesign.monospinner.fused import _normals, fused_monte_carlo
 from mcdesign.monospinner.loop import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from tests.conftest import parse_montecarlo, run_sweep
+from tests.conftest import FOUR_DEVICES_XLA_FLAGS, parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -142,7 +142,7 @@ def test_fused_sweep_agrees_with_engine_and_ignores_chunks_and_devices(tmp_path)
     import yaml
 
     cfg_path.write_text(yaml.safe_dump(four))
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    env = {**os.environ, "XLA_FLAGS": FOUR_DEVICES_XLA_FLAGS, "JAX_PLATFORMS": "cpu"}
     p = subprocess.run([sys.executable, "-m", "mcdesign", "sweep", str(cfg_path), "--out", str(tmp_path / "dev4")],
                        env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]

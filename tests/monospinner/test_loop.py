@@ -22,7 +22,7 @@ from mcdesign.engine import vehicle_keys
 from mcdesign.monospinner.loop import build, cell_montecarlo
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from tests.conftest import parse_montecarlo, run_sweep
+from tests.conftest import FOUR_DEVICES_XLA_FLAGS, parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -156,7 +156,7 @@ def test_four_devices_give_identical_failure_counts(reference_sweep):
     cfg_path = _write(tmp, "c9", _cfg(chunk_cells=9))
     out4 = tmp / "dev4"
     p = _cli(["sweep", str(cfg_path), "--out", str(out4)],
-             {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"})
+             {"XLA_FLAGS": FOUR_DEVICES_XLA_FLAGS, "JAX_PLATFORMS": "cpu"})
     assert p.wait(timeout=600) == 0, p.stdout.read().decode()[-2000:]
     _same_mc(ref, read_dataset(out4 / "results.nc"))
 
