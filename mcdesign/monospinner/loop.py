@@ -489,9 +489,10 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
         pp, cp, ok = nominal_cells(xy, guess)
         return montecarlo_cells(pp, cp, ok, cells)
 
-    if simulate is None:
-        def simulate(pp, cp, keys, mc_dtype, record=False):
-            return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
+    def simulate_recorded(pp, cp, keys):
+        if simulate is not None:
+            return simulate(pp, cp, keys, mc_dtype, record=True)
+        return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=True)
 
     def compute(cells, done):
         xy = jnp.asarray(xy_all[cells], dtype)
@@ -509,7 +510,7 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     def record(n: int) -> dict:
         pp, cp, _ = nominal(jnp.asarray(dcfg.chosen, dtype), None)
         keys = vehicle_keys(seed + 1, jnp.arange(1), n)[0]
-        _, res = jax.jit(lambda pp, cp, k: simulate(pp, cp, k, mc_dtype, record=True))(pp, cp, keys)
+        _, res = jax.jit(simulate_recorded)(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)
         t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
         return {"t": t, **tr, "failed": np.asarray(res.failed)}
