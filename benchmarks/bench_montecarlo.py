@@ -137,8 +137,10 @@ def fused_flops_per_step(pp, cp, triple, dtype):
     c = F._unpack(lambda i: cell[i], F.CELL_LAYOUT)
     lane = F._unpack(lambda i: lanes[i], F.LANE_LAYOUT)
     k = jnp.ones(1, jnp.uint32)
-    carry = F._init(st, c, lane, k, k, dtype)
-    jp = jax.make_jaxpr(lambda cr, c, lane: F._step(st, c, lane, k, k, jnp.int32(1), cr, dtype))(carry, c, lane)
+    loader = lambda c: F._Loader(lambda: c, 4)  # noqa: E731
+    carry = F._init(st, loader(c), lane, k, k, dtype)
+    jp = jax.make_jaxpr(lambda cr, c, lane: F._step(st, loader(c), lane, (k, k), jnp.int32(1), cr, dtype))(
+        carry, c, lane)
     counts = {"float": 0, "int": 0}
 
     def walk(jaxpr):

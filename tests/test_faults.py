@@ -390,7 +390,8 @@ def test_float32_design_falls_back_to_float64_where_it_fails():
     """The default grid in float32: the cells whose float32 controllability, Riccati or Lyapunov test fails are
     designed again in float64, so float32 and float64 give the same cells with ``controllable`` and a Monte
     Carlo (a minimal one: 1 vehicle, 10 control steps)."""
-    sets = ["montecarlo.vehicles=1", "montecarlo.duration_s=0.01", "montecarlo.chunk_cells=128"]
+    sets = ["montecarlo.vehicles=1", "montecarlo.duration_s=0.01", "montecarlo.chunk_cells=128",
+            "montecarlo.implementation=engine"]
     got = {p: mcdesign.api.sweep(ROOT / "configs" / "default.yaml", overrides=[*sets, f"sweep.precision={p}"],
                                  progress=False) for p in ("float64", "float32")}
     a, b = got["float64"], got["float32"]

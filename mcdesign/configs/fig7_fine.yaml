@@ -60,6 +60,7 @@ montecarlo:
   perturbation: {inertia: 0.03, inertia_axes_deg: 0.0, mass: 0.05, drag: 0.2}
   chunk_cells: 2000
   precision: float32
-  # auto: the fused one-kernel path of mcdesign.monospinner.fused on a GPU, the general vmap + scan engine on
-  # CPUs (the committed figure was made with the engine); same vehicles, other noise draws
+  # auto: the fused step of mcdesign.monospinner.fused (one Triton kernel on a GPU, lax.scan on CPUs, the same
+  # noise stream on both); the committed figure was made with implementation: engine (same vehicles, other
+  # noise draws)
   implementation: auto

@@ -374,14 +374,19 @@ def _fused_cells(plant, scen, mc_dtype, per_vehicle: bool = False):
                          out_specs=PartitionSpec("cells"))
 
 
-def choose_implementation(requested: str, opts: ModelOptions, native: bool, backend: str | None = None) -> str:
-    """The Monte Carlo implementation a sweep uses: ``engine`` or ``fused`` as requested, and for ``auto`` the
-    fused kernel where it is faster end to end (a GPU backend, the native plant with the default model options),
-    the engine elsewhere (on CPUs the two run at the same rate and the engine compiles faster)."""
+def choose_implementation(requested: str, opts: ModelOptions, native: bool) -> str:
+    """The Monte Carlo implementation a sweep uses: ``engine`` or ``fused`` as requested; for ``auto`` the fused
+    step wherever it applies (the native plant with the default model options) and the engine elsewhere (the
+    MJX simulator, other model options).
+
+    The choice does not depend on the machine: the fused step runs as a Triton kernel on GPUs and under
+    ``lax.scan`` elsewhere (:func:`mcdesign.monospinner.fused.default_impl`), with the same noise stream in
+    both, so a sweep gives the same draws on a laptop and on a GPU, and a resumed sweep never mixes the
+    engine's stream with the kernel's. It is also the faster one end to end on both: about 2.5x the engine's
+    vehicle-steps/s on a 2-core CPU, 10x and more on an H100 (``benchmarks/RESULTS.md``)."""
     if requested != "auto":
         return requested
-    backend = jax.default_backend() if backend is None else backend
-    return "fused" if backend in ("gpu", "cuda", "rocm") and native and opts == DEFAULT_OPTIONS else "engine"
+    return "fused" if native and opts == DEFAULT_OPTIONS else "engine"
 
 
 def _nominal_fn(opts: ModelOptions, vary: str, dtype, estimator_input: str):

@@ -171,6 +171,8 @@ class MonospinnerStudy:
             if self.mc_cfg.implementation == "fused" and self.backend != "native":
                 raise ConfigError("montecarlo.implementation", "fused is a native-backend kernel; use "
                                   "implementation: engine with backend: mjx")
+            self.mc_implementation = loop.choose_implementation(self.mc_cfg.implementation, setup.opts,
+                                                                self.backend == "native")
         if self.per_vehicle and self.mc_cfg is None:
             raise ConfigError("--per-vehicle", "keeps the vehicles of the Monte Carlo: it needs the montecarlo "
                               "metric (sweep.metrics)")
@@ -300,6 +302,7 @@ class MonospinnerStudy:
         })
         if self.mc_cfg is not None:
             ds.attrs["montecarlo"] = json.dumps(self.mc_cfg.settings(), default=str)
+            ds.attrs["montecarlo_implementation"] = self.mc_implementation
         return ds
 
     def _failure_fraction(self, grid: Grid, failures: np.ndarray) -> dict:

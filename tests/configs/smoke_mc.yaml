@@ -57,3 +57,5 @@ montecarlo:
   chunk_cells: 4
   precision: float64
   record_every: 50
+  # the engine: the stored regression numbers (tests/monospinner/data/premove_smoke_mc.nc) are its draws
+  implementation: engine

@@ -199,16 +199,17 @@ def test_float32_failure_counts_within_two_of_float64(reference_sweep):
     assert diff.max() <= 2, diff
 
 
-def test_auto_implementation_picks_fused_only_on_gpus():
-    """``montecarlo.implementation: auto`` (the default): the fused kernel on a GPU backend with the native plant
-    and default model options, the engine on CPUs, on MJX and with other model options; explicit choices stay."""
+def test_auto_implementation_picks_fused_wherever_it_applies():
+    """``montecarlo.implementation: auto`` (the default): the fused step with the native plant and the default
+    model options, on every backend (one noise stream on CPUs and GPUs); the engine on MJX and with other model
+    options; explicit choices stay."""
     from mcdesign.monospinner.dynamics import DEFAULT_OPTIONS, ModelOptions
     from mcdesign.monospinner.loop import choose_implementation
 
-    assert choose_implementation("auto", DEFAULT_OPTIONS, True, backend="gpu") == "fused"
-    assert choose_implementation("auto", DEFAULT_OPTIONS, True, backend="cpu") == "engine"
-    assert choose_implementation("auto", DEFAULT_OPTIONS, False, backend="gpu") == "engine"  # MJX simulator
-    assert choose_implementation("auto", ModelOptions(drag="axis"), True, backend="gpu") == "engine"
-    assert choose_implementation("engine", DEFAULT_OPTIONS, True, backend="gpu") == "engine"
-    assert choose_implementation("fused", DEFAULT_OPTIONS, True, backend="cpu") == "fused"
+    assert choose_implementation("auto", DEFAULT_OPTIONS, True) == "fused"
+    assert choose_implementation("auto", DEFAULT_OPTIONS, False) == "engine"  # MJX simulator
+    assert choose_implementation("auto", ModelOptions(drag="axis"), True) == "engine"
+    assert choose_implementation("auto", ModelOptions(spinup_torque=False), True) == "engine"
+    assert choose_implementation("engine", DEFAULT_OPTIONS, True) == "engine"
+    assert choose_implementation("fused", DEFAULT_OPTIONS, True) == "fused"
     assert parse_montecarlo({}).implementation == "auto"
