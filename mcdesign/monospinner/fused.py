@@ -12,7 +12,8 @@ is pure elementwise arithmetic. Two drivers run that same step function:
   matrices, nominal frame, geometry) are scalar loads shared by a block; each lane's state stays in registers for
   all ``n_steps`` control steps; HBM is read once at the start and written once at the end.
 * ``"xla"``: ``lax.scan`` over the same step on ``(cells, vehicles)`` arrays (CPU, and the reference for the
-  kernel: tests compare the two, and both against the engine).
+  kernel: tests compare the two, and both against the engine), with the Kalman update as two batched matrix
+  products instead of scalar multiply-adds (a smaller XLA program; the same numbers up to rounding).
 
 Same closed loop as the engine (measurement (47)-(48) in the nominal C frame, Kalman filter (49) with
 ``x_hat' = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z``, LQR (50), actuator noise, clipping, first-order motor
@@ -343,15 +344,8 @@ def _step(st, ld, lane, seed0, k, carry, dtype):
         nz = _normals(seed0[0], seed0[1], k + 1, N_DRAWS, dtype)
         z = [z[i] + c["meas_std"][i] * nz[i] for i in range(9)]
         n_act = nz[9]
-    M, N, Kf, K = c["M"], c["N"], c["Kf"], c["K"]
-    xh_new = []
-    for i in range(12):
-        acc = N[i] * up
-        for j in range(12):
-            acc = acc + M[i][j] * xh[j]
-        for j in range(9):
-            acc = acc + Kf[i][j] * z[j]
-        xh_new.append(acc)
+    K = c["K"]
+    xh_new = ld.estimate(c, xh, z, up)
     u = -(K[0] * xh_new[0])
     for i in range(1, 12):
         u = u - K[i] * xh_new[i]
@@ -376,6 +370,35 @@ def _step(st, ld, lane, seed0, k, carry, dtype):
     return tuple(new) + (ok.astype(dtype), sat, su, su2)
 
 
+def _estimate_scalar(c, xh, z, up):
+    """The Kalman update (49) ``x_hat' = M x_hat + N u_prev + K_f z`` (``M = (I - K_f C) A_d``,
+    ``N = (I - K_f C) B_d``) written out entry by entry: 12 x 21 multiply-adds on scalars-or-vectors (the kernel)."""
+    M, N, Kf = c["M"], c["N"], c["Kf"]
+    xh_new = []
+    for i in range(12):
+        acc = N[i] * up
+        for j in range(12):
+            acc = acc + M[i][j] * xh[j]
+        for j in range(9):
+            acc = acc + Kf[i][j] * z[j]
+        xh_new.append(acc)
+    return xh_new
+
+
+def _estimate_stacked(M, Kf):
+    """The same update as :func:`_estimate_scalar` as two batched matrix products, for the ``lax.scan`` driver:
+    ``M (C, 12, 12)`` and ``Kf (C, 12, 9)`` are the cells' matrices, the states ``(C, V)`` arrays. XLA compiles
+    the 252 scalar multiply-adds into a dozen large fusions that each recompute the measurement; two dots keep
+    the program about a third smaller (shorter compile) and give the same numbers up to rounding."""
+    def estimate(c, xh, z, up):
+        like = xh[0]
+        zs = jnp.stack([zi + jnp.zeros_like(like) for zi in z], axis=1)  # (C, 9, V)
+        out = jnp.einsum("cij,cjv->civ", M, jnp.stack(xh, axis=1)) + jnp.einsum("cij,cjv->civ", Kf, zs)
+        return [out[:, i] + c["N"][i] * up for i in range(12)]
+
+    return estimate
+
+
 def _outputs(carry):
     return list(carry[0:14]) + [carry[27], carry[28], carry[29], carry[30]]
 
@@ -386,9 +409,10 @@ def _outputs(carry):
 
 class _Loader(NamedTuple):
     """Access to the per-cell constants inside the loops: ``consts()`` the named scalars (:data:`CELL_LAYOUT`),
-    ``n_stages`` the RK4 stage loop's bound."""
+    ``n_stages`` the RK4 stage loop's bound, ``estimate(c, x_hat, z, u_prev)`` the Kalman update (49)."""
     consts: object
     n_stages: object
+    estimate: object = _estimate_scalar
 
 
 def _simulate(st, ld, lane, k0, k1, dtype):
@@ -402,7 +426,9 @@ def _run_xla(st, cell, lanes, keys, dtype):
     """``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``, ``keys (C, 2, V)`` -> ``(C, OUT_ROWS, V)``."""
     c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
     lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
-    ld = _Loader(lambda: c, 4)
+    n_cells = cell.shape[0]
+    mat = lambda name, shape: cell[:, _offset(CELL_LAYOUT, name):][:, :_size(shape)].reshape(n_cells, *shape)  # noqa: E731
+    ld = _Loader(lambda: c, 4, _estimate_stacked(mat("M", (12, 12)), mat("Kf", (12, 9))))
     return jnp.stack(_simulate(st, ld, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
 
 
