@@ -132,6 +132,7 @@ def test_fused_sweep_agrees_with_engine_and_ignores_chunks_and_devices(tmp_path)
     fused["montecarlo"].update(implementation="fused", chunk_cells=9)
     run_sweep(fused, tmp_path / "fused")
     eng, fu = (read_dataset(tmp_path / n / "results.nc") for n in ("engine", "fused"))
+    assert (eng.attrs["montecarlo_implementation"], fu.attrs["montecarlo_implementation"]) == ("engine", "fused")
     diff = np.abs(fu.failures.values.astype(int) - eng.failures.values.astype(int))
     assert diff.max() <= 2, diff
     assert (fu.failures.values >= 0).all() and fu.failures.values.max() > 0

@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 
 import nbformat
+import xarray as xr
 from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,5 +18,7 @@ def test_notebook_executes(tmp_path, monkeypatch):
     for name in ("study/fig6_saturation.png", "study/fig7_montecarlo.png", "study/results.nc", "maps.png",
                  "fig8_step.png"):
         assert (tmp_path / name).exists(), name
+    with xr.open_dataset(tmp_path / "study" / "results.nc") as ds:  # the default montecarlo.implementation: auto
+        assert ds.attrs["montecarlo_implementation"] == "fused"
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
