@@ -388,15 +388,15 @@ def test_configs_validate_without_x64():
 
 def test_float32_design_falls_back_to_float64_where_it_fails():
     """The default grid in float32: the cells whose float32 controllability, Riccati or Lyapunov test fails are
-    designed again in float64, so float32 and float64 give the same cells with ``controllable`` and a Monte
-    Carlo (a minimal one: 1 vehicle, 10 control steps)."""
-    sets = ["montecarlo.vehicles=1", "montecarlo.duration_s=0.01", "montecarlo.chunk_cells=128",
-            "montecarlo.implementation=engine"]
-    got = {p: mcdesign.api.sweep(ROOT / "configs" / "default.yaml", overrides=[*sets, f"sweep.precision={p}"],
-                                 progress=False) for p in ("float64", "float32")}
+    designed again in float64, so float32 and float64 give the same cells with ``controllable``, a converged
+    LQR and saturation solve, and so the same cells for the Monte Carlo stage (it takes the cells with
+    ``hover_ok & controllable``). The float64 sweep is the one of test_regression's default saturation map."""
+    got = {p: mcdesign.api.sweep(ROOT / "configs" / "default.yaml",
+                                 overrides=["sweep.metrics=[saturation]", f"sweep.precision={p}"], progress=False)
+           for p in ("float64", "float32")}
     a, b = got["float64"], got["float32"]
     assert (b["design_precision"].values == 64).any(), "no float32 failure left to fall back from"
     assert set(np.unique(a["design_precision"].values)) == {64}
-    np.testing.assert_array_equal(a["controllable"].values, b["controllable"].values)
-    np.testing.assert_array_equal(a["failures"].values >= 0, b["failures"].values >= 0)
-    assert (b["failures"].values >= 0).sum() == (b["hover_ok"].values & b["controllable"].values).sum() > 0
+    for name in ("hover_ok", "controllable", "lqr_ok", "saturation_ok"):
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    assert (b["hover_ok"].values & b["controllable"].values).sum() > 50
