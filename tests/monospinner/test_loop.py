@@ -7,7 +7,6 @@ import copy
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -102,7 +101,7 @@ def test_destabilizing_gain_fails_every_vehicle(paper, noisy):
 
 
 # --------------------------------------------------------------------------------------------------------
-# determinism of sweeps: chunk size, devices, resume; float32 vs float64
+# determinism of sweeps: chunk size, devices; float32 vs float64 (kills and resumes: tests/test_faults.py)
 # --------------------------------------------------------------------------------------------------------
 
 def _cfg(**mc):
@@ -159,35 +158,6 @@ def test_four_devices_give_identical_failure_counts(reference_sweep):
              {"XLA_FLAGS": FOUR_DEVICES_XLA_FLAGS, "JAX_PLATFORMS": "cpu"})
     assert p.wait(timeout=600) == 0, p.stdout.read().decode()[-2000:]
     _same_mc(ref, read_dataset(out4 / "results.nc"))
-
-
-def test_killed_sweep_resumes_to_identical_results(reference_sweep):
-    """Chunks of one cell; killed after the first Monte Carlo checkpoint; resumed with the same command; compared
-    with the uninterrupted reference (failure counts exactly, the rest to rounding; the bit-for-bit identity of a
-    resumed run with an uninterrupted one of the same command is tested in tests/test_sweep.py)."""
-    tmp, ref = reference_sweep
-    cfg = _cfg(chunk_cells=1)
-    cfg_path = _write(tmp, "c1", cfg)
-    outk = tmp / "killed"
-    p = _cli(["sweep", str(cfg_path), "--out", str(outk)])
-    t0 = time.time()
-    while not list((outk / "checkpoints").glob("montecarlo_*.npz")) and time.time() - t0 < 600:
-        if p.poll() is not None:
-            break
-        time.sleep(0.1)
-    p.kill()
-    p.wait()
-    assert not (outk / "results.nc").exists()
-    done_before = len(list((outk / "checkpoints").glob("montecarlo_*.npz")))
-    assert 1 <= done_before < 9
-    p = _cli(["sweep", str(cfg_path), "--out", str(outk)])
-    log = p.communicate(timeout=600)[0].decode()
-    assert p.returncode == 0, log[-2000:]
-    assert "resuming" in log
-    resumed = read_dataset(outk / "results.nc")
-    _same_mc(ref, resumed)
-    # the chunks written before the kill are reused, not recomputed
-    assert done_before >= 1
 
 
 def test_float32_failure_counts_within_two_of_float64(reference_sweep):
