@@ -1,6 +1,5 @@
 """CF-1.10 metadata of results files: every variable and coordinate carries ``long_name`` and ``units`` ("1"
-when dimensionless), or ``flag_values``/``flag_meanings`` when it holds status codes; the Clopper-Pearson
-interval of a failure fraction.
+when dimensionless), or ``flag_values``/``flag_meanings`` when it holds status codes.
 """
 
 from __future__ import annotations
@@ -9,9 +8,8 @@ import re
 from typing import Mapping
 
 import numpy as np
-from scipy import stats
 
-__all__ = ["CONVENTIONS", "flag_attrs", "bool_attrs", "meaning_token", "missing_attributes", "clopper_pearson"]
+__all__ = ["CONVENTIONS", "flag_attrs", "bool_attrs", "meaning_token", "missing_attributes"]
 
 CONVENTIONS = "CF-1.10"
 
@@ -48,19 +46,3 @@ def missing_attributes(ds) -> list[str]:
         if "long_name" not in a or not ("units" in a or flags):
             bad.append(str(name))
     return bad
-
-
-def clopper_pearson(k, n, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """The exact (Clopper-Pearson) two-sided interval of a binomial proportion with ``k`` successes in ``n``
-    trials: ``lower = B(a/2; k, n - k + 1)``, ``upper = B(1 - a/2; k + 1, n - k)`` with ``B`` the beta quantile
-    and ``a = 1 - confidence``; ``lower = 0`` at ``k = 0``, ``upper = 1`` at ``k = n``, NaN where ``k < 0`` or
-    ``n <= 0`` (no trials)."""
-    k = np.asarray(k, dtype=float)
-    n = np.broadcast_to(np.asarray(n, dtype=float), k.shape)
-    a = 1.0 - confidence
-    valid = (k >= 0) & (n > 0) & (k <= n)
-    ks, ns = np.where(valid, k, 0.0), np.where(valid, n, 1.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        lower = np.where(ks > 0, stats.beta.ppf(a / 2, np.maximum(ks, 1e-300), ns - ks + 1), 0.0)
-        upper = np.where(ks < ns, stats.beta.ppf(1 - a / 2, ks + 1, np.maximum(ns - ks, 1e-300)), 1.0)
-    return np.where(valid, lower, np.nan), np.where(valid, upper, np.nan)

@@ -14,10 +14,9 @@ import sys
 import numpy as np
 import pytest
 import xarray as xr
-from scipy import stats
 
 import mcdesign
-from mcdesign.cf import CONVENTIONS, clopper_pearson, missing_attributes
+from mcdesign.cf import CONVENTIONS, missing_attributes
 from mcdesign.cli import main
 from mcdesign.config import ConfigError
 from mcdesign.monospinner.hover import HOVER_REASONS
@@ -109,18 +108,6 @@ def test_results_file_mode_and_stale_temporaries(per_vehicle_run):
     assert (os.stat(out / "results.nc").st_mode & 0o777) == 0o644
     assert not stale.exists()
     assert not list(out.glob(".*.tmp"))
-
-
-def test_clopper_pearson_exact_cases():
-    n, a = 20, 0.05
-    lo, hi = clopper_pearson(np.array([0, n, 7, -1]), n)
-    # k = 0: [0, 1 - (a/2)^(1/n)]; k = n: [(a/2)^(1/n), 1] (the binomial tail equations solve in closed form)
-    assert lo[0] == 0.0 and hi[0] == pytest.approx(1 - (a / 2) ** (1 / n), rel=1e-12)
-    assert hi[1] == 1.0 and lo[1] == pytest.approx((a / 2) ** (1 / n), rel=1e-12)
-    # 0 < k < n: the ends are where the binomial tails equal a/2
-    assert stats.binom.sf(6, n, lo[2]) == pytest.approx(a / 2, rel=1e-9)
-    assert stats.binom.cdf(7, n, hi[2]) == pytest.approx(a / 2, rel=1e-9)
-    assert np.isnan(lo[3]) and np.isnan(hi[3])
 
 
 def test_interval_width_map(per_vehicle_run):

@@ -20,9 +20,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
-from ..cf import clopper_pearson
+from ..binomial import clopper_pearson, fisher_exact
 from ..engine import vehicle_keys
 from ..metrics import to_jsonable
 from ..plots import cell_edges, save_figure
@@ -41,7 +40,7 @@ def failure_comparison(failures: dict, vehicles: int, confidence: float = 0.95, 
 
     Per design: ``failures``, ``failure_fraction`` and its two-sided ``confidence`` Clopper-Pearson interval
     ``interval`` = [lower, upper]. ``test``: Fisher's exact test of the 2 x 2 table (failed, held) x (design),
-    two-sided (``scipy.stats.fisher_exact``), its ``p_value``, the sample ``odds_ratio`` and whether the
+    two-sided (:func:`mcdesign.binomial.fisher_exact`), its ``p_value``, the sample ``odds_ratio`` and whether the
     difference is significant at ``alpha``; ``verdict`` says which design has fewer failures, or that the test
     does not separate them."""
     names = list(failures)
@@ -54,7 +53,7 @@ def failure_comparison(failures: dict, vehicles: int, confidence: float = 0.95, 
         lo, hi = clopper_pearson(k, n, confidence)
         out[name] = {"failures": k, "failure_fraction": k / n, "interval": [float(lo), float(hi)]}
     (a, b), (ka, kb) = names, (int(failures[names[0]]), int(failures[names[1]]))
-    odds, p = stats.fisher_exact([[ka, n - ka], [kb, n - kb]], alternative="two-sided")
+    odds, p = fisher_exact([[ka, n - ka], [kb, n - kb]])
     significant = bool(p < alpha)
     if significant:
         winner = a if ka < kb else b

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cf import clopper_pearson
+from ..binomial import clopper_pearson
 from ..plots import cell_edges, new_figure, save_figure
 
 __all__ = ["plot_results", "saturation_map", "failure_map", "interval_width_map", "failure_interval", "chosen_cell",

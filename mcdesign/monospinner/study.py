@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from ..cf import clopper_pearson
+from ..binomial import clopper_pearson
 from ..config import ConfigError
 from ..sweeps import Axis, Grid, Stage, pad_rows, shard
 from . import loop, mjx
