@@ -4,7 +4,7 @@ seeds), and draw the optimizer paths over a Fig. 6 map (and a Fig. 7-style Monte
 
 The fresh Monte Carlo judges the two designs by their uncertainty (:func:`failure_comparison`): per design the
 failures of ``optimize.evaluate.vehicles`` vehicles with their 95 % Clopper-Pearson interval
-(:func:`mcdesign.cf.clopper_pearson`), and Fisher's exact test (two-sided) of equal failure probabilities; the
+(:func:`mcdesign.binomial.clopper_pearson`), and Fisher's exact test (two-sided) of equal failure probabilities; the
 summary key ``comparison`` holds them.
 
 Outputs in ``OUT``: ``optimize.json`` (the summary), ``optimize_path.npz`` (every trial point: normalized ``u``,
