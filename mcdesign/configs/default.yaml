@@ -1,8 +1,8 @@
 # Section 5 design study: the simplified mechanical model of 5.1 (data/monospinner.yaml, design_study:
 # inferred frame, component masses, rods) with the electronics position gridded over the design frame.
 # The CPU-sized default (the README's first command): both metrics on a coarse 0.04 m grid, 24 perturbed vehicles
-# per cell for 10 s. About 2-4 minutes on 2 CPU cores. configs/fig6_saturation.yaml and configs/fig7_montecarlo.yaml
-# are the paper-resolution versions.
+# per cell for 10 s. About a minute on 2 CPU cores, 20-30 s once the compilation cache holds its programs.
+# configs/fig6_saturation.yaml and configs/fig7_montecarlo.yaml are the paper-resolution versions.
 model: monospinner
 vehicle:
   components:
@@ -57,5 +57,5 @@ montecarlo:
   failure_distance: 5.0
   scenario: hover
   perturbation: {inertia: 0.03, inertia_axes_deg: 0.0, mass: 0.05, drag: 0.2}
-  chunk_cells: 8
+  chunk_cells: 25  # 600 lanes a chunk (about 12 % faster than 8 on 2 cores); 3 chunks for the 73 hover cells
   precision: float32
