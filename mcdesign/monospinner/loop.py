@@ -382,7 +382,7 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool) -> s
     The choice does not depend on the machine: the fused step runs as a Triton kernel on GPUs and under
     ``lax.scan`` elsewhere (:func:`mcdesign.monospinner.fused.default_impl`), with the same noise stream in
     both, so a sweep gives the same draws on a laptop and on a GPU, and a resumed sweep never mixes the
-    engine's stream with the kernel's. It is also the faster one end to end on both: about 2.5x the engine's
+    engine's stream with the kernel's. It is also the faster one end to end on both: 2-5x the engine's
     vehicle-steps/s on a 2-core CPU, 10x and more on an H100 (``benchmarks/RESULTS.md``)."""
     if requested != "auto":
         return requested
