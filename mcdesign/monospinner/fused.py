@@ -427,7 +427,11 @@ def _run_xla(st, cell, lanes, keys, dtype):
     c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
     lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
     n_cells = cell.shape[0]
-    mat = lambda name, shape: cell[:, _offset(CELL_LAYOUT, name):][:, :_size(shape)].reshape(n_cells, *shape)  # noqa: E731
+
+    def mat(name, shape):
+        i = _offset(CELL_LAYOUT, name)
+        return cell[:, i:i + _size(shape)].reshape(n_cells, *shape)
+
     ld = _Loader(lambda: c, 4, _estimate_stacked(mat("M", (12, 12)), mat("Kf", (12, 9))))
     return jnp.stack(_simulate(st, ld, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
 
