@@ -18,13 +18,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-# The suite is compile-bound on CPU: LLVM's expensive optimisations cost a third of its time and change no
-# result (no fast-math: the same HLO, the same IEEE arithmetic). Tests set them off before any backend starts;
-# users' runs keep XLA's defaults. Subprocesses the tests start inherit XLA_FLAGS unless a test replaces it.
+# The suite is compile-bound on CPU. Three XLA CPU settings cut its compile time and change no result (no
+# fast-math: the same HLO, the same IEEE arithmetic): LLVM's expensive optimisations off (a third of the time),
+# and the classic loop emitter instead of the MLIR fusion emitters (a third of what is left, measured on
+# test_fused + tests/quadrotor: 314 s -> 171 s of CPU). Tests set them before any backend starts; users' runs
+# keep XLA's defaults. Subprocesses the tests start inherit XLA_FLAGS unless a test replaces it.
 import os as _os
 
 _os.environ["XLA_FLAGS"] = " ".join(
-    [_os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true"]
+    [_os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true",
+     "--xla_cpu_use_fusion_emitters=false"]
 ).strip()
 
 import mcdesign  # noqa: E402,F401  (float64)
