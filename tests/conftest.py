@@ -32,6 +32,11 @@ _os.environ["XLA_FLAGS"] = " ".join(
 
 import mcdesign  # noqa: E402,F401  (float64)
 
+#: Per-program compiler options for the few execution-bound tests (hundreds of vehicles over 10 s): full LLVM
+#: optimisation costs ~1.5 s more to compile and saves ~9 s of a 200-vehicle x 10 s rollout (measured: engine,
+#: compile 2.7 s + run 13.9 s at level 0, 4.1 s + 5.0 s at level 2). ``jax.jit(f, compiler_options=RUNTIME_BOUND)``.
+RUNTIME_BOUND = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}
+
 #: XLA_FLAGS for a subprocess that simulates four CPU devices (the suite's flags kept, so its programs compile as
 #: fast as the suite's own).
 FOUR_DEVICES_XLA_FLAGS = _os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=4"

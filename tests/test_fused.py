@@ -23,7 +23,7 @@ from mcdesign.monospinner.fused import _normals, fused_monte_carlo
 from mcdesign.monospinner.loop import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from tests.conftest import FOUR_DEVICES_XLA_FLAGS, parse_montecarlo, run_sweep
+from tests.conftest import FOUR_DEVICES_XLA_FLAGS, RUNTIME_BOUND, parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -107,7 +107,7 @@ def test_fused_std_of_u_matches_the_closed_form(paper):
                              perturbation={"inertia": 0.0, "mass": 0.0, "drag": 0.0})
     keys = vehicle_keys(0, jnp.arange(1), 200)
     f = jax.jit(lambda c: fused_monte_carlo(plant, scen, _cells(pp, 1), _cells(c, 1), keys, jnp.float64,
-                                            impl="xla"))
+                                            impl="xla"), compiler_options=RUNTIME_BOUND)
     res = f(cp)
     closed = float(saturation_of_design(d, s.noise, {**s.control, "estimator_input": "command"}).std_u)
     mean = np.asarray(res.step_stats["u"]) / scen.n_steps
@@ -115,7 +115,7 @@ def test_fused_std_of_u_matches_the_closed_form(paper):
     assert abs(empirical / closed - 1) < 0.05, (empirical, closed)
     assert int(jnp.sum(res.failed)) == 0
     r32 = jax.jit(lambda c: fused_monte_carlo(plant, scen, _cells(pp, 1), _cells(c, 1), keys, jnp.float32,
-                                              impl="xla"))(cp)
+                                              impl="xla"), compiler_options=RUNTIME_BOUND)(cp)
     err = np.abs(np.asarray(r32.final_stats["distance"]) - np.asarray(res.final_stats["distance"]))
     assert err.max() < 1e-3, err.max()
     bad = f(cp._replace(K_d=-3.0 * cp.K_d))

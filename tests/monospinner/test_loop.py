@@ -21,7 +21,7 @@ from mcdesign.engine import vehicle_keys
 from mcdesign.monospinner.loop import build, cell_montecarlo
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from tests.conftest import FOUR_DEVICES_XLA_FLAGS, parse_montecarlo, run_sweep
+from tests.conftest import FOUR_DEVICES_XLA_FLAGS, RUNTIME_BOUND, parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -36,7 +36,8 @@ def _run(s, pp, cp, mc_block, n, record=False, seed=0):
     mc = parse_montecarlo(mc_block)
     plant, ctrl, scen = build(mc, s.control, s.opts)
     keys = vehicle_keys(seed, jnp.arange(1), n)[0]
-    f = jax.jit(lambda pp, cp, k: cell_montecarlo(plant, ctrl, scen, pp, cp, k, jnp.float64, record=record))
+    f = jax.jit(lambda pp, cp, k: cell_montecarlo(plant, ctrl, scen, pp, cp, k, jnp.float64, record=record),
+                compiler_options=RUNTIME_BOUND)
     summ, res = f(pp, cp, keys)
     return f, keys, summ, res, scen
 

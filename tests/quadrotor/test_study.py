@@ -4,6 +4,7 @@ against its linearization, the config schema, simulate, and the sweep through th
 and regressed against the numbers of the code before the package move)."""
 
 import copy
+import functools
 import json
 import math
 from pathlib import Path
@@ -25,6 +26,7 @@ from mcdesign.quadrotor.schema import InitialError, QuadrotorConfig
 from mcdesign.results import read_dataset
 from mcdesign.rotations import uniform_rotation
 from mcdesign.sweeps import run_sweep
+from tests.conftest import RUNTIME_BOUND
 
 HERE = Path(__file__).resolve().parent
 CONFIGS = HERE.parents[1] / "configs"
@@ -115,7 +117,7 @@ def test_500_random_starts_converge_with_V_non_increasing_and_the_bound_12(setup
     J = jnp.diag(jnp.asarray(setup.parameters.inertia))
     ep, ec = loop.engine()
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=RUNTIME_BOUND)
     def run(R0, wt0, tz):
         def one(R, w, t):
             pp = {"J": J, "tau_dist": jnp.array([0.0, 0.0, 1.0]) * t}
