@@ -195,14 +195,16 @@ def test_second_config_into_the_same_folder_holds_only_its_numbers(ref, tmp_path
 
 
 def test_device_count_change_between_runs(ref, tmp_path):
-    """Hover and design on 4 (forced host) devices, killed in the Monte Carlo; resumed on 1 device."""
+    """Hover, design and the first Monte Carlo chunks on 4 (forced host) devices, killed in the Monte Carlo;
+    resumed on 1 device: the results equal the 1-device run's (so 4 devices give the same engine failure counts;
+    tests/test_fused.py checks the same for the fused step)."""
     path, _, ds = ref
     out = tmp_path / "run"
     p = _cli_proc(["sweep", path, "--out", out], {"XLA_FLAGS": FOUR_DEVICES_XLA_FLAGS})
     n = _wait_for(p, out / "checkpoints", "montecarlo_c*.npz", 2)
     p.send_signal(signal.SIGKILL)
     p.wait()
-    assert n >= 1 and len(list((out / "checkpoints").glob("design_c*.npz"))) > 0
+    assert n >= 2 and len(list((out / "checkpoints").glob("design_c*.npz"))) > 0
     rc, _, err = run_cli(["sweep", path, "--out", out])
     assert rc == 0, err
     assert "design: resuming" in err

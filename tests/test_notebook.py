@@ -1,6 +1,5 @@
 """The design-study notebook runs end to end on small grids (executed with nbclient)."""
 
-import os
 from pathlib import Path
 
 import nbformat

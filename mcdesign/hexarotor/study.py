@@ -540,7 +540,7 @@ class HexarotorStudy:
 
     def to_dataset(self, grid: Grid, results) -> xr.Dataset:
         sw = self.config.sweep
-        shape, nv, n = grid.shape, sw.n_vehicles, self.n_rotors
+        nv, n = sw.n_vehicles, self.n_rotors
         ok = np.asarray(results["assumption1"], bool)
         failed = np.asarray(results["failed"], bool)
         sat = results["sat_fraction"]

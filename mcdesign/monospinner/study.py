@@ -27,7 +27,7 @@ import xarray as xr
 
 from ..binomial import clopper_pearson
 from ..config import ConfigError
-from ..sweeps import Axis, Grid, Stage, pad_rows, shard
+from ..sweeps import Axis, Grid, Stage, shard
 from . import loop, mjx
 from .analysis import design
 from .analyze import Setup

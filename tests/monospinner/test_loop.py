@@ -1,19 +1,15 @@
 """Monte Carlo engine for the Monospinner: closed-loop behaviour against independent references,
-determinism across chunking, devices and resume, float32 vs float64."""
+determinism across chunking (devices and resumes: tests/test_faults.py), float32 vs float64."""
 
 from __future__ import annotations
 
 import copy
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import yaml
 
 import mcdesign  # noqa: F401
 from mcdesign.config import load_yaml
@@ -21,7 +17,7 @@ from mcdesign.engine import vehicle_keys
 from mcdesign.monospinner.loop import build, cell_montecarlo
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
-from tests.conftest import FOUR_DEVICES_XLA_FLAGS, RUNTIME_BOUND, parse_montecarlo, run_sweep
+from tests.conftest import RUNTIME_BOUND, parse_montecarlo, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -47,12 +43,13 @@ QUIET = {"noise": False, "perturbation": {"inertia": 0.0, "mass": 0.0, "drag": 0
 
 def test_noise_free_unperturbed_holds_hover_and_nobody_fails(paper):
     s, d, pp, cp = paper
-    _, _, summ, res, scen = _run(s, pp, cp, {**QUIET, "vehicles": 200, "duration_s": 10.0, "record_every": 100},
-                                 200, record=True)
+    # without noise and perturbation every vehicle is the nominal one: a few lanes suffice
+    _, _, summ, res, scen = _run(s, pp, cp, {**QUIET, "vehicles": 8, "duration_s": 10.0, "record_every": 100},
+                                 8, record=True)
     assert int(summ["failures"]) == 0
     # The CoM circles the reference at radius s_bar_x at constant height: the position error is the
     # deviation from that circle.
-    sE = np.asarray(res.trajectory["s_E"])  # (200, T, 3)
+    sE = np.asarray(res.trajectory["s_E"])  # (8, T, 3)
     radius = np.linalg.norm(sE[..., :2], axis=-1)
     sx = float(d.eq.s_C[0])
     assert np.max(np.abs(radius - sx)) < 1e-3
@@ -102,7 +99,7 @@ def test_destabilizing_gain_fails_every_vehicle(paper, noisy):
 
 
 # --------------------------------------------------------------------------------------------------------
-# determinism of sweeps: chunk size, devices; float32 vs float64 (kills and resumes: tests/test_faults.py)
+# determinism of sweeps: chunk size; float32 vs float64 (devices, kills and resumes: tests/test_faults.py)
 # --------------------------------------------------------------------------------------------------------
 
 def _cfg(**mc):
@@ -110,12 +107,6 @@ def _cfg(**mc):
     cfg = copy.deepcopy(cfg)
     cfg["montecarlo"].update(mc)
     return cfg
-
-
-def _write(tmp, name, cfg):
-    p = tmp / f"{name}.yaml"
-    p.write_text(yaml.safe_dump(cfg))
-    return p
 
 
 @pytest.fixture(scope="module")
@@ -143,22 +134,6 @@ def test_failure_counts_do_not_depend_on_chunk_size(reference_sweep):
     out = tmp / "chunk4"
     run_sweep(_cfg(chunk_cells=4), out)  # 4 does not divide 9: a padded last chunk
     _same_mc(ref, read_dataset(out / "results.nc"))
-
-
-def _cli(args, env_extra=None, **kw):
-    env = {**os.environ, **(env_extra or {})}
-    return subprocess.Popen([sys.executable, "-m", "mcdesign", *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, **kw)
-
-
-def test_four_devices_give_identical_failure_counts(reference_sweep):
-    tmp, ref = reference_sweep
-    cfg_path = _write(tmp, "c9", _cfg(chunk_cells=9))
-    out4 = tmp / "dev4"
-    p = _cli(["sweep", str(cfg_path), "--out", str(out4)],
-             {"XLA_FLAGS": FOUR_DEVICES_XLA_FLAGS, "JAX_PLATFORMS": "cpu"})
-    assert p.wait(timeout=600) == 0, p.stdout.read().decode()[-2000:]
-    _same_mc(ref, read_dataset(out4 / "results.nc"))
 
 
 def test_float32_failure_counts_within_two_of_float64(reference_sweep):

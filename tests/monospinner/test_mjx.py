@@ -18,7 +18,6 @@ pytest.importorskip("mujoco.mjx")
 
 import mcdesign  # noqa: E402,F401  (float64)
 from mcdesign.monospinner import mjx as M  # noqa: E402
-from mcdesign.monospinner.analysis import design  # noqa: E402
 from mcdesign.config import load_yaml  # noqa: E402
 from mcdesign.monospinner.schema import DesignConfig  # noqa: E402
 from mcdesign.monospinner.dynamics import cl_to_inertial, inertial_dynamics  # noqa: E402
