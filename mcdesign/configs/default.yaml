@@ -57,5 +57,5 @@ montecarlo:
   failure_distance: 5.0
   scenario: hover
   perturbation: {inertia: 0.03, inertia_axes_deg: 0.0, mass: 0.05, drag: 0.2}
-  chunk_cells: 25  # 600 lanes a chunk (about 12 % faster than 8 on 2 cores); 3 chunks for the 73 hover cells
+  chunk_cells: 80  # the 73 hover cells in one chunk of 1752 lanes: the Monte Carlo stage 10.0-10.7 s warm vs 13.8-14.2 s in chunks of 25 (2 cores)
   precision: float32
