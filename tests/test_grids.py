@@ -103,12 +103,15 @@ class _CompileLog(logging.Handler):
             self.names[words[1]] += 1
 
 
-def test_one_compile_per_rate():
+def test_one_compile_per_rate(monkeypatch):
     """A grid over ``control.rate_hz`` x ``noise.actuator`` x ``montecarlo.perturbation.inertia`` (8 groups)
     compiles the Monte Carlo program at most once per rate and the design programs at most once: the rate
     changes the step count (a shape), the noise, the perturbation size and (for the design) the rate itself are
     traced numbers of the same program. 1000 Hz with 4 vehicles for 1 s is the program of the module's other
-    grid, which may already be compiled in this process (then it is not compiled again)."""
+    grid, which may already be compiled in this process (then it is not compiled again). The cache of lowered
+    programs is off here, so that the programs compile under their own names (with it they all compile as
+    ``jit(call_exported)``)."""
+    monkeypatch.setenv("MCDESIGN_CACHE", "0")
     cfg = _grid_cfg({"control.rate_hz": {"values": [500, 1000]}, "noise.actuator": {"values": [0.1, 0.3]},
                      "montecarlo.perturbation.inertia": {"values": [0.05, 0.2]}})
     log = _CompileLog()
@@ -120,8 +123,8 @@ def test_one_compile_per_rate():
     finally:
         logger.removeHandler(log)
     assert ds["failures"].dims[:3] == ("control.rate_hz", "noise.actuator", "montecarlo.perturbation.inertia")
-    assert 1 <= log.names["jit(montecarlo_cells)"] <= 2, log.names
-    assert log.names["jit(design_cells)"] <= 1 and log.names["jit(nominal_cells)"] <= 1, log.names
+    assert 1 <= log.names["jit(montecarlo_chunk)"] <= 2, log.names  # the nominal designs and their Monte Carlo
+    assert log.names["jit(design_cells)"] <= 1 and log.names["jit(nominal_cells)"] == 0, log.names
     # the traced numbers are used: more actuator noise, larger Monte Carlo std(u), at both rates
     lo, hi = (ds["std_u_montecarlo"].sel({"noise.actuator": a}).values for a in (0.1, 0.3))
     ok = np.isfinite(lo) & np.isfinite(hi)

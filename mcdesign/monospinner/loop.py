@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
+from ..cache import exported_program
 from ..config import ConfigError
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from ..engine import monte_carlo, vehicle_keys
@@ -417,6 +418,26 @@ def _nominal_program(opts: ModelOptions, vary: str, dtype, estimator_input: str)
 
 
 @functools.lru_cache(maxsize=32)
+def _chunk_program(opts: ModelOptions, vary: str, dtype, estimator_input: str, plant: MonospinnerPlant,
+                   scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool, per_vehicle: bool, simulate=None):
+    """One Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and their Monte Carlo
+    (:func:`_montecarlo_program`), ``(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> dict``.
+    With the native plant it is an :func:`mcdesign.cache.exported_program` (a later run skips tracing it)."""
+    nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
+    montecarlo_cells = _montecarlo_program(plant, scen, nveh, mc_dtype, fused, per_vehicle, simulate)
+
+    def montecarlo_chunk(design_numbers, mc_numbers, xy, guess, cells):
+        pp, cp, ok = nominal_cells(design_numbers, xy, guess)
+        return montecarlo_cells(mc_numbers, pp, cp, ok, cells)
+
+    program = jax.jit(montecarlo_chunk)
+    if simulate is not None:
+        return program
+    return exported_program(program, "monospinner-montecarlo", f"{opts!r}-{vary}-{dtype.name}-{estimator_input}-"
+                            f"{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-{fused}-{per_vehicle}")
+
+
+@functools.lru_cache(maxsize=32)
 def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool,
                         per_vehicle: bool, simulate=None):
     """The Monte Carlo of a chunk of nominal cells for one static structure (plant options and perturbation
@@ -484,15 +505,11 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
                       "rate_hz": jnp.asarray(float(setup.control["rate_hz"]))}
     mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
-    nominal_cells = functools.partial(_nominal_program(setup.opts, dcfg.vary, jnp.dtype(dtype), estimator_input),
-                                      design_numbers)
-    montecarlo_cells = functools.partial(_montecarlo_program(structure, scen, nveh, jnp.dtype(mc_dtype), fused,
-                                                             bool(per_vehicle), simulate), mc_numbers)
     nominal = functools.partial(_nominal_fn(setup.opts, dcfg.vary, dtype, estimator_input), design_numbers)
 
-    def fn(xy, guess, cells):
-        pp, cp, ok = nominal_cells(xy, guess)
-        return montecarlo_cells(pp, cp, ok, cells)
+    fn = functools.partial(_chunk_program(setup.opts, dcfg.vary, jnp.dtype(dtype), estimator_input, structure, scen,
+                                          nveh, jnp.dtype(mc_dtype), fused, bool(per_vehicle), simulate),
+                           design_numbers, mc_numbers)
 
     def simulate_recorded(pp, cp, keys):
         if simulate is not None:

@@ -26,6 +26,7 @@ import numpy as np
 import xarray as xr
 
 from ..binomial import clopper_pearson
+from ..cache import exported_program
 from ..config import ConfigError
 from ..sweeps import Axis, Grid, Stage, shard
 from . import loop, mjx
@@ -70,7 +71,9 @@ def _hover_program(opts, vary: str, dtype):
         h = solve_hover(vehicle_with_point(comp, aero, vary, _position(xy, z), dtype), opts)
         return {"omega_BE_B": h.omega_BE_B, "code": h.code.astype(jnp.int32)}
 
-    return jax.jit(jax.vmap(hover_cells, in_axes=(None, 0)))
+    return exported_program(jax.jit(jax.vmap(hover_cells, in_axes=(None, 0))),
+                            "monospinner-hover",
+                            f"{opts!r}-{vary}-{jnp.dtype(dtype).name}")
 
 
 def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
@@ -106,7 +109,9 @@ def _design_program(opts, vary: str, dtype, saturation: bool, estimator_input: s
                         "spectral_radius": jnp.where(ok, s.spectral_radius, nan), "saturation_ok": ok})
         return out
 
-    return jax.jit(jax.vmap(design_cells, in_axes=(None, 0, 0)))
+    return exported_program(jax.jit(jax.vmap(design_cells, in_axes=(None, 0, 0))),
+                            "monospinner-design",
+                            f"{opts!r}-{vary}-{jnp.dtype(dtype).name}-{saturation}-{estimator_input}")
 
 
 def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, components=None):
