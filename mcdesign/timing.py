@@ -1,8 +1,10 @@
 """Where a run's wall time goes: seconds per stage, and the part of each stage that JAX spent lowering and
-compiling (or loading compiled programs from the persistent cache); tracing is not counted, its events nest.
+compiling (or loading compiled programs from the persistent cache); tracing is not counted.
 
-JAX reports its compile events through ``jax.monitoring``; one listener, registered on import, adds their
-durations to the innermost open :class:`Timer` section.
+JAX reports its compile events through ``jax.monitoring`` as durations when they end; one listener, registered on
+import, records each as the interval ``[end - duration, end]`` of the innermost open :class:`Timer` section. The
+events can nest (a cache lookup inside a compile, the lowering of an exported program inside the lowering of its
+call), so a section's compile time is the length of the union of its intervals, never more than its wall time.
 """
 
 from __future__ import annotations
@@ -25,7 +27,17 @@ _COMPILE_EVENTS = frozenset({"/jax/core/compile/jaxpr_to_mlir_module_duration",
 
 def _on_event(name: str, seconds: float, **_) -> None:
     if _OPEN and name in _COMPILE_EVENTS:
-        _OPEN[-1]._compile += seconds
+        end = time.perf_counter()
+        _OPEN[-1]._intervals.append((end - seconds, end))
+
+
+def _union_length(intervals: list[tuple[float, float]]) -> float:
+    total, reach = 0.0, float("-inf")
+    for start, end in sorted(intervals):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
 
 
 jax.monitoring.register_event_duration_secs_listener(_on_event)
@@ -46,7 +58,7 @@ class Timer:
 
     def __init__(self):
         self.sections: dict[str, dict[str, float]] = {}
-        self._compile = 0.0
+        self._intervals: list[tuple[float, float]] = []
 
     def section(self, name: str):
         return _Section(self, name)
@@ -61,13 +73,15 @@ class _Section:
 
     def __enter__(self):
         self.t0 = time.perf_counter()
-        self.c0 = self.timer._compile
+        self.n0 = len(self.timer._intervals)
         _OPEN.append(self.timer)
         return self
 
     def __exit__(self, *exc):
         _OPEN.remove(self.timer)
+        t1 = time.perf_counter()
+        mine = [(max(a, self.t0), min(b, t1)) for a, b in self.timer._intervals[self.n0:]]
         entry = self.timer.sections.setdefault(self.name, {"wall_s": 0.0, "compile_s": 0.0})
-        entry["wall_s"] += time.perf_counter() - self.t0
-        entry["compile_s"] += self.timer._compile - self.c0
+        entry["wall_s"] += t1 - self.t0
+        entry["compile_s"] += _union_length([(a, b) for a, b in mine if b > a])
         return False

@@ -1,5 +1,6 @@
 """The cache of lowered programs (mcdesign.cache.exported_program): a second wrapper, as in a later process,
-loads the saved program instead of tracing the function, and gives the jitted function's results exactly."""
+loads the saved program instead of tracing the function, and gives the jitted function's results exactly; and
+the stage timer, which counts the nested compile events of those programs once."""
 
 import jax
 import jax.numpy as jnp
@@ -30,3 +31,20 @@ def test_second_use_loads_instead_of_tracing_and_equals_jit(tmp_path):
         np.testing.assert_array_equal(np.asarray(second[k]), np.asarray(ref[k]))
     exported_program(jitted, "test-solve", static)(params, x[:4])  # another shape: its own program
     assert len(traces) > n_traced
+
+
+def test_nested_compile_events_are_counted_once():
+    """A section's compile time is the union of JAX's compile-event intervals: two events that end together
+    (one nested in the other, as a cache lookup inside a compile) count once, never beyond the wall time."""
+    import time
+
+    from mcdesign.timing import Timer
+
+    timer = Timer()
+    with timer.section("stage"):
+        time.sleep(0.05)
+        jax.monitoring.record_event_duration_secs("/jax/compilation_cache/cache_retrieval_time_sec", 0.04)
+        jax.monitoring.record_event_duration_secs("/jax/core/compile/backend_compile_duration", 0.05)
+    entry = timer.sections["stage"]
+    assert 0.049 <= entry["compile_s"] <= entry["wall_s"]
+    assert entry["compile_s"] < 0.08  # not 0.09, the sum
