@@ -85,7 +85,8 @@ def exported_program(jitted, name: str, static: str = ""):
     the backend, the float64 mode and a digest of the package's source files. It lives beside the compilation
     cache (``$XDG_CACHE_HOME/mcdesign/programs``) and is off when that cache is off (``MCDESIGN_CACHE=0``), over
     several devices or processes (sharded arguments), and for programs that cannot be exported (a custom call
-    outside JAX's stable set, such as a Triton kernel): those run ``jitted`` as it is."""
+    outside JAX's stable set, such as a Triton kernel): those run ``jitted`` as it is, and a ``.unexportable``
+    marker beside the would-be file keeps later runs from tracing them once more for a failed export."""
     memo: dict = {}
 
     def call(*args):
@@ -110,6 +111,9 @@ def _load_or_export(jitted, name, static, tree, leaves, signature):
     key = hashlib.sha256(repr((name, static, signature, jax.__version__, jax.lib.__version__, jax.default_backend(),
                                bool(jax.config.jax_enable_x64), _source_digest())).encode()).hexdigest()[:32]
     path = folder / f"{name}-{key}.jaxexport"
+    unexportable = path.with_suffix(".unexportable")  # an earlier run's export failed: do not trace twice
+    if unexportable.exists():
+        return plain
     try:
         exp = export.deserialize(bytearray(path.read_bytes()))
         return exp.call
@@ -122,6 +126,10 @@ def _load_or_export(jitted, name, static, tree, leaves, signature):
         blob = exp.serialize()
     except Exception as e:  # e.g. a custom call outside JAX's stable set
         logger.debug("program %s not exported (%s); tracing it in each run", name, e)
+        try:
+            atomic_write_bytes(unexportable, str(e).encode()[:4096])
+        except OSError:
+            pass
         return plain
     try:
         atomic_write_bytes(path, bytes(blob))
