@@ -50,20 +50,20 @@ def test_nested_compile_events_are_counted_once():
     assert entry["compile_s"] < 0.08  # not 0.09, the sum
 
 
-def test_an_unexportable_program_runs_as_jitted_and_is_not_exported_again(tmp_path):
+def test_an_unexportable_program_runs_as_jitted_and_is_not_exported_again(tmp_path, monkeypatch):
     """A function that ``jax.export`` refuses (here: a host callback) runs as the jitted function; a later
-    wrapper does not try (and trace for) the export again."""
-    traces = []
+    wrapper (a later run) does not attempt (and trace for) the export again."""
+    attempts = []
+    real_export = jax.export.export
+    monkeypatch.setattr(jax.export, "export", lambda *a, **k: attempts.append(1) or real_export(*a, **k))
 
     def f(x):
-        traces.append(1)
         return jax.pure_callback(lambda a: np.asarray(a) * 2.0, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
 
     jitted = jax.jit(f)
     x = jnp.arange(3.0)
     static = f"test-{tmp_path}"
     np.testing.assert_array_equal(np.asarray(exported_program(jitted, "test-callback", static)(x)), [0.0, 2.0, 4.0])
-    n_first = len(traces)
-    assert n_first == 2  # the failed export's trace, then the jitted function's
+    assert len(attempts) == 1
     np.testing.assert_array_equal(np.asarray(exported_program(jitted, "test-callback", static)(x)), [0.0, 2.0, 4.0])
-    assert len(traces) == n_first  # the jitted function's compiled program, no new export attempt
+    assert len(attempts) == 1  # the marker of the failed export: no second attempt
