@@ -405,16 +405,15 @@ def _nominal_fn(opts: ModelOptions, vary: str, dtype, estimator_input: str):
     return nominal
 
 
-@functools.lru_cache(maxsize=32)
 def _nominal_program(opts: ModelOptions, vary: str, dtype, estimator_input: str):
-    """Jitted :func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``. One program per
-    (model options, point, dtype, estimator input); every number, the control rate included, is an argument."""
+    """:func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``; every number, the
+    control rate included, is an argument (traced inside :func:`_chunk_program`)."""
     nominal = _nominal_fn(opts, vary, dtype, estimator_input)
 
     def nominal_cells(numbers, xy, guess):
         return jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
 
-    return jax.jit(nominal_cells)
+    return nominal_cells
 
 
 @functools.lru_cache(maxsize=32)
@@ -437,14 +436,13 @@ def _chunk_program(opts: ModelOptions, vary: str, dtype, estimator_input: str, p
                             f"{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-{fused}-{per_vehicle}")
 
 
-@functools.lru_cache(maxsize=32)
 def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool,
                         per_vehicle: bool, simulate=None):
     """The Monte Carlo of a chunk of nominal cells for one static structure (plant options and perturbation
-    model, scenario, vehicle count, dtype, implementation): ``(numbers, pp, cp, ok, cell_index) -> dict``.
-    The perturbation sizes (``numbers["perturbation"]``, replacing those of ``plant``) and the seed's root key
-    (``numbers["root_key"]``) are arguments, so sweeps and grid groups that differ only in them share one
-    compilation."""
+    model, scenario, vehicle count, dtype, implementation): ``(numbers, pp, cp, ok, cell_index) -> dict``
+    (traced inside :func:`_chunk_program`). The perturbation sizes (``numbers["perturbation"]``, replacing those
+    of ``plant``) and the seed's root key (``numbers["root_key"]``) are arguments, so sweeps and grid groups that
+    differ only in them share one compilation."""
     ctrl = LQGController()
 
     def montecarlo_cells(numbers, pp, cp, ok, cell_index):
@@ -472,7 +470,7 @@ def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh
             s.update(jax.vmap(lambda p, k: perturbation_draws(plant_n, p, k))(pp, keys))
         return s
 
-    return jax.jit(montecarlo_cells)
+    return montecarlo_cells
 
 
 def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
