@@ -2,11 +2,14 @@
 loads the saved program instead of tracing the function, and gives the jitted function's results exactly; and
 the stage timer, which counts the nested compile events of those programs once."""
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mcdesign.cache import exported_program
+from mcdesign.timing import Timer
 
 
 def test_second_use_loads_instead_of_tracing_and_equals_jit(tmp_path):
@@ -36,10 +39,6 @@ def test_second_use_loads_instead_of_tracing_and_equals_jit(tmp_path):
 def test_nested_compile_events_are_counted_once():
     """A section's compile time is the union of JAX's compile-event intervals: two events that end together
     (one nested in the other, as a cache lookup inside a compile) count once, never beyond the wall time."""
-    import time
-
-    from mcdesign.timing import Timer
-
     timer = Timer()
     with timer.section("stage"):
         time.sleep(0.05)
