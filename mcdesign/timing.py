@@ -15,7 +15,7 @@ from pathlib import Path
 
 import jax
 
-__all__ = ["Timer", "process_age_s"]
+__all__ = ["Timer", "process_age_s", "device_peak_bytes"]
 
 _OPEN: list["Timer"] = []
 
@@ -52,9 +52,22 @@ def process_age_s() -> float:
     return max(0.0, time.time() - start)
 
 
+def device_peak_bytes() -> int | None:
+    """The first device's peak memory in use so far [B] (``memory_stats()["peak_bytes_in_use"]``: GPUs; ``None``
+    where the backend keeps no statistics, as on CPUs)."""
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+    except Exception:  # noqa: BLE001 - backends without memory statistics raise various errors
+        return None
+    peak = stats.get("peak_bytes_in_use")
+    return int(peak) if peak is not None else None
+
+
 class Timer:
     """Named sections of a run: ``with timer.section("design"): ...``; :meth:`table` gives
-    ``{section: {"wall_s": ..., "compile_s": ...}}`` in the order the sections ran."""
+    ``{section: {"wall_s": ..., "compile_s": ..., "peak_bytes": ...}}`` in the order the sections ran.
+    ``peak_bytes`` (on devices that report it) is the device's peak memory in use since the process started, read
+    when the section ends: the first section whose value reaches the run's maximum is the one that needed it."""
 
     def __init__(self):
         self.sections: dict[str, dict[str, float]] = {}
@@ -84,4 +97,7 @@ class _Section:
         entry = self.timer.sections.setdefault(self.name, {"wall_s": 0.0, "compile_s": 0.0})
         entry["wall_s"] += t1 - self.t0
         entry["compile_s"] += _union_length([(a, b) for a, b in mine if b > a])
+        peak = device_peak_bytes()
+        if peak is not None:
+            entry["peak_bytes"] = float(peak)
         return False
