@@ -139,13 +139,252 @@ def extractor(name: str):
     return register
 
 
-def collect(runs: Path = RUNS_DIR) -> dict[str, str]:
-    """Every quoted number, from the run folders under ``runs`` (missing runs are skipped)."""
+def _results(folder: Path):
+    import xarray as xr
+    return xr.load_dataset(folder / "results.nc")
+
+
+def _json(folder: Path, name: str) -> dict:
+    return json.loads((folder / name).read_text())
+
+
+def _dim(ds, path: str) -> str:
+    """The dimension of a ``grid:`` axis over the config path ``path`` (its name, CF-safe or dotted)."""
+    for d in ds.dims:
+        if d in (path, path.replace(".", "_")) or ds[d].attrs.get("config_path") == path:
+            return d
+    raise KeyError(f"no dimension for {path} in {list(ds.dims)}")
+
+
+def _counts(da) -> "np.ndarray":
+    """A count variable as floats with NaN where no Monte Carlo ran (missing values, or the -1 marker)."""
+    import numpy as np
+    a = np.asarray(da.values, dtype=float)
+    return np.where(a < 0, np.nan, a)
+
+
+def _g(x: float, digits: int = 2) -> str:
+    """``x`` with ``digits`` significant digits in the docs' style (2.2e-4, 0.058, 4e-5)."""
+    if x == 0:
+        return "0"
+    e = math.floor(math.log10(abs(x)))
+    if -3 <= e < 4:
+        return f"{x:.{max(0, digits - 1 - e)}f}"
+    m = f"{x / 10 ** e:.{digits - 1}f}".rstrip("0").rstrip(".")
+    return f"{m}e{e}"
+
+
+def _pct(x: float, digits: int = 1) -> str:
+    return f"{100 * x:.{digits}f}"
+
+
+def _ci(failures: int, n: int) -> str:
+    """The 95 % Clopper-Pearson interval of ``failures`` of ``n`` as "a-b %" with whole percents."""
+    from mcdesign.binomial import clopper_pearson
+    lo, hi = clopper_pearson(failures, n)
+    return f"{100 * float(lo):.0f}-{100 * float(hi):.0f} %"
+
+
+def _fisher(a: int, b: int, n: int) -> str:
+    from mcdesign.binomial import fisher_exact
+    return _g(fisher_exact([[a, n - a], [b, n - b]])[1], 1)
+
+
+@extractor("paper_analyze")
+def _paper_analyze(folder: Path) -> dict[str, str]:
+    r = _json(folder, "analyze.json")
+    h, eq, sat = r["hover"], r["equilibrium"], r["saturation"]
+    w = h["omega_bar_BE_B"]
+    return {
+        "omega_bar": "({:.4f}, {:.4f}, {:.4f})".format(*w),
+        "f_bar": f"{h['f_bar']:.4f}",
+        "thrust_percent": _pct(h["thrust_fraction_of_max"]),
+        "s_bar_x": f"{eq['s_bar_C'][0]:.5f}",
+        "v_bar_y": f"{eq['v_bar_C'][1]:.4f}",
+        "p_sat": _g(10 ** sat["log10_p_sat"]),
+        "std_u": f"{sat['std_u']:.4f}",
+    }
+
+
+@extractor("default")
+def _default(folder: Path) -> dict[str, str]:
+    import numpy as np
+    ds = _results(folder)
+    f = _counts(ds["failures"])
+    cx, cy = ds.attrs["chosen_x"], ds.attrs["chosen_y"]
+    chosen = _counts(ds["failures"].sel(x=cx, y=cy, method="nearest"))
+    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    out = {"failures_total": f"{int(np.nansum(f))}", "failures_mean": f"{np.nanmean(f):.2f}",
+           "mc_cells": f"{int(np.isfinite(f).sum())}", "chosen_failures": f"{int(chosen)}"}
+    if n:
+        out["vehicles"] = f"{n}"
+    return out
+
+
+def _key(value) -> str:
+    """A grid value as a part of a key: 0.03 -> "0.03", 250.0 -> "250", "entries" -> "entries"."""
+    if isinstance(value, str):
+        return value
+    return f"{float(value):g}"
+
+
+def _one_cell(da):
+    """The value of a 1-cell design block (squeezes the y and x dims)."""
+    return da.squeeze([d for d in ("y", "x") if d in da.dims])
+
+
+@extractor("paper_sweep")
+def _paper_sweep(folder: Path) -> dict[str, str]:
+    ds = _results(folder)
+    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    f = int(_counts(_one_cell(ds["failures"])).item())
+    return {"failures": f"{f}", "vehicles": f"{n}", "interval": _ci(f, n),
+            "p_sat": _g(10 ** float(_one_cell(ds["log10_p_sat"]).item()))}
+
+
+@extractor("sensitivity_inertia")
+def _sensitivity_inertia(folder: Path) -> dict[str, str]:
+    ds = _results(folder)
+    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    dm, da = _dim(ds, "montecarlo.perturbation.inertia_model"), _dim(ds, "montecarlo.perturbation.inertia")
+    out = {"vehicles": f"{n}"}
+    fails = {}
+    for m in ds[dm].values:
+        for a in ds[da].values:
+            cell = {dm: m, da: a}
+            f = int(_counts(_one_cell(ds["failures"].sel(cell))).item())
+            fails[str(m), float(a)] = f
+            out[f"{m}.{_key(a)}"] = f"{f}"
+            out[f"{m}.{_key(a)}.interval"] = _ci(f, n)
+            if str(m) == "entries":
+                out[f"entries.{_key(a)}.nonphysical"] = f"{int(_one_cell(ds['inertia_draws_nonphysical'].sel(cell)).item())}"
+    for a in ds[da].values:
+        if ("entries", float(a)) in fails and ("principal", float(a)) in fails:
+            out[f"fisher.{_key(a)}"] = _fisher(fails["entries", float(a)], fails["principal", float(a)], n)
+    return out
+
+
+@extractor("sensitivity_maps")
+def _sensitivity_maps(folder: Path) -> dict[str, str]:
+    import numpy as np
+    ds = _results(folder)
+    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    dm = _dim(ds, "montecarlo.perturbation.inertia_model")
+    out = {"vehicles": f"{n}"}
+    for m in ds[dm].values:
+        f = _counts(ds["failures"].sel({dm: m}))
+        out[f"{m}.failures_total"] = f"{int(np.nansum(f))}"
+        out[f"{m}.mc_cells"] = f"{int(np.isfinite(f).sum())}"
+        out[f"{m}.vehicles_total"] = f"{int(np.isfinite(f).sum()) * n}"
+    return out
+
+
+def _paired(ds, path: str) -> dict[str, str]:
+    """Failures per grid point of a 1-cell design, with the per-vehicle pairing: the vehicles that fail at every
+    point, at some point, and Fisher's test of the two extreme points."""
+    import numpy as np
+    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    d = _dim(ds, path)
+    out = {"vehicles": f"{n}"}
+    failed = np.asarray(_one_cell(ds["failed"]).transpose(d, "vehicle").values, dtype=bool)
+    counts = failed.sum(axis=1)
+    for value, f in zip(ds[d].values, counts):
+        out[f"{_key(value)}"] = f"{int(f)}"
+        out[f"{_key(value)}.interval"] = _ci(int(f), n)
+        if "saturated_fraction" in ds:
+            sat = float(_one_cell(ds["saturated_fraction"].sel({d: value})).item())
+            out[f"{_key(value)}.saturated_percent"] = _pct(sat)
+    out["fail_everywhere"] = f"{int(failed.all(axis=0).sum())}"
+    out["fail_somewhere"] = f"{int(failed.any(axis=0).sum())}"
+    out["fisher_extremes"] = _fisher(int(counts.max()), int(counts.min()), n)
+    return out
+
+
+@extractor("sensitivity_rate")
+def _sensitivity_rate(folder: Path) -> dict[str, str]:
+    return _paired(_results(folder), "control.rate_hz")
+
+
+@extractor("sensitivity_actuator")
+def _sensitivity_actuator(folder: Path) -> dict[str, str]:
+    return _paired(_results(folder), "noise.actuator")
+
+
+def _comparison(folder: Path) -> dict[str, str]:
+    c = _json(folder, "comparison.json")
+    n = int(c["vehicles"]) if "vehicles" in c else None
+    out = {}
+    for name in ("best", "reference"):
+        d = c[name]
+        out[f"{name}.failures"] = f"{int(d['failures'])}"
+        lo, hi = d["interval"]
+        out[f"{name}.interval"] = f"{100 * lo:.1f}-{100 * hi:.1f} %"
+    out["p_value"] = _g(c["test"]["p_value"], 1)
+    out["verdict"] = c["test"]["verdict"]
+    if n:
+        out["vehicles"] = f"{n}"
+    return out
+
+
+for _name in ("reevaluate_4d_principal", "reevaluate_4d_entries", "reevaluate_2d_principal"):
+    extractor(_name)(_comparison)
+
+
+def _summarized(fn):
+    """An extractor of a run whose results file is too large to commit: computed from ``results.nc`` when it is
+    there (and kept in ``summary.json``), else read from ``summary.json``."""
+    def extract(folder: Path, write: bool = False) -> dict[str, str]:
+        if (folder / "results.nc").is_file():
+            numbers = fn(_results(folder))
+            if write:
+                (folder / "summary.json").write_text(json.dumps(numbers, indent=1) + "\n")
+            return numbers
+        return _json(folder, "summary.json")
+    extract.summarized = True
+    extract.__doc__ = fn.__doc__
+    return extract
+
+
+def _at(da, x: float, y: float) -> float:
+    return float(da.sel(x=x, y=y, method="nearest").item())
+
+
+@extractor("fig6_paper")
+@_summarized
+def _fig6_paper(ds) -> dict[str, str]:
+    import numpy as np
+    lp = ds["log10_p_sat"]
+    hover = np.asarray(ds["hover_ok"].values, dtype=bool)
+    i = int(np.nanargmin(lp.values))
+    iy, ix = np.unravel_index(i, lp.shape)
+    cx, cy = ds.attrs["chosen_x"], ds.attrs["chosen_y"]
+    return {"cells": f"{hover.size:,}", "hover_cells": f"{int(hover.sum()):,}",
+            "chosen_log10_p": f"{_at(lp, cx, cy):.2f}", "min_log10_p": f"{float(lp.values[iy, ix]):.3f}",
+            "min_at": f"({float(ds.x[ix]):.3f}, {float(ds.y[iy]):.3f})"}
+
+
+@extractor("fig7_paper")
+@_summarized
+def _fig7_paper(ds) -> dict[str, str]:
+    import numpy as np
+    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    f = _counts(ds["failures"])
+    ok = np.isfinite(f)
+    cx, cy = ds.attrs["chosen_x"], ds.attrs["chosen_y"]
+    return {"mc_cells": f"{int(ok.sum())}", "vehicles": f"{n}", "best": f"{int(np.nanmin(f))}",
+            "chosen": f"{int(_at(ds['failures'], cx, cy))}", "median": f"{np.nanmedian(f):.0f}",
+            "all_fail_cells": f"{int((f[ok] == n).sum())}"}
+
+
+def collect(runs: Path = RUNS_DIR, write: bool = False) -> dict[str, str]:
+    """Every quoted number, from the run folders under ``runs`` (missing runs are skipped); ``write`` keeps the
+    summaries of the runs whose results files are not committed."""
     numbers: dict[str, str] = {}
     for name, fn in EXTRACTORS.items():
         folder = runs / name
         if folder.is_dir():
-            for key, text in fn(folder).items():
+            found = fn(folder, write) if getattr(fn, "summarized", False) else fn(folder)
+            for key, text in found.items():
                 numbers[f"{name}.{key}"] = text
     return dict(sorted(numbers.items()))
 
@@ -187,7 +426,7 @@ def main(argv=None) -> int:
     if args.command == "run":
         return cmd_run(args.names, args.runs, args.jobs)
     if args.command == "collect":
-        numbers = collect(args.runs)
+        numbers = collect(args.runs, write=True)
         NUMBERS.write_text(json.dumps(numbers, indent=1) + "\n")
         print(f"{len(numbers)} numbers -> {NUMBERS.relative_to(ROOT)}")
         return 0
