@@ -20,6 +20,10 @@ paths are selected explicitly (``precision: float32`` in configs). JAX's persist
 
 import os as _os
 
+from . import interrupts as _interrupts
+
+_interrupts.exit_during_startup()  # the ``mcdesign`` command: a signal while it imports ends it with one line
+
 # XLA's CPU runtime can deadlock when several batched LAPACK kernels (LU, triangular solves, SVD) share a small
 # thread pool (seen on 2-core machines: every thread waits on work queued behind itself). The concurrency-
 # optimized scheduler is what interleaves them; turning it off removes the hang. The flag only concerns the CPU

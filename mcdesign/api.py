@@ -79,11 +79,12 @@ def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
 
 def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
           resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None,
-          per_vehicle: bool = False, force: bool = False):
+          per_vehicle: bool = False, force: bool = False, break_lock: bool = False):
     """Evaluate the config's grid study and return its ``xarray.Dataset``.
 
-    With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; ``resume=False`` discards them),
-    ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``.
+    With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; a folder holding another config's
+    work is refused, ``resume=False`` discards it), ``OUT/results.nc``, figures, and ``record`` recorded closed
+    loops in ``OUT/trajectories.npz``; ``break_lock`` removes the folder's lock whoever holds it.
     ``per_vehicle``: keep every Monte Carlo vehicle's outcome and perturbation draws (dims ``(y, x, vehicle)``;
     models that do not offer it raise a :class:`ConfigError` naming ``--per-vehicle``). ``force``: run beyond
     the sanity limits on cells and vehicle-steps (:data:`mcdesign.sweeps.LIMITS`)."""
@@ -95,7 +96,8 @@ def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides
         make = _offered(spec, "study")
         options = _study_options(spec, per_vehicle=per_vehicle)
         study = GridStudy(spec, cfg, **options) if getattr(cfg, "grid", None) else make(cfg, **options)
-    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer, force=force)
+    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer, force=force,
+                     break_lock=break_lock)
 
 
 def _study_options(spec: ModelSpec, **options) -> dict:

@@ -3,7 +3,8 @@
 ``mcdesign analyze | sweep | plot | simulate | optimize | config show | config schema``; every command that
 takes a config also takes ``--set dotted.key=value`` (repeatable). Exit codes: 0 success (a design without hover
 is a result, not an error), 2 bad input (one line naming the field), 1 an internal error (one line; ``-v``
-shows the traceback), 130 interrupted.
+shows the traceback), 130, 143 or 129 ended by SIGINT, SIGTERM or SIGHUP (``128 + signal``; a sweep keeps its
+completed chunks and releases its lock, see :mod:`mcdesign.interrupts`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ import yaml
 
 from . import api
 from .version import __version__
-from .config import ConfigError, ResultsError
+from . import interrupts
+from .config import ConfigError, OutputError, ResultsError
 from .logs import configure
 from .metrics import to_jsonable
 from .registry import MODELS, model_spec
@@ -65,7 +67,7 @@ def cmd_sweep(args) -> int:
     timer = Timer()
     timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
     api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer,
-              per_vehicle=args.per_vehicle, force=args.force)
+              per_vehicle=args.per_vehicle, force=args.force, break_lock=args.break_lock)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
@@ -120,7 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true",
                    help="continue from the checkpoints in --out (the default: rerunning always continues)")
-    s.add_argument("--restart", action="store_true", help="discard existing checkpoints in --out")
+    s.add_argument("--restart", action="store_true",
+                   help="discard the checkpoints, results and figures in --out (those of another config too)")
+    s.add_argument("--break-lock", action="store_true",
+                   help="remove the lock of --out left by a sweep that no longer runs (e.g. on another host)")
     s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
     s.add_argument("--force", action="store_true",
                    help="run beyond the sanity limits on cells and vehicle-steps (a deliberately large sweep)")
@@ -172,6 +177,20 @@ def check_backend() -> None:
 
 
 def main(argv=None) -> int:
+    with interrupts.raising_on_signals():
+        try:
+            rc = _main(argv)
+            interrupts.check()  # a signal whose exception a library swallowed still ends the run
+            return rc
+        except KeyboardInterrupt as e:
+            signum = e.signum if isinstance(e, interrupts.Interrupted) else interrupts.SIGNALS[0]
+            name = "interrupted" if signum == interrupts.SIGNALS[0] else f"terminated by {e}"
+            print(f"mcdesign: {name} (completed chunks are checkpointed and the lock released; rerun the same "
+                  f"command to continue)", file=sys.stderr)
+            return interrupts.exit_code(signum)
+
+
+def _main(argv) -> int:
     startup = process_age_s()
     args = build_parser().parse_args(argv)
     args.startup_s = startup
@@ -182,14 +201,10 @@ def main(argv=None) -> int:
         if args.command != "config":
             check_backend()
         return args.func(args)
-    except ConfigError as e:  # a ResultsError (missing or unreadable results) is no config error
-        kind = "error" if isinstance(e, ResultsError) else "config error"
+    except ConfigError as e:  # missing or unreadable results, an unusable output folder: no config error
+        kind = "error" if isinstance(e, (ResultsError, OutputError)) else "config error"
         print(f"mcdesign: {kind}: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("mcdesign: interrupted (completed chunks are checkpointed; rerun the same command to continue)",
-              file=sys.stderr)
-        return 130
     except Exception as e:  # noqa: BLE001 - the one place that turns an internal error into one line
         if args.verbose:
             traceback.print_exc()

@@ -18,8 +18,8 @@ import numpy as np
 import pydantic
 import yaml
 
-__all__ = ["ConfigError", "ConfigModel", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
-           "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
+__all__ = ["ConfigError", "ResultsError", "OutputError", "ConfigModel", "load_yaml", "parse_scalar",
+           "apply_overrides", "validate_config", "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
 
 
 class ConfigError(ValueError):
@@ -33,6 +33,11 @@ class ConfigError(ValueError):
 
 class ResultsError(ConfigError):
     """Missing or unreadable sweep results: ``field`` is the path (the CLI exits 2 with ``mcdesign: error:``)."""
+
+
+class OutputError(ConfigError):
+    """An output folder that cannot be used as it is: locked by another sweep, or holding another config's
+    checkpoints or results (the CLI exits 2 with ``mcdesign: error:``)."""
 
 
 class _Loader(yaml.SafeLoader):

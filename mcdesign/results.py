@@ -3,7 +3,8 @@ atomic small files (checkpoints, manifests, summaries).
 
 Every file is written atomically: a temporary file in the same folder (named ``.NAME.*.tmp``), fsynced, then
 ``os.replace``, so a killed process leaves either the old file or the new one, never half of one; a temporary
-file left by a killed process is removed by :func:`remove_stale_temporaries`. Files get the permissions the
+file left by a killed process is removed by :func:`remove_stale_temporaries` (in a sweep's folder only by the
+sweep that holds its lock: another process's temporary may be a write in progress). Files get the permissions the
 umask allows (0644 under umask 022), like any file the user creates, so collaborators on a shared filesystem can
 read them.
 """
@@ -22,7 +23,7 @@ import xarray as xr
 from .config import ResultsError
 
 __all__ = ["atomic_write_bytes", "write_dataset", "read_dataset", "save_npz", "load_npz",
-           "remove_stale_temporaries", "NETCDF_ENGINE"]
+           "remove_stale_temporaries", "read_attributes", "NETCDF_ENGINE"]
 
 NETCDF_ENGINE = "h5netcdf"  # netCDF4/HDF5 with zlib compression (the 0.001 m grids are large)
 
@@ -52,7 +53,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 
 def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
-    """Delete the ``.NAME.*.tmp`` files that a killed :func:`atomic_write_bytes` left in ``folder``."""
+    """Delete the ``.NAME.*.tmp`` files that a killed :func:`atomic_write_bytes` left in ``folder``. Only a
+    process that owns the folder may call it (a sweep holding the folder's lock): a temporary of a live writer
+    is indistinguishable from a stale one."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
@@ -102,6 +105,16 @@ def read_dataset(path: str | os.PathLike) -> xr.Dataset:
             ds[name] = var.astype(bool)
             ds[name].attrs.pop("dtype", None)
     return ds
+
+
+def read_attributes(path: str | os.PathLike) -> dict:
+    """The global attributes of a results file, without reading its variables; a :class:`ResultsError`
+    naming the file when it cannot be opened."""
+    try:
+        with xr.open_dataset(path, engine=NETCDF_ENGINE) as ds:
+            return dict(ds.attrs)
+    except Exception as e:  # noqa: BLE001 - whatever the netCDF backends raise for a damaged file
+        raise ResultsError(str(path), f"not a readable results file ({type(e).__name__})") from None
 
 
 def save_npz(path: str | os.PathLike, **arrays) -> None:

@@ -9,11 +9,12 @@ the per-cell arrays become an ``xarray.Dataset``. :func:`run_sweep` does the res
 * each :class:`Stage` runs over its cells in chunks of ``chunk_size`` (padded to a multiple of the local device
   count by repeating the last cell, so every chunk has the same shape and compiles once); its ``compute``
   sees the global cell indices of one chunk and the complete results of the earlier stages;
-* with an output folder (locked against a second sweep), every finished chunk is checkpointed as
-  ``OUT/checkpoints/STAGE_cFIRST_nCOUNT.npz`` (self-describing: stage, cells, config hash, format) next to a
-  manifest holding the config hash: rerunning the same command continues where it stopped (with any chunk
-  size or device count), a changed config or ``restart=True`` discards the checkpoints, a damaged checkpoint
-  is recomputed, and the results file is written atomically at the end;
+* with an output folder (locked against a second sweep before anything in it is touched), every finished
+  chunk is checkpointed as ``OUT/checkpoints/STAGE_cFIRST_nCOUNT.npz`` (self-describing: stage, cells, config
+  hash, format) next to a manifest holding the config hash: rerunning the same command continues where it
+  stopped (with any chunk size or device count), a folder holding another config's checkpoints or results is
+  refused and ``restart=True`` discards them (and the figures), a damaged checkpoint is recomputed, and the
+  results file (attribute ``config_hash``) is written atomically at the end;
 * with ``jax.distributed`` initialized, process ``p`` of ``P`` evaluates the chunks ``i`` with ``i % P == p``
   (a shared filesystem is assumed); after a barrier, process 0 gathers them and writes the results.
 """
@@ -43,14 +44,16 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .version import __version__
 from .cf import CONVENTIONS
-from .config import ConfigError
+from . import interrupts
+from .config import ConfigError, OutputError
 from .logs import Progress, logger
 from .timing import Timer
-from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, save_npz, write_dataset
+from .results import (atomic_write_bytes, load_npz, read_attributes, remove_stale_temporaries, save_npz,
+                      write_dataset)
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
            "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "check_workload",
-           "memory_bytes", "LIMITS"]
+           "memory_bytes", "LIMITS", "claim_output_folder"]
 
 Arrays = Mapping[str, np.ndarray]
 
@@ -185,56 +188,130 @@ def config_hash(config: Any) -> str:
 
 
 class OutputLock:
-    """An exclusive lock on an output folder: ``OUT/.lock`` holds the host and pid of the sweep that writes
-    there. A second sweep into the same folder is refused (a :class:`ConfigError` naming the holder); a lock
-    whose process is gone (same host) is taken over with a message."""
+    """An exclusive lock on an output folder: ``OUT/.lock`` holds the host, pid and start time of the sweep
+    that writes there, created whole (a hard link of a complete file) so that no other sweep ever reads it
+    half-written.
 
-    def __init__(self, out: Path):
+    A second sweep into the folder is refused with an :class:`OutputError` naming the holder; for a holder on
+    another host (whose process cannot be checked from here) the message says how to check it and how to break
+    the lock (``--break-lock``, or deleting ``OUT/.lock``). A lock whose process is gone (same host), and a lock
+    that does not name a host and a positive integer pid (unreadable, not JSON, a JSON list, ``"pid": "abc"``,
+    ``-1``), is taken over with a warning; ``break_lock=True`` takes over any lock, with a warning naming its
+    holder. On exit the lock is removed if it is still this process's.
+    """
+
+    def __init__(self, out: Path, *, break_lock: bool = False):
         self.path = out / ".lock"
-        self.held = False
+        self.break_lock = break_lock
+        self.content: bytes | None = None
 
     def __enter__(self):
-        me = {"host": socket.gethostname(), "pid": os.getpid()}
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-            except FileExistsError:
-                holder = self._holder()
-                if holder is not None and not self._stale(holder):
-                    raise ConfigError("--out", f"{self.path.parent} is in use by another sweep (pid "
-                                      f"{holder.get('pid')} on {holder.get('host')}); wait for it, or use "
-                                      f"another folder") from None
-                _log(f"taking over the stale lock {self.path} (its process {holder} is gone)", logging.WARNING)
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
-            self.held = True
-            return self
-        raise ConfigError("--out", f"could not lock {self.path.parent}")
+        me = {"host": socket.gethostname(), "pid": os.getpid(),
+              "started": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        data = json.dumps(me).encode()
+        breakable = self.break_lock
+        if self.path.is_dir():
+            raise OutputError("--out", f"{self.path} is a folder, not a lock file; remove it")
+        for _ in range(3):
+            if self._create(data):
+                self.content = data
+                return self
+            holder, problem = self._read()
+            if breakable:
+                breakable = False  # once: a lock taken after ours was broken belongs to a live sweep
+                _log(f"breaking the lock {self.path} (--break-lock; it named {self._describe(holder, problem)})",
+                     logging.WARNING)
+            elif problem is not None:
+                _log(f"taking over the lock {self.path}: it is stale ({problem})", logging.WARNING)
+            elif self._gone(holder):
+                _log(f"taking over the stale lock {self.path} (its process, pid {holder['pid']} on this host, "
+                     f"is gone)", logging.WARNING)
+            else:
+                raise OutputError("--out", self._refusal(holder))
+            self.path.unlink(missing_ok=True)
+        raise OutputError("--out", f"could not lock {self.path.parent}: other sweeps keep taking its lock")
 
     def __exit__(self, *exc):
-        if self.held:
-            self.path.unlink(missing_ok=True)
+        if self.content is not None:
+            try:
+                if self.path.read_bytes() == self.content:  # not a lock another sweep took after --break-lock
+                    self.path.unlink()
+            except OSError:
+                pass
+            self.content = None
         return False
 
-    def _holder(self) -> dict | None:
+    def _create(self, data: bytes) -> bool:
+        """Create the lock holding ``data``; False if a lock exists."""
+        tmp = self.path.with_name(f".lock.{socket.gethostname()}.{os.getpid()}.new")
         try:
-            return json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            return None  # unreadable: a lock written by a process killed mid-write
+            tmp.write_bytes(data)
+            try:
+                os.link(tmp, self.path)
+                return True
+            except FileExistsError:
+                return False
+            except OSError:  # a filesystem without hard links: an exclusive create, then the content
+                try:
+                    fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+                except FileExistsError:
+                    return False
+                with os.fdopen(fd, "wb") as f:
+                    f.write(data)
+                return True
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _read(self) -> tuple[dict | None, str | None]:
+        """``(holder, None)`` for a well-formed lock, ``(None or what was read, why it is malformed)`` else."""
+        try:
+            text = self.path.read_text()
+        except FileNotFoundError:
+            return None, "it vanished while being read"
+        except (OSError, UnicodeDecodeError) as e:
+            return None, f"unreadable: {type(e).__name__}"
+        try:
+            holder = json.loads(text)
+        except ValueError:
+            return None, f"not JSON: {text[:40]!r}"
+        if not isinstance(holder, dict):
+            return None, f"a JSON {type(holder).__name__}, not a mapping"
+        pid, host = holder.get("pid"), holder.get("host")
+        if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
+            return holder, f"its pid {pid!r} is not a positive integer"
+        if not isinstance(host, str) or not host:
+            return holder, f"its host {host!r} is not a host name"
+        return holder, None
 
     @staticmethod
-    def _stale(holder: dict) -> bool:
-        if holder.get("host") != socket.gethostname():
-            return False  # another host's process cannot be checked: assume it runs
+    def _gone(holder: dict) -> bool:
+        """True when the holder ran on this host and its process no longer exists."""
+        if holder["host"] != socket.gethostname():
+            return False  # another host's process cannot be checked from here: assume it runs
         try:
-            os.kill(int(holder["pid"]), 0)
+            os.kill(holder["pid"], 0)
         except ProcessLookupError:
             return True
-        except (PermissionError, KeyError, TypeError, ValueError):
-            return False
+        except PermissionError:
+            return False  # another user's live process
+        except (OverflowError, OSError):
+            return True  # a pid no process can have
         return False
+
+    @staticmethod
+    def _describe(holder: dict | None, problem: str | None) -> str:
+        if problem is not None:
+            return f"nothing valid: {problem}"
+        return f"pid {holder['pid']} on {holder['host']}, started {holder.get('started', 'at an unknown time')}"
+
+    def _refusal(self, holder: dict) -> str:
+        folder, pid, host = self.path.parent, holder["pid"], holder["host"]
+        since = f", started {holder['started']}" if holder.get("started") else ""
+        if host == socket.gethostname():
+            return (f"{folder} is in use by another sweep (pid {pid} on {host}{since}); wait for it to finish, "
+                    f"or use another --out")
+        return (f"{folder} is locked by a sweep on another host (pid {pid} on {host}{since}); if it no longer "
+                f"runs (check: ssh {host} ps -p {pid}), rerun with --break-lock or delete {self.path}")
 
 
 def check_output_folder(out: Path) -> None:
@@ -249,6 +326,62 @@ def check_output_folder(out: Path) -> None:
         raise ConfigError("--out", f"{out} is not writable")
 
 
+FIGURE_SUFFIXES = (".png", ".svg")
+"""The files of an output folder's top level that ``--restart`` discards as figures (what
+:func:`mcdesign.plots.save_figure` writes)."""
+
+
+def _sweep_outputs(out: Path) -> list[Path]:
+    """What a sweep (and ``mcdesign plot``) wrote into ``out``: checkpoints, results, trajectories, figures."""
+    named = [out / n for n in ("checkpoints", "results.nc", "trajectories.npz")]
+    figures = sorted(p for p in out.iterdir() if p.suffix in FIGURE_SUFFIXES and not p.is_dir())
+    return [p for p in named if p.exists() or p.is_symlink()] + figures
+
+
+def _other_config(out: Path, chash: str) -> tuple[str, str] | None:
+    """``(what, its config hash)`` when ``out`` holds checkpoints or results of a config other than ``chash``."""
+    manifest = out / "checkpoints" / "manifest.json"
+    try:
+        old = json.loads(manifest.read_text()).get("config_hash")
+    except (OSError, ValueError, AttributeError):
+        old = None  # missing or damaged: CheckpointStore discards its checkpoints with a warning
+    if old is not None and old != chash:
+        return "checkpoints", str(old)
+    results = out / "results.nc"
+    if results.exists():
+        try:
+            old = read_attributes(results).get("config_hash")
+        except ConfigError:
+            return "results.nc (unreadable)", "unknown"
+        if old != chash:
+            return "results", str(old or "unknown")
+    return None
+
+
+def claim_output_folder(out: Path, chash: str, restart: bool) -> None:
+    """Make a locked output folder ready for the sweep of config hash ``chash`` (process 0, holding the
+    :class:`OutputLock`): remove the temporaries killed writes left; refuse a folder that holds the checkpoints
+    or results of another config (an :class:`OutputError` naming both config hashes), unless ``restart``;
+    with ``restart``, delete its checkpoints, results, trajectories and figures, with a warning listing them,
+    so that nothing of an earlier run remains next to the new results."""
+    remove_stale_temporaries(out)
+    if restart:
+        gone = []
+        for p in _sweep_outputs(out):
+            folder = p.is_dir() and not p.is_symlink()
+            shutil.rmtree(p) if folder else p.unlink()
+            gone.append(p.name + ("/" if folder else ""))
+        if gone:
+            _log(f"--restart: discarded {', '.join(gone)} in {out}", logging.WARNING)
+        return
+    other = _other_config(out, chash)
+    if other is not None:
+        what, old = other
+        raise OutputError("--out", f"{out} holds the {what} of another config or mcdesign version (config hash "
+                          f"{old}; this run: {chash}); rerun with --restart to discard them, or use another "
+                          f"--out")
+
+
 class CheckpointStore:
     """Per-chunk results of one sweep: files under ``OUT/checkpoints`` or, without ``out``, memory.
 
@@ -256,10 +389,12 @@ class CheckpointStore:
     indices, config hash and format version, all verified on load. A file that does not verify (truncated,
     another config's, another stage's) is reported by name and its cells are computed again. Checkpoints are
     keyed by cells, not by chunk positions, so a sweep resumed with another chunk size or device count reuses
-    every cell already done.
+    every cell already done. The folder's manifest holds the config hash: checkpoints without a readable
+    manifest are discarded with a warning; a folder of another config is refused before (see
+    :func:`claim_output_folder`).
     """
 
-    def __init__(self, out: Path | None, chash: str, restart: bool):
+    def __init__(self, out: Path | None, chash: str):
         self.dir = None if out is None else out / "checkpoints"
         self.hash = chash
         self.memory: dict[tuple[str, int], dict] = {}
@@ -267,17 +402,20 @@ class CheckpointStore:
             return
         manifest = self.dir / "manifest.json"
         if jax.process_index() == 0:
-            old = None
-            if manifest.exists():
+            if self.dir.exists():
                 try:
-                    old = json.loads(manifest.read_text()).get("config_hash")
+                    old, why = json.loads(manifest.read_text()).get("config_hash"), "a manifest without a hash"
+                except FileNotFoundError:
+                    old, why = None, "no valid manifest"
                 except (OSError, ValueError, AttributeError):
-                    _log(f"unreadable manifest {manifest}: discarding the checkpoints", logging.WARNING)
-            if self.dir.exists() and (restart or old != self.hash):
-                if any(self.dir.glob("*.npz")):
-                    why = "--restart given" if restart else ("the config changed" if old else "no valid manifest")
-                    _log(f"discarding checkpoints in {self.dir} ({why})")
-                shutil.rmtree(self.dir)
+                    old, why = None, "unreadable manifest"
+                if old is not None and old != self.hash:
+                    raise OutputError("--out", f"{self.dir} holds the checkpoints of another config (config hash "
+                                      f"{old}; this run: {self.hash}); rerun with --restart to discard them")
+                if old is None:
+                    if any(self.dir.glob("*.npz")):
+                        _log(f"discarding checkpoints in {self.dir} ({why})", logging.WARNING)
+                    shutil.rmtree(self.dir)
             remove_stale_temporaries(self.dir)
             if not manifest.exists():
                 atomic_write_bytes(manifest, json.dumps({"config_hash": self.hash, "format": CHECKPOINT_FORMAT,
@@ -348,6 +486,7 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
     bar = Progress(sum(min(chunk, todo_cells.size - i * chunk) for i in mine), stage.label, stage.unit,
                    enabled=progress and pid == 0)
     for i in mine:
+        interrupts.check()  # a signal whose exception was swallowed ends the sweep before the next chunk
         part = todo_cells[i * chunk:(i + 1) * chunk]
         res = stage.compute(pad_rows(part, chunk), done)
         store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
@@ -487,11 +626,13 @@ def provenance() -> dict:
 
 
 def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = False, record: int = 0,
-              progress: bool = True, timer: Timer | None = None, force: bool = False):
+              progress: bool = True, timer: Timer | None = None, force: bool = False, break_lock: bool = False):
     """Evaluate every cell of ``study`` and return its ``xarray.Dataset``.
 
-    With ``out``: the folder is checked and locked first (one sweep per folder), checkpoints go to
-    ``OUT/checkpoints`` (rerunning continues; ``restart`` discards them), the results to ``OUT/results.nc``
+    With ``out``: the folder is checked and locked first (one sweep per folder, ``--restart`` included; nothing
+    in it is touched before; ``break_lock`` takes over any lock), checkpoints go to ``OUT/checkpoints``
+    (rerunning continues; a folder holding another config's work is refused, ``restart`` discards it, see
+    :func:`claim_output_folder`), the results to ``OUT/results.nc``
     (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and the study's figures
     next to them. Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
     it) go to the attribute ``timing_json`` (``timer`` may hold sections timed before, e.g. config loading).
@@ -506,8 +647,7 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
         return _sweep(study, None, restart, record, progress, timer, force)
     if jax.process_index() == 0:
         check_output_folder(out)
-        remove_stale_temporaries(out)
-        with OutputLock(out):
+        with OutputLock(out, break_lock=break_lock):
             return _sweep(study, out, restart, record, progress, timer, force)
     return _sweep(study, out, restart, record, progress, timer, force)
 
@@ -517,7 +657,10 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
     t0 = time.time()
     grid = Grid(study.axes())
     check_workload(study, grid, force=force)
-    store = CheckpointStore(out, config_hash(study.config), restart)
+    chash = config_hash(study.config)
+    if out is not None and jax.process_index() == 0:
+        claim_output_folder(out, chash, restart)
+    store = CheckpointStore(out, chash)
     results: dict[str, np.ndarray] = {}
     for stage in study.stages(grid):
         _merge(results, stage, _run_stage(stage, grid, results, store, progress, timer))
@@ -527,6 +670,7 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
         ds = study.to_dataset(grid, results)
         cfg = study.config.to_dict() if hasattr(study.config, "to_dict") else study.config
         ds.attrs.update({"Conventions": CONVENTIONS, "model": study.model, "seed": int(study.seed),
+                         "config_hash": chash,
                          "config_yaml": yaml.safe_dump(cfg, sort_keys=False), **provenance()})
     if out is not None and jax.process_index() == 0:
         with timer.section("plot"):

@@ -32,7 +32,8 @@ from mcdesign.config import ConfigError, load_yaml
 from mcdesign.monospinner.study import MonospinnerStudy
 from mcdesign.results import load_npz, read_dataset, save_npz
 from tests.conftest import FOUR_DEVICES_XLA_FLAGS
-from mcdesign.sweeps import check_workload, Grid
+from mcdesign.sweeps import Grid, OutputLock, check_workload, config_hash
+from mcdesign.logs import configure
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -123,6 +124,53 @@ def test_sigkill_in_a_stage_then_rerun_is_identical(ref, tmp_path, i):
     assert_same(read_dataset(out / "results.nc"), ds)
 
 
+# SIGTERM (a scheduler's time limit, `timeout`, `kill`) and SIGHUP: the same stages, plus the end of the run
+# (gather, dataset, figures, write: the signal is sent when the last Monte Carlo checkpoint appears).
+TERMS = [("hover1", signal.SIGTERM), ("design", signal.SIGTERM), ("montecarlo", signal.SIGTERM),
+         ("end", signal.SIGTERM), ("montecarlo", signal.SIGHUP)]
+
+
+@pytest.mark.parametrize("stage,signum", TERMS, ids=[f"{s}-{signal.Signals(n).name}" for s, n in TERMS])
+def test_sigterm_in_a_stage_releases_the_lock_and_resumes_identically(ref, tmp_path, stage, signum):
+    path, ref_out, ds = ref
+    out = tmp_path / "run"
+    if stage == "end":
+        glob, n = "montecarlo_c*.npz", len(list((ref_out / "checkpoints").glob("montecarlo_c*.npz")))
+    else:
+        glob, n = f"{stage}_c*.npz", int(KILLS[STAGES.index(stage)])
+    p = _cli_proc(["sweep", path, "--out", out])
+    _wait_for(p, out / "checkpoints", glob, n)
+    p.send_signal(signum)
+    text = p.communicate(timeout=300)[0].decode()
+    if stage == "end" and p.returncode == 0:
+        pytest.skip("the run ended before the signal arrived")  # a race the fixed checkpoint count loses
+    assert p.returncode == 128 + signum, text
+    last = _lines(text)[-1]
+    assert last.startswith(f"mcdesign: terminated by {signal.Signals(signum).name}") and "Traceback" not in text, text
+    assert not (out / ".lock").exists()
+    assert len(list((out / "checkpoints").glob(glob))) >= n  # completed chunks are kept
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 0, err
+    assert "stale" not in err and "resuming" in err, err
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+@pytest.mark.parametrize("signum,delay", [(signal.SIGINT, 0.3), (signal.SIGINT, 1.0), (signal.SIGINT, 2.0),
+                                          (signal.SIGTERM, 0.6)], ids=["INT-0.3s", "INT-1s", "INT-2s", "TERM-0.6s"])
+def test_signal_during_startup_is_one_line(ref, tmp_path, signum, delay):
+    """A signal while the command imports and loads its config: one line, exit 128 + signal, and no results
+    (never a traceback, never a run that goes on)."""
+    path, _, _ = ref
+    out = tmp_path / "run"
+    p = _cli_proc(["sweep", path, "--out", out])
+    time.sleep(delay)
+    p.send_signal(signum)
+    text = p.communicate(timeout=300)[0].decode()
+    assert p.returncode == 128 + signum, text
+    assert "Traceback" not in text and _lines(text)[-1].startswith("mcdesign: "), text
+    assert not (out / "results.nc").exists() and not (out / ".lock").exists()
+
+
 # ----------------------------------------------------------------------------------------------------------
 # damaged and foreign checkpoints, manifests, configs
 # ----------------------------------------------------------------------------------------------------------
@@ -177,21 +225,52 @@ def test_damaged_manifest_discards_the_checkpoints(ref, tmp_path, damage):
     assert_same(read_dataset(out / "results.nc"), ds)
 
 
-def test_second_config_into_the_same_folder_holds_only_its_numbers(ref, tmp_path):
+def _snapshot(folder: Path) -> dict:
+    """Every file under ``folder`` (relative name -> bytes)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_changed_config_is_refused_then_restart_discards_it(ref, tmp_path):
+    """The issue's case: a finished folder rerun with ``--set sweep.metrics=[saturation]``. Without --restart:
+    exit 2 naming both config hashes, every byte of the folder unchanged. With ``-q --restart``: a warning
+    (shown under -q) lists what was discarded, the results equal the new config run alone, and no figure of
+    the old run (fig7_montecarlo) remains."""
     path, ref_out, ds = ref
     out = tmp_path / "run"
     shutil.copytree(ref_out, out)
-    other = tmp_path / "other.yaml"
-    other.write_text(yaml.safe_dump(_config(seed=11)))
-    fresh = mcdesign.api.sweep(other, progress=False)  # the second config alone, nothing written
-    rc, _, err = run_cli(["sweep", other, "--out", out])
+    before = _snapshot(out)
+    assert (out / "fig7_montecarlo.png").exists()
+    changed = ["--set", "sweep.metrics=[saturation]"]
+    old_hash = json.loads((out / "checkpoints" / "manifest.json").read_text())["config_hash"]
+    new_hash = config_hash(mcdesign.load_config(path, ["sweep.metrics=[saturation]"]))
+    rc, _, err = run_cli(["sweep", path, "--out", out, *changed])
+    assert rc == 2
+    lines = _lines(err)
+    assert len(lines) == 1 and lines[0].startswith("mcdesign: error: --out:"), err
+    assert old_hash in lines[0] and new_hash in lines[0] and "--restart" in lines[0], err
+    assert _snapshot(out) == before
+    fresh = mcdesign.api.sweep(path, overrides=["sweep.metrics=[saturation]"], progress=False)
+    rc, _, err = run_cli(["-q", "sweep", path, "--out", out, "--restart", *changed])
     assert rc == 0, err
-    assert "discarding checkpoints" in err and "the config changed" in err
+    assert any("--restart: discarded" in ln and "checkpoints/" in ln and "results.nc" in ln
+               and "fig7_montecarlo.png" in ln for ln in _lines(err)), err
     got = read_dataset(out / "results.nc")
-    assert got.attrs["seed"] == 11
+    assert got.attrs["config_hash"] == new_hash and "failures" not in got
     assert_same(got, fresh)
-    assert not np.array_equal(got["median_final_distance"].values, ds["median_final_distance"].values,
-                              equal_nan=True)
+    assert not (out / "fig7_montecarlo.png").exists() and not (out / "fig7_montecarlo.svg").exists()
+    assert (out / "fig6_saturation.png").exists()
+
+
+def test_results_of_another_config_without_checkpoints_are_refused(ref, tmp_path):
+    """Only a results.nc (its checkpoints deleted) of another seed: refused, the file unchanged."""
+    path, ref_out, _ = ref
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copy(ref_out / "results.nc", out / "results.nc")
+    before = _snapshot(out)
+    rc, _, err = run_cli(["sweep", path, "--out", out, "--set", "sweep.seed=11"])
+    assert rc == 2 and len(_lines(err)) == 1 and "holds the results of another config" in err, err
+    assert _snapshot(out) == before
 
 
 def test_device_count_change_between_runs(ref, tmp_path):
@@ -215,21 +294,69 @@ def test_device_count_change_between_runs(ref, tmp_path):
 # locks and unwritable outputs
 # ----------------------------------------------------------------------------------------------------------
 
-def test_concurrent_run_is_refused_naming_the_holder(ref, tmp_path):
+def test_a_locked_folder_is_untouched_by_a_refused_sweep(ref, tmp_path):
+    """While a sweep runs, a second one of another config with --restart is refused (exit 2, one line naming
+    the holder, not a config error) and touches nothing: the checkpoints and a temporary file of the first
+    (a write in progress on slow storage) are still there."""
     path, _, _ = ref
     out = tmp_path / "run"
     p = _cli_proc(["sweep", path, "--out", out])
     try:
-        t0 = time.time()
-        while not (out / ".lock").exists() and time.time() - t0 < 120 and p.poll() is None:
-            time.sleep(0.02)
-        rc, _, err = run_cli(["sweep", path, "--out", out])
+        _wait_for(p, out / "checkpoints", "*.npz", 1)
+        pending = out / ".results.nc.x1y2.tmp"
+        pending.write_bytes(b"a write in progress")
+        kept = {q.name: q.read_bytes() for q in (out / "checkpoints").glob("*")}
+        rc, _, err = run_cli(["sweep", path, "--out", out, "--restart", "--set", "sweep.seed=11"])
+        assert pending.exists()
+        assert all((out / "checkpoints" / name).read_bytes() == data for name, data in kept.items())
     finally:
         p.send_signal(signal.SIGKILL)
         p.wait()
     assert rc == 2
     lines = _lines(err)
     assert len(lines) == 1 and f"pid {p.pid} on {socket.gethostname()}" in lines[0], err
+    assert lines[0].startswith("mcdesign: error: --out:"), err
+
+
+def test_lock_of_another_host_says_how_to_break_it(ref, tmp_path):
+    path, _, ds = ref
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".lock").write_text(json.dumps({"host": "node042", "pid": 24187, "started": "2026-12-18T03:00:00+00:00"}))
+    rc, _, err = run_cli(["sweep", path, "--out", out])
+    assert rc == 2
+    lines = _lines(err)
+    assert len(lines) == 1 and lines[0].startswith("mcdesign: error: --out:"), err
+    for part in ("pid 24187 on node042", "ssh node042 ps -p 24187", "--break-lock", f"delete {out / '.lock'}"):
+        assert part in lines[0], (part, err)
+    assert not (out / "checkpoints").exists()
+    rc, _, err = run_cli(["-q", "sweep", path, "--out", out, "--break-lock"])
+    assert rc == 0, err
+    assert "breaking the lock" in err and "node042" in err, err
+    assert not (out / ".lock").exists()
+    assert_same(read_dataset(out / "results.nc"), ds)
+
+
+@pytest.mark.parametrize("content,why", [
+    (b'{"pid": "abc"}', "pid 'abc' is not a positive integer"),
+    (json.dumps({"host": socket.gethostname(), "pid": -1}).encode(), "pid -1 is not a positive integer"),
+    (json.dumps({"host": "node042", "pid": True}).encode(), "pid True is not a positive integer"),
+    (b"[24187, 42]", "a JSON list, not a mapping"),
+    (b"\x00\xffgarbage", "unreadable: UnicodeDecodeError"),
+    (b"not json {", "not JSON"),
+    (b"", "not JSON"),
+    (b'{"pid": 24187}', "host None is not a host name"),
+], ids=["pid_text", "pid_negative", "pid_bool", "json_list", "binary", "garbage", "empty", "no_host"])
+def test_malformed_lock_is_stale_with_a_message(tmp_path, capsys, content, why):
+    """The lock itself (no sweep needed): a lock that names no host and positive integer pid is taken over,
+    with a warning saying why; the lock then holds this process, and is removed on exit."""
+    configure()
+    (tmp_path / ".lock").write_bytes(content)
+    with OutputLock(tmp_path):
+        assert json.loads((tmp_path / ".lock").read_text())["pid"] == os.getpid()
+    err = capsys.readouterr().err
+    assert "taking over the lock" in err and why in err, err
+    assert not (tmp_path / ".lock").exists()
 
 
 def test_stale_lock_is_taken_over(ref, tmp_path):
