@@ -305,7 +305,8 @@ def test_a_locked_folder_is_untouched_by_a_refused_sweep(ref, tmp_path):
         _wait_for(p, out / "checkpoints", "*.npz", 1)
         pending = out / ".results.nc.x1y2.tmp"
         pending.write_bytes(b"a write in progress")
-        kept = {q.name: q.read_bytes() for q in (out / "checkpoints").glob("*")}
+        kept = {q.name: q.read_bytes() for q in (out / "checkpoints").glob("*.*") if q.suffix in (".npz", ".json")
+                and not q.name.startswith(".")}  # the completed files (not the first sweep's writes in progress)
         rc, _, err = run_cli(["sweep", path, "--out", out, "--restart", "--set", "sweep.seed=11"])
         assert pending.exists()
         assert all((out / "checkpoints" / name).read_bytes() == data for name, data in kept.items())
