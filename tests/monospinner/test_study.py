@@ -324,7 +324,7 @@ def test_killed_sweep_resumes_identically(coarse, tmp_path, monkeypatch):
     assert_identical(read_dataset(out / "results.nc"), ref)
 
 
-def test_changed_config_discards_stale_checkpoints(coarse, tmp_path):
+def test_changed_config_is_refused_and_restart_discards_it(coarse, tmp_path):
     path, cfg, done, ref, _ = coarse
     out = tmp_path / "run"
     shutil.copytree(done / "checkpoints", out / "checkpoints")
@@ -337,12 +337,17 @@ def test_changed_config_discards_stale_checkpoints(coarse, tmp_path):
     assert rc == 0, err
     tampered = read_dataset(out / "results.nc")
     np.testing.assert_array_equal(tampered["f_bar"].values.ravel()[:CHUNK], ref["f_bar"].values.ravel()[:CHUNK] + 1.0)
-    # ... a changed config (here only the seed) discards all checkpoints and recomputes everything
+    # ... a changed config (here only the seed) is refused, the checkpoints kept; --restart discards them all
+    # and recomputes everything
     cfg2 = copy.deepcopy(cfg)
     cfg2["sweep"]["seed"] = 1
+    kept = {p.name: p.read_bytes() for p in (out / "checkpoints").iterdir()}
     rc, _, err = run_cli(["sweep", write_cfg(cfg2, tmp_path / "seed1.yaml"), "--out", out])
+    assert rc == 2 and "holds the checkpoints of another config" in err, err
+    assert {p.name: p.read_bytes() for p in (out / "checkpoints").iterdir()} == kept
+    rc, _, err = run_cli(["sweep", tmp_path / "seed1.yaml", "--out", out, "--restart"])
     assert rc == 0, err
-    assert "discarding checkpoints" in err and "the config changed" in err
+    assert "--restart: discarded checkpoints/" in err
     assert "resuming" not in err
     fresh = read_dataset(out / "results.nc")
     assert fresh.attrs["seed"] == 1 and yaml.safe_load(fresh.attrs["config_yaml"]) == \
