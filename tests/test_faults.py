@@ -127,7 +127,7 @@ def test_sigkill_in_a_stage_then_rerun_is_identical(ref, tmp_path, i):
 # SIGTERM (a scheduler's time limit, `timeout`, `kill`) and SIGHUP: the same stages, plus the end of the run
 # (gather, dataset, figures, write: the signal is sent when the last Monte Carlo checkpoint appears).
 TERMS = [("hover1", signal.SIGTERM), ("design", signal.SIGTERM), ("montecarlo", signal.SIGTERM),
-         ("end", signal.SIGTERM), ("montecarlo", signal.SIGHUP)]
+         ("end", signal.SIGTERM), ("hover1", signal.SIGHUP)]
 
 
 @pytest.mark.parametrize("stage,signum", TERMS, ids=[f"{s}-{signal.Signals(n).name}" for s, n in TERMS])
