@@ -30,6 +30,12 @@ from jax import export
 
 from .results import atomic_write_bytes
 
+try:  # not public API: without them JAX's cache runs unverified and only TRACE_FLAGS enter the program key
+    from jax._src import compilation_cache as jax_compilation_cache
+    from jax._src import config as jax_config_states
+except ImportError:  # pragma: no cover - another JAX layout
+    jax_compilation_cache = jax_config_states = None
+
 __all__ = ["VerifiedCompilationCache", "cache_directory", "enable_compilation_cache", "exported_program",
            "programs_directory", "trace_flags"]
 
@@ -86,15 +92,12 @@ def enable_compilation_cache() -> Path | None:
 # --- JAX's persistent compilation cache ------------------------------------------------------------------------
 
 def _compilation_cache_module():
-    """JAX's compilation-cache module (``jax._src.compilation_cache``: the cache object is not public API), or
-    None where this JAX has none of the expected shape."""
-    try:
-        from jax._src import compilation_cache
-    except ImportError:
+    """JAX's compilation-cache module (``jax._src.compilation_cache``), or None where this JAX has none of the
+    expected shape."""
+    module = jax_compilation_cache
+    if module is None or not (hasattr(module, "get_file_cache") and hasattr(module, "_cache")):
         return None
-    if not (hasattr(compilation_cache, "get_file_cache") and hasattr(compilation_cache, "_cache")):
-        return None
-    return compilation_cache
+    return module
 
 
 def _frame_compiled(key: str, value: bytes) -> bytes:
@@ -249,8 +252,6 @@ def trace_flags() -> tuple[tuple[str, str], ...]:
     ...)."""
     flags: dict[str, str] = {}
     try:
-        from jax._src import config as jax_config_states  # the trace context is not public API
-
         flags.update((name, _stable_repr(value)) for name, value in
                      zip(jax_config_states.trace_context_names(), jax_config_states.trace_context())
                      if name != "axis_env_state")
