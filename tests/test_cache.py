@@ -1,6 +1,8 @@
 """The cache of lowered programs (mcdesign.cache.exported_program): a second wrapper, as in a later process,
-loads the saved program instead of tracing the function, and gives the jitted function's results exactly; and
-the stage timer, which counts the nested compile events of those programs once."""
+loads the saved program instead of tracing the function, and gives the jitted function's results exactly; a
+damaged, truncated or foreign entry, or one traced under other jax.config flags, is never loaded; concurrent runs
+share an empty cache, and a damaged entry of JAX's compilation cache is repaired. And the stage timer, which
+counts the nested compile events of those programs once."""
 
 import logging
 import os
