@@ -9,9 +9,12 @@ error into a :class:`ConfigError` whose ``field`` is the dotted path of the offe
 
 from __future__ import annotations
 
-import re
-from pathlib import Path
 import copy
+import difflib
+import re
+import types
+import typing
+from pathlib import Path
 from typing import Any, Iterable, Mapping, TypeVar
 
 import numpy as np
@@ -19,7 +22,8 @@ import pydantic
 import yaml
 
 __all__ = ["ConfigError", "ConfigModel", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
-           "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
+           "field_name", "keys_at", "unknown_key_message", "check_keys", "get_number", "get_array", "get_int",
+           "get_bool"]
 
 
 class ConfigError(ValueError):
@@ -69,8 +73,7 @@ def check_keys(block: Any, field: str, allowed, required=()) -> dict:
         raise ConfigError(field, f"must be a mapping, got {type(block).__name__}")
     for key in block:
         if key not in allowed:
-            raise ConfigError(f"{field}.{key}" if field else str(key),
-                              f"unknown key (allowed: {', '.join(sorted(allowed))})")
+            raise ConfigError(f"{field}.{key}" if field else str(key), unknown_key_message(key, allowed))
     for key in required:
         if key not in block:
             raise ConfigError(f"{field}.{key}" if field else key, "missing required key")
@@ -167,19 +170,80 @@ def field_name(loc: Iterable, prefix: str = "") -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif str(part).startswith(("function-", "union[", "tagged-union[")) or part in ("list", "dict"):
-            continue  # pydantic's names of validator/union branches are not config keys
+        elif _is_branch_label(part):
+            continue
         else:
             out = f"{out}.{part}" if out else str(part)
     return out
 
 
-def _message(err: dict) -> str:
+def unknown_key_message(key: Any, allowed: Iterable[str]) -> str:
+    """``unknown key (did you mean vehicle?)`` for the closest allowed keys (:func:`difflib.get_close_matches`),
+    else ``unknown key (allowed: ...)``; ``unknown key`` when the allowed keys are not known."""
+    allowed = sorted(set(allowed))
+    close = difflib.get_close_matches(str(key), allowed, n=2, cutoff=0.6)
+    if close:
+        return f"unknown key (did you mean {' or '.join(close)}?)"
+    return f"unknown key (allowed: {', '.join(allowed)})" if allowed else "unknown key"
+
+
+def _alternatives(annotation: Any) -> list:
+    """The types a field annotation admits: ``Annotated`` unwrapped, unions (``X | None``) split."""
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _alternatives(typing.get_args(annotation)[0])
+    if origin in (typing.Union, types.UnionType):
+        return [t for arg in typing.get_args(annotation) for t in _alternatives(arg)]
+    return [annotation]
+
+
+def _is_model(t: Any) -> bool:
+    return isinstance(t, type) and issubclass(t, pydantic.BaseModel)
+
+
+def _keys_of(model: type[pydantic.BaseModel]) -> dict[str, Any]:
+    """A model's keys (field names and aliases) -> their annotations."""
+    out = {}
+    for name, info in model.model_fields.items():
+        out[name] = info.annotation
+        if info.alias:
+            out[info.alias] = info.annotation
+    return out
+
+
+def _is_branch_label(part: Any) -> bool:
+    """pydantic's names of validator/union branches in an error location, which are not config keys."""
+    return isinstance(part, str) and (part.startswith(("function-", "union[", "tagged-union["))
+                                      or part in ("list", "dict"))
+
+
+def keys_at(model: type[pydantic.BaseModel], loc: Iterable) -> set[str]:
+    """The keys the block at error location ``loc`` (a pydantic ``loc`` below ``model``) may have: the fields of
+    every model the location can reach through fields, list items, mapping values and union alternatives."""
+    current: list = [model]
+    for part in loc:
+        if _is_branch_label(part):
+            continue
+        reached = []
+        for t in (a for tp in current for a in _alternatives(tp)):
+            origin, args = typing.get_origin(t), typing.get_args(t)
+            if _is_model(t) and part in _keys_of(t):
+                reached.append(_keys_of(t)[part])
+            elif origin in (list, tuple) and isinstance(part, int) and args:
+                reached.append(args[0])
+            elif origin is dict and isinstance(part, str) and len(args) == 2:
+                reached.append(args[1])
+        if reached:  # otherwise a label of a union member (a class name): the same block
+            current = reached
+    return {k for tp in current for t in _alternatives(tp) if _is_model(t) for k in _keys_of(t)}
+
+
+def _message(err: dict, model: type[pydantic.BaseModel]) -> str:
     kind, msg = err["type"], err["msg"]
     if kind == "missing":
         return "missing required key"
     if kind == "extra_forbidden":
-        return "unknown key"
+        return unknown_key_message(err["loc"][-1], keys_at(model, err["loc"][:-1]))
     if kind in ("value_error", "assertion_error"):
         return msg.removeprefix("Value error, ").removeprefix("Assertion failed, ")
     got = err.get("input")
@@ -191,18 +255,21 @@ def _message(err: dict) -> str:
 def validate_config(model: type[M], data: Any, prefix: str = "") -> M:
     """``model.model_validate(data)``, with the first error raised as a :class:`ConfigError` naming its field.
 
-    A :class:`ConfigError` raised inside a validator (a check that needs several fields) passes through."""
+    An unknown key is reported before any other error (a misspelt key is also the likely cause of a "missing
+    required key"), with the closest allowed keys. A :class:`ConfigError` raised inside a validator (a check that
+    needs several fields) passes through."""
     try:
         return model.model_validate(data)
     except pydantic.ValidationError as e:
-        err = e.errors(include_url=False)[0]
+        errors = e.errors(include_url=False)
+        err = next((x for x in errors if x["type"] == "extra_forbidden"), errors[0])
         ctx = err.get("ctx", {})
         inner = ctx.get("error")
         if isinstance(inner, ConfigError):
             name = ".".join(p for p in (field_name(err["loc"], prefix), inner.field) if p)
             raise ConfigError(name, inner.message) from None
         name = field_name(err["loc"], prefix) or prefix or model.__name__
-        raise ConfigError(name, _message(err)) from None
+        raise ConfigError(name, _message(err, model)) from None
 
 
 def parse_scalar(text: str) -> Any:

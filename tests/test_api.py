@@ -73,6 +73,36 @@ def test_set_errors_exit_2_naming_the_key(override, field, tmp_path):
     assert line.startswith("mcdesign: config error: ") and field in line, line
 
 
+@pytest.mark.parametrize("override,line", [
+    ("montecarlo.vehicels=3", "montecarlo.vehicels: unknown key (did you mean vehicles?)"),
+    ("vehicle.components.points.motor.mas=0.1", "vehicle.components.points.motor.mas: unknown key (did you mean mass?)"),
+    ("sweep.chunksize=8", "sweep.chunksize: unknown key (did you mean chunk_size?)"),
+])
+def test_misspelt_set_key_is_named_with_the_closest_key(override, line):
+    rc, out, err = run_cli(["config", "show", SMOKE, "--set", override])
+    assert rc == 2 and out == ""
+    assert _one_error_line(err) == f"mcdesign: config error: {line}"
+
+
+def test_misspelt_block_is_named_not_the_missing_one(tmp_path):
+    """A misspelt top-level block is the error, not the required block it leaves missing; a key with no close
+    match lists the allowed keys."""
+    text = SMOKE.read_text()
+    assert "\nvehicle:\n" in text
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("\nvehicle:\n", "\nvehicel:\n"))
+    rc, out, err = run_cli(["analyze", bad])
+    assert rc == 2 and out == ""
+    assert _one_error_line(err) == "mcdesign: config error: vehicel: unknown key (did you mean vehicle?)"
+    with pytest.raises(mcdesign.ConfigError) as e:
+        mcdesign.load_config(bad)
+    assert (e.value.field, e.value.message) == ("vehicel", "unknown key (did you mean vehicle?)")
+    with pytest.raises(mcdesign.ConfigError) as e:
+        mcdesign.load_config(SMOKE, overrides=["noise.zzz=1"])
+    assert e.value.field == "noise.zzz"
+    assert e.value.message == "unknown key (allowed: actuator, extra_rate_process_noise, measurement)"
+
+
 def test_set_reaches_list_entries():
     cfg = mcdesign.load_config(SMOKE, overrides=["vehicle.components.points.electronics.position.0=-0.3"])
     assert cfg.to_dict()["vehicle"]["components"]["points"]["electronics"]["position"][0] == -0.3
