@@ -12,12 +12,17 @@ The Python API (each function takes a config: a YAML path, a mapping, or the res
 * :func:`open_results` ``(path) -> xarray.Dataset`` and :func:`plot` ``(results, out=None) -> list[Path]``;
 * :func:`example_config` ``(name) -> Path``: a shipped example config (``"default"``, ``"monospinner_paper"``, ...).
 
-Importing the package turns on JAX's float64 mode (the reference precision of every computation here);
-set the environment variable ``MCDESIGN_X64=0`` before import to keep JAX's float32 default. Float32 fast
-paths are selected explicitly (``precision: float32`` in configs). JAX's persistent compilation cache is on
-(:mod:`mcdesign.cache`; ``MCDESIGN_CACHE=0`` turns it off).
+These names, :class:`ConfigError` and the submodules load on first use (module ``__getattr__``): ``import
+mcdesign`` itself imports neither JAX nor the models, so ``mcdesign --version`` answers at once.
+
+JAX runs in float64 mode (the reference precision of every computation here) from its first import on, whoever
+imports it (:mod:`mcdesign.jax_settings`); set the environment variable ``MCDESIGN_X64=0`` before import to keep
+JAX's float32 default. Float32 fast paths are selected explicitly (``precision: float32`` in configs). JAX's
+persistent compilation cache is on (:mod:`mcdesign.cache`; ``MCDESIGN_CACHE=0`` turns it off).
 """
 
+import importlib as _importlib
+import importlib.util as _importlib_util
 import os as _os
 
 # XLA's CPU runtime can deadlock when several batched LAPACK kernels (LU, triangular solves, SVD) share a small
@@ -28,19 +33,30 @@ _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if _os.environ.get("MCDESIGN_XLA_CPU_WORKAROUND", "1") != "0" and _FLAG not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 
-import jax as _jax  # noqa: E402
-
-if _os.environ.get("MCDESIGN_X64", "1") != "0":
-    _jax.config.update("jax_enable_x64", True)
-
-from .cache import enable_compilation_cache  # noqa: E402
-
-enable_compilation_cache()
-
+from .jax_settings import apply_on_jax_import as _apply_on_jax_import  # noqa: E402
 from .version import __version__  # noqa: E402
-from .api import (analyze, example_config, example_configs, load_config, open_results, optimize, plot,  # noqa: E402
-                  simulate, sweep)
-from .config import ConfigError  # noqa: E402
+
+_apply_on_jax_import()
 
 __all__ = ["__version__", "load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot",
            "example_config", "example_configs", "ConfigError"]
+
+#: The public names and the submodule each is loaded from on first use.
+_HOMES = {**{name: "api" for name in ("load_config", "analyze", "sweep", "simulate", "optimize", "open_results",
+                                      "plot", "example_config", "example_configs")},
+          "ConfigError": "config"}
+
+
+def __getattr__(name: str):
+    """The public API names (loaded from their module on first use), and submodules not yet imported."""
+    if name in _HOMES:
+        value = getattr(_importlib.import_module(f".{_HOMES[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    if not name.startswith("_") and _importlib_util.find_spec(f"{__name__}.{name}") is not None:
+        return _importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

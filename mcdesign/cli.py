@@ -3,7 +3,10 @@
 ``mcdesign analyze | sweep | plot | simulate | optimize | config show | config schema``; every command that
 takes a config also takes ``--set dotted.key=value`` (repeatable). Exit codes: 0 success (a design without hover
 is a result, not an error), 2 bad input (one line naming the field), 1 an internal error (one line; ``-v``
-shows the traceback), 130 interrupted.
+shows the traceback), 130 interrupted. ``-v``/``-q`` go before or after the command.
+
+JAX, the models and the API load when a command runs (imports inside the command functions), so that
+``--version`` and ``--help`` answer without them.
 """
 
 from __future__ import annotations
@@ -16,21 +19,18 @@ import sys
 import traceback
 from pathlib import Path
 
-import jax
 import yaml
 
-from . import api
 from .version import __version__
-from .config import ConfigError, ResultsError
-from .logs import configure
-from .metrics import to_jsonable
-from .registry import MODELS, model_spec
-from .timing import Timer, process_age_s
 
 __all__ = ["main", "build_parser"]
 
 
 def cmd_analyze(args) -> int:
+    from . import api
+    from .metrics import to_jsonable
+    from .registry import model_spec
+
     cfg = api.load_config(args.config, args.set)
     spec = model_spec(cfg.model)
     out = api.analyze(cfg)
@@ -50,6 +50,8 @@ def init_distributed(args) -> None:
     """
     if not (args.distributed or args.num_processes):
         return
+    import jax
+
     try:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     except (AttributeError, KeyError, ValueError):  # a JAX without the option keeps its default
@@ -62,8 +64,12 @@ def init_distributed(args) -> None:
 
 
 def cmd_sweep(args) -> int:
+    from . import api
+    from .timing import Timer, process_age_s
+
     timer = Timer()
-    timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
+    # interpreter start, imports and the JAX backend start
+    timer.sections["startup"] = {"wall_s": process_age_s(), "compile_s": 0.0}
     api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer,
               per_vehicle=args.per_vehicle, force=args.force)
     print(f"results: {Path(args.out) / 'results.nc'}")
@@ -71,18 +77,26 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    from . import api
+
     for p in api.plot(args.dir, x=args.x, y=args.y, facet=args.facet):
         print(p)
     return 0
 
 
 def cmd_simulate(args) -> int:
+    from . import api
+    from .metrics import to_jsonable
+
     summary = api.simulate(args.config, out=args.out, overrides=args.set)
     print(json.dumps(to_jsonable(summary), indent=1))
     return 0
 
 
 def cmd_optimize(args) -> int:
+    from . import api
+    from .metrics import to_jsonable
+
     summary = api.optimize(args.config, out=args.out, overrides=args.set)
     print(json.dumps(to_jsonable({k: summary[k] for k in ("best", "best_loss", "evaluations", "comparison")
                                   if k in summary})))
@@ -90,11 +104,15 @@ def cmd_optimize(args) -> int:
 
 
 def cmd_config_show(args) -> int:
+    from . import api
+
     print(yaml.safe_dump(api.load_config(args.config, args.set).to_dict(), sort_keys=False), end="")
     return 0
 
 
 def cmd_config_schema(args) -> int:
+    from .registry import model_spec
+
     print(json.dumps(model_spec(args.model).schema.model_json_schema(), indent=1))
     return 0
 
@@ -104,18 +122,29 @@ def _with_set(p: argparse.ArgumentParser) -> None:
                    help="override a config value (dotted key, YAML value); repeatable")
 
 
+def verbosity_options(default) -> argparse.ArgumentParser:
+    """The parent parser of ``-v``/``-q``. The top-level parser takes it with ``default=False``, every command
+    with ``argparse.SUPPRESS``, so that a command's defaults do not overwrite a flag given before the command."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("-v", "--verbose", action="store_true", default=default,
+                   help="more messages, and tracebacks of internal errors")
+    p.add_argument("-q", "--quiet", action="store_true", default=default, help="only warnings and errors")
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mcdesign", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="mcdesign", description=__doc__.splitlines()[0],
+                                 parents=[verbosity_options(False)])
     ap.add_argument("--version", action="version", version=f"mcdesign {__version__}")
-    ap.add_argument("-v", "--verbose", action="store_true", help="more messages, and tracebacks of internal errors")
-    ap.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = ap.add_subparsers(dest="command", required=True)
-    a = sub.add_parser("analyze", help="one design: hover, linear model, controllability, LQR, saturation")
+    command = [verbosity_options(argparse.SUPPRESS)]
+    a = sub.add_parser("analyze", parents=command,
+                       help="one design: hover, linear model, controllability, LQR, saturation")
     a.add_argument("config")
     a.add_argument("--json", action="store_true", help="print one JSON object")
     _with_set(a)
     a.set_defaults(func=cmd_analyze)
-    s = sub.add_parser("sweep", help="evaluate the config's grid; writes DIR/results.nc and figures")
+    s = sub.add_parser("sweep", parents=command, help="evaluate the config's grid; writes DIR/results.nc and figures")
     s.add_argument("config")
     s.add_argument("--out", required=True)
     s.add_argument("--resume", action="store_true",
@@ -132,36 +161,41 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--process-id", type=int, default=0)
     _with_set(s)
     s.set_defaults(func=cmd_sweep)
-    p = sub.add_parser("plot", help="redraw the figures of a results folder")
+    p = sub.add_parser("plot", parents=command, help="redraw the figures of a results folder")
     p.add_argument("dir")
     p.add_argument("--x", help="dim on the horizontal axis (N-D results)")
     p.add_argument("--y", help="dim on the vertical axis")
     p.add_argument("--facet", help="one panel per value of this dim")
     p.set_defaults(func=cmd_plot)
-    m = sub.add_parser("simulate", help="closed-loop scenarios of one design (time histories + summary)")
+    m = sub.add_parser("simulate", parents=command, help="closed-loop scenarios of one design (time histories + summary)")
     m.add_argument("config")
     m.add_argument("--out", required=True)
     _with_set(m)
     m.set_defaults(func=cmd_simulate)
-    o = sub.add_parser("optimize", help="gradient-based design optimization (optax) of the variables in optimize:")
+    o = sub.add_parser("optimize", parents=command, help="gradient-based design optimization (optax) of the variables in optimize:")
     o.add_argument("config")
     o.add_argument("--out", required=True)
     _with_set(o)
     o.set_defaults(func=cmd_optimize)
-    c = sub.add_parser("config", help="show a resolved config or a model's schema")
+    c = sub.add_parser("config", parents=command, help="show a resolved config or a model's schema")
     csub = c.add_subparsers(dest="config_command", required=True)
-    cs = csub.add_parser("show", help="print the config with every default filled in (YAML)")
+    cs = csub.add_parser("show", parents=command, help="print the config with every default filled in (YAML)")
     cs.add_argument("config")
     _with_set(cs)
     cs.set_defaults(func=cmd_config_show)
-    cc = csub.add_parser("schema", help="print a model's config schema (JSON Schema)")
-    cc.add_argument("model", choices=sorted(MODELS))
+    cc = csub.add_parser("schema", parents=command, help="print a model's config schema (JSON Schema)")
+    cc.add_argument("model", help="a model name: monospinner, quadrotor_fritsch, hexarotor_michieletto (an "
+                    "unknown name is a config error listing the known ones)")
     cc.set_defaults(func=cmd_config_schema)
     return ap
 
 
 def check_backend() -> None:
     """Start JAX's backend now, so that an unusable platform choice is one clear line, not a traceback later."""
+    import jax
+
+    from .config import ConfigError
+
     try:
         jax.devices()
     except Exception as e:  # noqa: BLE001 - JAX raises RuntimeError or AssertionError here
@@ -172,9 +206,10 @@ def check_backend() -> None:
 
 
 def main(argv=None) -> int:
-    startup = process_age_s()
-    args = build_parser().parse_args(argv)
-    args.startup_s = startup
+    args = build_parser().parse_args(argv)  # --version and --help exit here, before JAX is imported
+    from .config import ConfigError, ResultsError
+    from .logs import configure
+
     configure(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
         if args.command == "sweep":

@@ -124,6 +124,28 @@ def test_version_and_config_commands():
         assert schema["type"] == "object" and "model" in schema["properties"]
 
 
+@pytest.mark.parametrize("argv", [["-q", "config", "show", SMOKE], ["config", "show", SMOKE, "-q"],
+                                  ["config", "-q", "show", SMOKE], ["sweep", SMOKE, "--out", "o", "-q"]])
+def test_quiet_and_verbose_go_before_or_after_the_command(argv):
+    from mcdesign.cli import build_parser
+
+    args = build_parser().parse_args([str(a) for a in argv])
+    assert (args.quiet, args.verbose) == (True, False)
+    args = build_parser().parse_args([str(a).replace("-q", "-v") for a in argv])
+    assert (args.quiet, args.verbose) == (False, True)
+    assert build_parser().parse_args([str(a) for a in argv if a != "-q"]).quiet is False
+    if argv[0] == "config":
+        rc, out, err = run_cli(argv)
+        assert rc == 0 and err == "" and yaml.safe_load(out)["model"] == "monospinner"
+
+
+def test_schema_help_names_every_model():
+    with pytest.raises(SystemExit) as e, contextlib.redirect_stdout(io.StringIO()) as out:
+        main(["config", "schema", "--help"])
+    text = " ".join(out.getvalue().split())
+    assert e.value.code == 0 and all(name in text for name in MODELS), text
+
+
 def test_command_a_model_does_not_offer_is_a_config_error(tmp_path):
     rc, out, err = run_cli(["analyze", REPO / "configs" / "quadrotor_sweep.yaml"])
     assert rc == 2

@@ -1,15 +1,19 @@
 """The package's import graph, parsed from the source (no import executed): no cycles, no module taking another
-module's private (``_name``) object, and imports inside function bodies only for optional dependencies."""
+module's private (``_name``) object, and imports inside function bodies only for optional dependencies; and, in
+fresh interpreters, what importing the package and the CLI's fast paths load."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
+import pytest
+
 import mcdesign
 
 ROOT = Path(mcdesign.__file__).resolve().parent
 OPTIONAL = ("matplotlib", "mujoco", "jax.experimental.pallas")
+DEFERRED = ("mcdesign.cli", "mcdesign.jax_settings")
 
 
 def _modules() -> dict[str, Path]:
@@ -86,8 +90,10 @@ def test_no_private_names_across_modules():
 
 
 def test_imports_inside_functions_are_optional_dependencies_only():
+    """Except in DEFERRED: the CLI, whose ``--version`` and ``--help`` must not load JAX, and the JAX settings,
+    which import the JAX-using cache module once JAX is imported."""
     bad = [f"{m}: {base} {n or ''}" for m, p in MODULES.items() for _, n, inside, base in _imports(m, p)
-           if inside and not (base.startswith(OPTIONAL) or f"{base}.{n}".startswith(OPTIONAL))]
+           if inside and m not in DEFERRED and not (base.startswith(OPTIONAL) or f"{base}.{n}".startswith(OPTIONAL))]
     assert not bad, bad
 
 
@@ -116,3 +122,50 @@ def test_import_and_config_validation_start_no_jax_backend():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
+
+
+def _fresh(code: str, env: dict | None = None) -> str:
+    """stdout of ``code`` run in a fresh interpreter (the suite's environment, or ``env``)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout.strip()
+
+
+@pytest.mark.parametrize("flag", ["--version", "--help"])
+def test_version_and_help_do_not_import_jax(flag):
+    """``python -m mcdesign --version`` (and ``--help``) answer without importing JAX, the models or pydantic:
+    the modules loaded by the time the CLI exits, looked up in ``sys.modules``."""
+    code = (
+        "import runpy, sys\n"
+        f"sys.argv = ['mcdesign', {flag!r}]\n"
+        "try:\n"
+        "    runpy.run_module('mcdesign', run_name='__main__', alter_sys=True)\n"
+        "except SystemExit as e:\n"
+        "    assert e.code == 0, e.code\n"
+        "heavy = ('jax', 'jaxlib', 'pydantic', 'xarray', 'mcdesign.api', 'mcdesign.registry')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    out = _fresh(code).splitlines()
+    if flag == "--version":
+        assert out[0] == f"mcdesign {mcdesign.__version__}"
+    assert out[-1] == "[]", out
+
+
+def test_jax_runs_in_float64_whoever_imports_it_first(tmp_path):
+    """``import mcdesign`` defers JAX, yet float64 mode and the compilation cache hold from JAX's first import on,
+    here the user's own ``import jax`` after a mere ``find_spec`` probe (a model module importing JAX takes the
+    same path; JAX imported before mcdesign is the order of the suite's conftest). The API names load on first
+    use."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    out = _fresh("import importlib.util, sys, mcdesign; assert 'jax' not in sys.modules; "
+                 "importlib.util.find_spec('jax'); import jax; "
+                 "print(jax.numpy.ones(1).dtype, jax.config.jax_compilation_cache_dir); "
+                 "print(mcdesign.sweep.__module__, mcdesign.ConfigError.__module__, mcdesign.sweeps.run_sweep.__name__)",
+                 env)
+    assert out.splitlines() == [f"float64 {tmp_path / 'mcdesign' / 'jax'}", "mcdesign.api mcdesign.config run_sweep"]
