@@ -20,10 +20,11 @@ from typing import Any, Iterable, Mapping, TypeVar
 import numpy as np
 import pydantic
 import yaml
+from pydantic_core import PydanticUndefined
 
 __all__ = ["ConfigError", "ConfigModel", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
            "field_name", "keys_at", "unknown_key_message", "check_keys", "get_number", "get_array", "get_int",
-           "get_bool"]
+           "get_bool", "described"]
 
 
 class ConfigError(ValueError):
@@ -159,6 +160,14 @@ class ConfigModel(pydantic.BaseModel):
     def to_dict(self) -> dict:
         """The resolved config (defaults filled in) as plain YAML-able data."""
         return self.model_dump(mode="json", by_alias=True)
+
+
+def described(description: str, units: str, default: Any = PydanticUndefined, **field: Any) -> Any:
+    """A config field with its meaning and units, both in the JSON Schema (``description``; ``units``, a key of
+    its own). ``units`` are SI symbols (``"m"``, ``"kg m^2"``, ``"rad/s"``), ``"1"`` for a dimensionless number
+    or a count, ``"n/a"`` for names, choices, switches and nested blocks. Without ``default`` the key is required;
+    ``field`` passes on to :func:`pydantic.Field` (``default_factory``, ``validate_default``)."""
+    return pydantic.Field(default, description=description, json_schema_extra={"units": units}, **field)
 
 
 M = TypeVar("M", bound=pydantic.BaseModel)

@@ -33,7 +33,7 @@ import numpy as np
 import pydantic
 import xarray as xr
 
-from .config import ConfigError, ConfigModel, apply_overrides, validate_config
+from .config import ConfigError, ConfigModel, apply_overrides, described, validate_config
 from .plots import heatmap, line_plot, save_figure
 from .sweeps import Axis, Grid, Stage
 
@@ -70,12 +70,12 @@ class AxisSpec(ConfigModel):
     """One grid axis: ``{values: [...]}``, ``{start, stop, step}`` (``stop`` included when it falls on the
     grid), or ``{start, stop, num}`` with ``log: true`` for logarithmic spacing."""
 
-    values: list[Any] | None = None
-    start: float | None = None
-    stop: float | None = None
-    step: float | None = None
-    num: int | None = None
-    log: bool = False
+    values: list[Any] | None = described("the axis values, in the units of the swept key", "as the swept key", None)
+    start: float | None = described("first value of a start/stop axis", "as the swept key", None)
+    stop: float | None = described("last value (included when it falls on the grid)", "as the swept key", None)
+    step: float | None = described("spacing of a linear axis", "as the swept key", None)
+    num: int | None = described("number of values (linear, or logarithmic with log)", "1", None)
+    log: bool = described("logarithmic spacing (with num)", "n/a", False)
 
     @pydantic.model_validator(mode="after")
     def _one_form(self):

@@ -171,3 +171,24 @@ def test_results_carry_the_wall_time_of_every_stage(tmp_path):
         assert timing[stage]["wall_s"] >= 0 and timing[stage]["compile_s"] >= 0
     assert timing["design"]["compile_s"] <= timing["design"]["wall_s"] + 1e-6
     assert "wall time by stage" in err and "design" in err
+
+
+def _properties(schema: dict):
+    """``(block, key, property)`` of every property of a JSON Schema and of its ``$defs`` (each block once)."""
+    blocks = {"<top>": schema, **schema.get("$defs", {})}
+    for block, node in blocks.items():
+        for key, prop in node.get("properties", {}).items():
+            yield block, key, prop
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_every_schema_property_has_a_description_and_units(name):
+    """Every key of every model's config (its blocks in ``$defs`` included) carries a description and units."""
+    schema = MODELS[name].schema.model_json_schema()
+    props = list(_properties(schema))
+    assert len(props) > 50 and len({b for b, _, _ in props}) > 5  # the walk reached the nested blocks
+    refs = {p.get("$ref", "").rpartition("/")[2] for _, _, p in props} - {""}
+    assert refs <= set(schema["$defs"]), refs - set(schema["$defs"])
+    bad = [f"{block}.{key}" for block, key, prop in props
+           if not str(prop.get("description", "")).strip() or not str(prop.get("units", "")).strip()]
+    assert not bad, bad

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 from pydantic import Field, FiniteFloat, ValidationInfo, field_validator, model_validator
 
-from mcdesign.config import ConfigError, ConfigModel
+from mcdesign.config import ConfigError, ConfigModel, described
 from mcdesign.grids import AxisSpec
 
 from .controller import AssumptionError, analyze
@@ -137,15 +137,25 @@ class Vehicle(ConfigModel):
     ``sigma_i``, ``c_f`` (N per (rad/s)^2), ``c_tau+`` (N m per (rad/s)^2), mass (kg), diagonal inertia (kg m^2),
     gravity (m/s^2). The nominal vehicle must satisfy Assumption 1."""
 
-    arm_length: Annotated[FiniteFloat, Field(gt=0, le=10)]
-    alpha_deg: list[Angle]
-    beta_deg: list[Angle]
-    spin_sign: Annotated[list[Literal[1, -1]], Field(min_length=1, max_length=64)]
-    thrust_coefficient: Positive
-    drag_coefficient: NonNegative
-    mass: Positive
-    inertia: Annotated[list[Positive], Field(min_length=3, max_length=3)]
-    gravity: Positive
+    arm_length: Annotated[FiniteFloat, Field(gt=0, le=10)] = described(
+        "distance of every rotor from the centre of mass (65)",
+        "m")
+    alpha_deg: list[Angle] = described(
+        "tilt angle alpha_i of each rotor's spin axis about its arm (65)-(66) (a number or one per rotor)",
+        "deg")
+    beta_deg: list[Angle] = described(
+        "tilt angle beta_i of each rotor's spin axis (65)-(66) (a number or one per rotor)",
+        "deg")
+    spin_sign: Annotated[list[Literal[1, -1]], Field(min_length=1, max_length=64)] = described(
+        "spin sense sigma_i of each rotor (+1 or -1)",
+        "1")
+    thrust_coefficient: Positive = described("thrust coefficient c_f: thrust = c_f w^2", "N s^2/rad^2")
+    drag_coefficient: NonNegative = described("drag torque coefficient c_tau+: torque = c_tau+ w^2", "N m s^2/rad^2")
+    mass: Positive = described("vehicle mass", "kg")
+    inertia: Annotated[list[Positive], Field(min_length=3, max_length=3)] = described(
+        "diagonal of the inertia matrix, body frame B",
+        "kg m^2")
+    gravity: Positive = described("magnitude of the gravitational acceleration", "m/s^2")
 
     @model_validator(mode="before")
     @classmethod
@@ -175,45 +185,55 @@ class Vehicle(ConfigModel):
 class Gains(ConfigModel):
     """(22)-(29): position ``k_pp`` (N/m), ``k_pd`` (N s/m), attitude ``k_ap``, ``k_ad``, force ``k_Delta`` (1/s)."""
 
-    k_pp: Positive
-    k_pd: Positive
-    k_ap: Positive
-    k_ad: Positive
-    k_Delta: Positive
+    k_pp: Positive = described("position gain k_pp of (22)-(29)", "N/m")
+    k_pd: Positive = described("velocity gain k_pd of (22)-(29)", "N s/m")
+    k_ap: Positive = described("attitude proportional gain k_ap of (22)-(29)", "1/s^2")
+    k_ad: Positive = described("attitude derivative gain k_ad of (22)-(29)", "1/s")
+    k_Delta: Positive = described("force gain k_Delta of (22)-(29)", "1/s")
 
 
 class Controller(ConfigModel):
     """Gains, the Remark 3 gain ``k_q`` (1/s, phase 3 only), the form of ``omega_dd`` and of Remark 3."""
 
-    gains: Gains
-    k_q: NonNegative
-    omega_dd: Literal["exact", "box1"]
-    remark3: Literal["qd", "q", "printed"]
+    gains: Gains = described("the gains of (22)-(29)", "n/a")
+    k_q: NonNegative = described("the Remark 3 gain k_q (phase 3 only)", "1/s")
+    omega_dd: Literal["exact", "box1"] = described("form of omega_dd: exact or box1", "n/a")
+    remark3: Literal["qd", "q", "printed"] = described("form of Remark 3: qd, q or printed", "n/a")
 
 
 class SensorNoise(ConfigModel):
     """Table 2 feedback noise (1-sigma): m, m/s, per quaternion component, rad/s."""
 
-    position: Annotated[FiniteFloat, Field(ge=0, le=1)]
-    velocity: Annotated[FiniteFloat, Field(ge=0, le=10)]
-    quaternion: Annotated[FiniteFloat, Field(ge=0, le=0.5)]
-    angular_velocity: Annotated[FiniteFloat, Field(ge=0, le=10)]
+    position: Annotated[FiniteFloat, Field(ge=0, le=1)] = described("1-sigma position feedback noise (Table 2)", "m")
+    velocity: Annotated[FiniteFloat, Field(ge=0, le=10)] = described("1-sigma velocity feedback noise (Table 2)", "m/s")
+    quaternion: Annotated[FiniteFloat, Field(ge=0, le=0.5)] = described(
+        "1-sigma noise on each quaternion component (Table 2)",
+        "1")
+    angular_velocity: Annotated[FiniteFloat, Field(ge=0, le=10)] = described(
+        "1-sigma angular-velocity feedback noise, body frame B (Table 2)",
+        "rad/s")
 
 
 class Effects(ConfigModel):
     """The realistic effects of Section 7: feedback delay (s), motion-capture and control rates (Hz), motor time
     constant (s), rotor-rate quantization (step in Hz, number of bits) and limits (Hz), noise."""
 
-    delay_s: Annotated[FiniteFloat, Field(ge=0, le=1)]
-    position_attitude_rate_hz: Rate
-    control_rate_hz: Rate
-    motor_time_constant_s: Annotated[FiniteFloat, Field(ge=0, le=10)]
-    quantization_step_hz: Annotated[FiniteFloat, Field(gt=0, le=100)]
-    quantization_bits: Annotated[int, Field(ge=1, le=32)]
-    rate_min_hz: Annotated[FiniteFloat, Field(ge=0, le=1e4)]
-    rate_max_hz: Annotated[FiniteFloat, Field(gt=0, le=1e4)]
-    sensor_noise_std: SensorNoise
-    rotor_rate_noise_rel: Annotated[FiniteFloat, Field(ge=0, lt=1)]
+    delay_s: Annotated[FiniteFloat, Field(ge=0, le=1)] = described("feedback delay", "s")
+    position_attitude_rate_hz: Rate = described("motion-capture rate of the position and attitude feedback", "Hz")
+    control_rate_hz: Rate = described("control rate (an integer multiple of position_attitude_rate_hz)", "Hz")
+    motor_time_constant_s: Annotated[FiniteFloat, Field(ge=0, le=10)] = described(
+        "motor time constant of the rotor-rate lag",
+        "s")
+    quantization_step_hz: Annotated[FiniteFloat, Field(gt=0, le=100)] = described(
+        "step of the rotor-rate quantization",
+        "Hz")
+    quantization_bits: Annotated[int, Field(ge=1, le=32)] = described("bits of the rotor-rate command", "1")
+    rate_min_hz: Annotated[FiniteFloat, Field(ge=0, le=1e4)] = described("lowest rotor rate", "Hz")
+    rate_max_hz: Annotated[FiniteFloat, Field(gt=0, le=1e4)] = described("highest rotor rate", "Hz")
+    sensor_noise_std: SensorNoise = described("the feedback noise of Table 2", "n/a")
+    rotor_rate_noise_rel: Annotated[FiniteFloat, Field(ge=0, lt=1)] = described(
+        "relative 1-sigma noise on the rotor rates",
+        "1")
 
     @model_validator(mode="after")
     def _check(self) -> "Effects":
@@ -232,39 +252,45 @@ class ThreePhase(ConfigModel):
     2-3 (m), the hover roll of phases 2-3 (deg), the phase-3 reference orientation (roll, pitch, yaw in deg) and
     ``f(0) = f0_factor m g``."""
 
-    phase_duration_s: Duration
-    reference_positions: Annotated[list[Point], Field(min_length=2, max_length=2)]
-    tilt_roll_deg: Annotated[FiniteFloat, Field(ge=-80, le=80)]
+    phase_duration_s: Duration = described("length of each phase of the Fig. 4 simulation", "s")
+    reference_positions: Annotated[list[Point], Field(min_length=2, max_length=2)] = described(
+        "reference positions of phase 1 and of phases 2-3, world frame W",
+        "m")
+    tilt_roll_deg: Annotated[FiniteFloat, Field(ge=-80, le=80)] = described("hover roll of phases 2-3", "deg")
     reference_orientation_rpy_deg: Annotated[list[Annotated[FiniteFloat, Field(ge=-180, le=180)]],
-                                             Field(min_length=3, max_length=3)]
-    f0_factor: Annotated[FiniteFloat, Field(gt=0, le=10)]
+                                             Field(min_length=3, max_length=3)] = described(
+        "phase-3 reference orientation (roll, pitch, yaw)",
+        "deg")
+    f0_factor: Annotated[FiniteFloat, Field(gt=0, le=10)] = described("initial thrust f(0) as a multiple of m g", "1")
 
 
 class Fig5(ConfigModel):
     """The Fig. 5 batch: one closed loop per initial (roll, pitch) in ``angles_deg`` x ``angles_deg`` (deg)."""
 
-    duration_s: Duration
-    initial_position: Point
-    reference_position: Point
-    angles_deg: Annotated[list[Annotated[FiniteFloat, Field(ge=-180, le=180)]], Field(min_length=1, max_length=16)]
-    f0_factor: Annotated[FiniteFloat, Field(gt=0, le=10)]
+    duration_s: Duration = described("flight time of each closed loop", "s")
+    initial_position: Point = described("initial position, world frame W", "m")
+    reference_position: Point = described("reference position, world frame W", "m")
+    angles_deg: Annotated[list[Annotated[FiniteFloat, Field(ge=-180, le=180)]],
+                          Field(min_length=1, max_length=16)] = described(
+        "initial roll and pitch values; the batch flies every (roll, pitch) pair", "deg")
+    f0_factor: Annotated[FiniteFloat, Field(gt=0, le=10)] = described("initial thrust f(0) as a multiple of m g", "1")
 
 
 class Simulation(ConfigModel):
     """``mcdesign simulate``: RK4 substeps per control period, samples kept every ``record_every`` periods, seed."""
 
-    substeps: Annotated[int, Field(ge=1, le=100)]
-    record_every: Annotated[int, Field(ge=1, le=100_000)]
-    seed: Annotated[int, Field(ge=0, lt=2**31 - 1)]
-    three_phase: ThreePhase
-    fig5: Fig5
+    substeps: Annotated[int, Field(ge=1, le=100)] = described("RK4 steps per control period", "1")
+    record_every: Annotated[int, Field(ge=1, le=100_000)] = described("control periods per recorded sample", "1")
+    seed: Annotated[int, Field(ge=0, lt=2**31 - 1)] = described("seed of the noise", "1")
+    three_phase: ThreePhase = described("the three-phase simulation of Fig. 4", "n/a")
+    fig5: Fig5 = described("the Fig. 5 batch", "n/a")
 
 
 class Tolerances(ConfigModel):
     """Settling tolerances of the simulate summaries: position (m) and attitude (deg)."""
 
-    position_m: Positive
-    attitude_deg: Annotated[FiniteFloat, Field(gt=0, le=180)]
+    position_m: Positive = described("settling tolerance of the position", "m")
+    attitude_deg: Annotated[FiniteFloat, Field(gt=0, le=180)] = described("settling tolerance of the attitude", "deg")
 
 
 class SweepPerturbation(ConfigModel):
@@ -272,20 +298,26 @@ class SweepPerturbation(ConfigModel):
     (each diagonal entry), ``c_f`` and ``c_tau`` (each rotor), all below 1/3 so that a draw stays positive; rotor
     positions (m, each coordinate) and spin-axis directions (deg)."""
 
-    mass_rel: RelSpread
-    inertia_rel: RelSpread
-    c_f_rel: RelSpread
-    c_tau_rel: RelSpread
-    position_std_m: Annotated[FiniteFloat, Field(ge=0, le=1)]
-    axis_std_deg: Annotated[FiniteFloat, Field(ge=0, le=30)]
+    mass_rel: RelSpread = described("relative 1-sigma spread of the mass", "1")
+    inertia_rel: RelSpread = described("relative 1-sigma spread of each diagonal inertia entry", "1")
+    c_f_rel: RelSpread = described("relative 1-sigma spread of c_f, each rotor", "1")
+    c_tau_rel: RelSpread = described("relative 1-sigma spread of c_tau, each rotor", "1")
+    position_std_m: Annotated[FiniteFloat, Field(ge=0, le=1)] = described(
+        "1-sigma error of each rotor position coordinate, body frame B",
+        "m")
+    axis_std_deg: Annotated[FiniteFloat, Field(ge=0, le=30)] = described(
+        "1-sigma error of each spin-axis direction",
+        "deg")
 
 
 class SweepFailure(ConfigModel):
     """A vehicle is lost when its final position error (m) or the tilt of ``R(q) d*`` from ``e3`` (deg) exceeds
     these."""
 
-    position_m: Positive
-    attitude_deg: Annotated[FiniteFloat, Field(gt=0, le=180)]
+    position_m: Positive = described("a vehicle is lost when its final position error exceeds this", "m")
+    attitude_deg: Annotated[FiniteFloat, Field(gt=0, le=180)] = described(
+        "a vehicle is lost when the tilt of R(q) d* from e3 exceeds this",
+        "deg")
 
 
 class Sweep(ConfigModel):
@@ -293,19 +325,21 @@ class Sweep(ConfigModel):
     chunk, manoeuvre length and steady-state window (s), start and reference positions (m), hover roll (deg),
     realistic effects on or off, the perturbation and the failure test."""
 
-    alpha_deg: Annotated[list[Angle], Field(min_length=1, max_length=1000)]
-    beta_deg: Annotated[list[Angle], Field(min_length=1, max_length=1000)]
-    n_vehicles: Annotated[int, Field(ge=1, le=MAX_VEHICLES)]
-    seed: Annotated[int, Field(ge=0, lt=2**31)]
-    chunk_cells: Annotated[int, Field(ge=1, le=MAX_CELLS)]
-    duration_s: Duration
-    steady_window_s: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
-    initial_position: Point
-    reference_position: Point
-    tilt_roll_deg: Annotated[FiniteFloat, Field(ge=-80, le=80)]
-    realistic: bool
-    perturbation: SweepPerturbation
-    failure: SweepFailure
+    alpha_deg: Annotated[list[Angle], Field(min_length=1, max_length=1000)] = described("grid of |alpha| values", "deg")
+    beta_deg: Annotated[list[Angle], Field(min_length=1, max_length=1000)] = described("grid of beta values", "deg")
+    n_vehicles: Annotated[int, Field(ge=1, le=MAX_VEHICLES)] = described("perturbed vehicles per cell", "1")
+    seed: Annotated[int, Field(ge=0, lt=2**31)] = described("seed of the perturbed vehicles", "1")
+    chunk_cells: Annotated[int, Field(ge=1, le=MAX_CELLS)] = described("cells per compiled call", "1")
+    duration_s: Duration = described("manoeuvre length", "s")
+    steady_window_s: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] = described(
+        "[t0, t1] of the steady-state window",
+        "s")
+    initial_position: Point = described("start position, world frame W", "m")
+    reference_position: Point = described("reference position, world frame W", "m")
+    tilt_roll_deg: Annotated[FiniteFloat, Field(ge=-80, le=80)] = described("hover roll", "deg")
+    realistic: bool = described("simulate the realistic effects of Section 7", "n/a")
+    perturbation: SweepPerturbation = described("the spreads of the perturbed vehicles", "n/a")
+    failure: SweepFailure = described("the failure test", "n/a")
 
     @model_validator(mode="after")
     def _check(self) -> "Sweep":
@@ -323,14 +357,16 @@ class Sweep(ConfigModel):
 class HexarotorConfig(ConfigModel):
     """The whole config; missing keys take :func:`defaults`."""
 
-    model: Literal["hexarotor_michieletto"]
-    grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
-    vehicle: Vehicle
-    controller: Controller
-    effects: Effects
-    simulation: Simulation
-    tolerances: Tolerances
-    sweep: Sweep
+    model: Literal["hexarotor_michieletto"] = described("the vehicle model: hexarotor_michieletto", "n/a")
+    grid: dict[str, AxisSpec] | None = described(
+        "grid axes over any config value, by dotted path (mcdesign.grids)",
+        "n/a", None)
+    vehicle: Vehicle = described("the star multi-rotor of Section 7", "n/a")
+    controller: Controller = described("the controller (22)-(29)", "n/a")
+    effects: Effects = described("the realistic effects of Section 7", "n/a")
+    simulation: Simulation = described("mcdesign simulate", "n/a")
+    tolerances: Tolerances = described("settling tolerances of the simulate summaries", "n/a")
+    sweep: Sweep = described("the tilt-angle Monte Carlo study", "n/a")
 
     @model_validator(mode="before")
     @classmethod

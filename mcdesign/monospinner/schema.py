@@ -18,7 +18,7 @@ import numpy as np
 import pydantic
 from pydantic import Field
 
-from ..config import ConfigError, ConfigModel
+from ..config import ConfigError, ConfigModel, described
 from ..grids import AxisSpec
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
@@ -84,8 +84,10 @@ def check_inertia(inertia: np.ndarray) -> str | None:
 class PointConfig(Block):
     """A point mass of the components model: ``position`` [m, design frame], ``mass`` [kg] (0: a hub)."""
 
-    position: Vector3
-    mass: NonNegative = 0.0
+    position: Vector3 = described(
+        "position of the point mass in the design frame D (axes parallel to the body frame B, Section 5.1)",
+        "m")
+    mass: NonNegative = described("mass of the point (0: a massless hub joining rods)", "kg", 0.0)
 
 
 class ComponentsConfig(Block):
@@ -93,11 +95,13 @@ class ComponentsConfig(Block):
     ``rod_density`` [kg/m] between point pairs, the propeller at a named point thrusting along the unit
     ``thrust_direction`` (design frame)."""
 
-    points: dict[str, PointConfig]
-    rods: list[Any]
-    rod_density: NonNegative
-    propeller_at: str
-    thrust_direction: Vector3
+    points: dict[str, PointConfig] = described(
+        "named point masses of the simplified mechanical model of Section 5.1",
+        "n/a")
+    rods: list[Any] = described("thin rods, each a pair [point, point] of names from points", "n/a")
+    rod_density: NonNegative = described("linear density of every rod", "kg/m")
+    propeller_at: str = described("name of the point where the propeller sits (r_P)", "n/a")
+    thrust_direction: Vector3 = described("unit thrust direction n_P in the design frame D", "1")
 
     @pydantic.model_validator(mode="after")
     def _check(self):
@@ -172,22 +176,46 @@ class VehicleConfig(Block):
     eq. (41)) and ``spinup_torque`` (the I_P Omega-dot term of (4)).
     """
 
-    components: ComponentsConfig | None = None
-    mass: Positive | None = None
-    inertia_B: list[list[Number]] | None = None
-    propeller_position_B: Vector3 | None = None
-    thrust_direction_B: Vector3 | None = None
-    thrust_coefficient: Positive | None = None
-    torque_to_thrust: NonNegative | None = None
-    drag_coefficients_B: list[NonNegative] | None = None
-    propeller_inertia: NonNegative | None = None
-    motor_time_constant: Positive | None = None
-    max_thrust: Positive | None = None
-    gravity: Positive | None = None
-    drag_model: Literal["norm", "axis"] = "norm"
-    spinup_torque: bool = True
-    sign_convention: str | None = None  # documentation carried by the data file's paper_vehicle
-    inertia_B_as_printed_eq55: list[list[Number]] | None = None  # ditto: eq. (55) as printed
+    components: ComponentsConfig | None = described(
+        "the components form of the vehicle (Section 5.1): mass, inertia and r_P^B are computed",
+        "n/a", None)
+    mass: Positive | None = described("total mass m of the explicit form", "kg", None)
+    inertia_B: list[list[Number]] | None = described(
+        "inertia I_B about the centre of mass in the body frame B (3x3) of the explicit form, eq. (55)",
+        "kg m^2", None)
+    propeller_position_B: Vector3 | None = described(
+        "propeller position r_P^B from the centre of mass, body frame B (explicit form)",
+        "m", None)
+    thrust_direction_B: Vector3 | None = described(
+        "unit thrust direction n_P^B, body frame B (explicit form)",
+        "1", None)
+    thrust_coefficient: Positive | None = described(
+        "thrust coefficient kappa_f of (5): f_P = kappa_f Omega^2",
+        "N s^2", None)
+    torque_to_thrust: NonNegative | None = described("propeller torque-to-thrust ratio kappa of (6)", "m", None)
+    drag_coefficients_B: list[NonNegative] | None = described(
+        "diagonal of the rotational drag matrix K_d^B of (7), body frame B (one number or three)",
+        "N m s^2", None)
+    propeller_inertia: NonNegative | None = described(
+        "propeller moment of inertia I_P about its spin axis",
+        "kg m^2", None)
+    motor_time_constant: Positive | None = described(
+        "motor time constant tau_mot of the first-order thrust lag (42)",
+        "s", None)
+    max_thrust: Positive | None = described(
+        "largest propeller thrust the motor can produce (saturation bound of (46)-(54))",
+        "N", None)
+    gravity: Positive | None = described("magnitude of the gravitational acceleration |g|", "m/s^2", None)
+    drag_model: Literal["norm", "axis"] = described(
+        "rotational drag model: norm (eq. (7)) or axis (eq. (41))",
+        "n/a", "norm")
+    spinup_torque: bool = described("include the propeller spin-up torque I_P Omega-dot of (4)", "n/a", True)
+    sign_convention: str | None = described(
+        "free-text note on the sign convention of the data file's vehicle (documentation only)",
+        "n/a", None)
+    inertia_B_as_printed_eq55: list[list[Number]] | None = described(
+        "eq. (55) as printed in the paper, body frame B (documentation only)",
+        "kg m^2", None)
 
     @pydantic.field_validator("drag_coefficients_B", mode="before")
     @classmethod
@@ -279,9 +307,14 @@ class NoiseConfig(Block):
     (s^C [m], roll/pitch [rad], body rates [rad/s], thrust [N]), ``actuator`` std of w_act [N], and an optional
     ``extra_rate_process_noise`` added to the Kalman filter's process covariance of the body rates."""
 
-    measurement: Annotated[list[Number], Field(min_length=9, max_length=9)]
-    actuator: NonNegative
-    extra_rate_process_noise: NonNegative = 0.0
+    measurement: Annotated[list[Number], Field(min_length=9, max_length=9)] = described(
+        "standard deviations of the 9 measured states of (47)-(48): s^C (3) [m], roll and pitch (2) [rad], body "
+        "rates (3) [rad/s], thrust (1) [N]",
+        "m, rad, rad/s, N")
+    actuator: NonNegative = described("standard deviation of the actuator noise w_act on the thrust", "N")
+    extra_rate_process_noise: NonNegative = described(
+        "standard deviation of an extra process noise on the body rates in the Kalman filter's model (0: none)",
+        "rad/s", 0.0)
 
     @pydantic.field_validator("measurement")
     @classmethod
@@ -301,19 +334,21 @@ class LqrCosts(Block):
     """Diagonal LQR weights of (44): ``position`` (s^C), ``roll_pitch``, ``others`` (the remaining states),
     ``input`` (R, must be positive)."""
 
-    position: NonNegative = 1.0
-    roll_pitch: NonNegative = 10.0
-    input: Positive = 1.0
-    others: NonNegative = 0.0
+    position: NonNegative = described("LQR state weight of (44) on the position states s^C", "1", 1.0)
+    roll_pitch: NonNegative = described("LQR state weight of (44) on roll and pitch", "1", 10.0)
+    input: Positive = described("LQR input weight R of (44) (positive)", "1", 1.0)
+    others: NonNegative = described("LQR state weight of (44) on the remaining states", "1", 0.0)
 
 
 class ControlConfig(Block):
     """``rate_hz`` of the discrete controller (49)-(50) [Hz], the LQR costs, and which input the estimator (49)
     is fed: ``true`` (eq. (52) as printed) or ``command``."""
 
-    rate_hz: Positive = 1000.0
-    lqr_costs: LqrCosts = LqrCosts()
-    estimator_input: Literal["true", "command"] = "true"
+    rate_hz: Positive = described("rate of the discrete controller and estimator (49)-(50)", "Hz", 1000.0)
+    lqr_costs: LqrCosts = described("diagonal LQR weights of (44)", "n/a", LqrCosts())
+    estimator_input: Literal["true", "command"] = described(
+        "input fed to the estimator (49): true (eq. (52) as printed) or command",
+        "n/a", "true")
 
     def as_dict(self) -> dict:
         """``{"rate_hz", "lqr_costs": {position, roll_pitch, input, others}, "estimator_input"}`` (the LQR costs
@@ -331,12 +366,18 @@ class DesignConfig(Block):
     ``[min, max]`` [m, design frame] sampled every ``resolution`` [m], ``z`` is the point's fixed height [m],
     ``chosen`` the design recorded by ``--record``."""
 
-    vary: str
-    x: Annotated[list[Number], Field(min_length=2, max_length=2)]
-    y: Annotated[list[Number], Field(min_length=2, max_length=2)]
-    resolution: Positive
-    chosen: Annotated[list[Number], Field(min_length=2, max_length=2)] | None = None
-    z: Number = 0.0
+    vary: str = described("name of the components point whose position the grid varies (Section 5.2, Figs. 6-7)", "n/a")
+    x: Annotated[list[Number], Field(min_length=2, max_length=2)] = described(
+        "[min, max] of the grid along x, design frame D",
+        "m")
+    y: Annotated[list[Number], Field(min_length=2, max_length=2)] = described(
+        "[min, max] of the grid along y, design frame D",
+        "m")
+    resolution: Positive = described("grid spacing along x and y", "m")
+    chosen: Annotated[list[Number], Field(min_length=2, max_length=2)] | None = described(
+        "(x, y) of the design that --record keeps, design frame D",
+        "m", None)
+    z: Number = described("fixed height of the varied point, design frame D", "m", 0.0)
 
     @pydantic.field_validator("x", "y")
     @classmethod
@@ -377,11 +418,15 @@ class SweepConfig(Block):
     """Which metrics the design study evaluates, its chunk size (cells per compiled call), seed (vehicle keys),
     precision of the grid stages, and whether the hover pass uses neighbour continuation."""
 
-    metrics: Annotated[list[Literal["saturation", "montecarlo"]], Field(min_length=1)] = ["saturation"]
-    chunk_size: Annotated[int, Field(ge=1)] = 4096
-    seed: Annotated[int, Field(ge=0)] = 0
-    precision: Precision = "float64"
-    hover_continuation: bool = True
+    metrics: Annotated[list[Literal["saturation", "montecarlo"]], Field(min_length=1)] = described(
+        "metrics the design study evaluates: saturation (closed form (46)-(54)) and/or montecarlo (Section 5.2.2)",
+        "n/a", ["saturation"])
+    chunk_size: Annotated[int, Field(ge=1)] = described("grid cells per compiled call", "1", 4096)
+    seed: Annotated[int, Field(ge=0)] = described("seed of the random vehicle keys", "1", 0)
+    precision: Precision = described(
+        "floating-point precision of the grid stages: float64 or float32",
+        "n/a", "float64")
+    hover_continuation: bool = described("start each cell's hover solve from its neighbour's solution", "n/a", True)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -394,11 +439,21 @@ class PerturbationConfig(Block):
     draws counted) or ``rotated`` (principal moments with uniformly random axes); see
     :class:`mcdesign.monospinner.loop.MonospinnerPerturbation` and ``docs/sensitivity.md``."""
 
-    inertia: Annotated[float, Field(ge=0, le=0.5)] = 0.03
-    inertia_axes_deg: Annotated[float, Field(ge=0, le=90)] = 0.0
-    mass: Annotated[float, Field(ge=0, le=0.5)] = 0.05
-    drag: Annotated[float, Field(ge=0, le=0.9)] = 0.2
-    inertia_model: Literal["principal", "entries", "rotated"] = "principal"
+    inertia: Annotated[float, Field(ge=0, le=0.5)] = described(
+        "relative half-range of the uniform inertia perturbation",
+        "1", 0.03)
+    inertia_axes_deg: Annotated[float, Field(ge=0, le=90)] = described(
+        "half-range of the random rotation of the principal axes (principal model only)",
+        "deg", 0.0)
+    mass: Annotated[float, Field(ge=0, le=0.5)] = described(
+        "relative half-range of the uniform mass perturbation",
+        "1", 0.05)
+    drag: Annotated[float, Field(ge=0, le=0.9)] = described(
+        "relative half-range of the uniform drag-coefficient perturbation",
+        "1", 0.2)
+    inertia_model: Literal["principal", "entries", "rotated"] = described(
+        "how the inertia is perturbed: principal, entries or rotated (docs/sensitivity.md)",
+        "n/a", "principal")
 
     @pydantic.model_validator(mode="after")
     def _axes_only_principal(self):
@@ -414,17 +469,19 @@ class PerturbationConfig(Block):
 class StepConfig(Block):
     """The Fig. 8 reference step: at ``time_s`` [s], by ``size_m`` [m, E frame], ramped over ``ramp_s`` [s]."""
 
-    time_s: NonNegative = 1.0
-    size_m: Vector3 = [0.0, 1.0, 0.0]
-    ramp_s: NonNegative = 4.0
+    time_s: NonNegative = described("time of the Fig. 8 reference step", "s", 1.0)
+    size_m: Vector3 = described("size of the reference step, inertial frame E", "m", [0.0, 1.0, 0.0])
+    ramp_s: NonNegative = described("duration of the ramp of the reference step", "s", 4.0)
 
 
 class LaunchConfig(Block):
     """The Fig. 9 hand launch: body rates off by ``rate_fraction`` of |omega_bar|, roll/pitch off by
     ``roll_pitch_deg`` [deg]."""
 
-    rate_fraction: NonNegative = 0.3
-    roll_pitch_deg: NonNegative = 20.0
+    rate_fraction: NonNegative = described(
+        "initial body-rate error of the Fig. 9 hand launch as a fraction of |omega_bar|",
+        "1", 0.3)
+    roll_pitch_deg: NonNegative = described("initial roll and pitch error of the Fig. 9 hand launch", "deg", 20.0)
 
 
 class MonteCarloConfig(Block):
@@ -432,19 +489,33 @@ class MonteCarloConfig(Block):
     ``duration_s`` [s] at the control rate with ``substeps`` RK4 steps per period; a vehicle fails when its final
     distance to the reference exceeds ``failure_distance`` [m]."""
 
-    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 200
-    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 10.0
-    substeps: Annotated[int, Field(ge=1, le=1000)] = 1
-    failure_distance: Positive = 5.0
-    scenario: Literal["hover", "step", "launch"] = "hover"
-    step: StepConfig = StepConfig()
-    launch: LaunchConfig = LaunchConfig()
-    perturbation: PerturbationConfig = PerturbationConfig()
-    chunk_cells: Annotated[int, Field(ge=1)] = 8
-    precision: Precision = "float64"
-    noise: bool = True
-    record_every: Annotated[int, Field(ge=1)] = 10
-    implementation: Literal["auto", "engine", "fused"] = "auto"  # auto: see loop.choose_implementation
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = described(
+        "perturbed vehicles flown per grid cell (Section 5.2.2)",
+        "1", 200)
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = described(
+        "flight time of each closed loop",
+        "s", 10.0)
+    substeps: Annotated[int, Field(ge=1, le=1000)] = described("RK4 steps per control period", "1", 1)
+    failure_distance: Positive = described(
+        "a vehicle fails when its final distance to the reference exceeds this",
+        "m", 5.0)
+    scenario: Literal["hover", "step", "launch"] = described(
+        "the flight flown: hover, step (Fig. 8) or launch (Fig. 9)",
+        "n/a", "hover")
+    step: StepConfig = described("the reference step of the step scenario", "n/a", StepConfig())
+    launch: LaunchConfig = described("the initial errors of the launch scenario", "n/a", LaunchConfig())
+    perturbation: PerturbationConfig = described(
+        "the random perturbations of the vehicles",
+        "n/a", PerturbationConfig())
+    chunk_cells: Annotated[int, Field(ge=1)] = described("grid cells per compiled Monte Carlo call", "1", 8)
+    precision: Precision = described("floating-point precision of the rollouts: float64 or float32", "n/a", "float64")
+    noise: bool = described("simulate measurement and actuator noise", "n/a", True)
+    record_every: Annotated[int, Field(ge=1)] = described(
+        "control periods per recorded sample of a kept trajectory",
+        "1", 10)
+    implementation: Literal["auto", "engine", "fused"] = described(
+        "rollout implementation: auto, engine or fused (see mcdesign.monospinner.loop.choose_implementation)",
+        "n/a", "auto")
 
     def settings(self) -> dict:
         """The flat settings :func:`mcdesign.monospinner.loop.build` takes (and the sweep records)."""
@@ -471,12 +542,18 @@ class VariableConfig(Block):
     ``mass`` (of ``point``, kg), ``arm_angle`` (deg from +x in the design x-y plane) or ``arm_length`` (m) of
     ``point`` about ``pivot``; ``bounds: [lo, hi]``."""
 
-    kind: Literal["position", "mass", "arm_angle", "arm_length"]
-    point: str
-    bounds: Annotated[list[Number], Field(min_length=2, max_length=2)]
-    name: str | None = None
-    axis: Literal["x", "y", "z"] | None = None
-    pivot: str | None = None
+    kind: Literal["position", "mass", "arm_angle", "arm_length"] = described(
+        "what the variable is: position, mass, arm_angle or arm_length of point",
+        "n/a")
+    point: str = described("name of the components point the variable belongs to", "n/a")
+    bounds: Annotated[list[Number], Field(min_length=2, max_length=2)] = described(
+        "[lo, hi] of the variable, in its kind's units (position, arm_length: m; mass: kg; arm_angle: deg)",
+        "m, kg or deg")
+    name: str | None = described("label of the variable (default POINT_AXIS or POINT_KIND)", "n/a", None)
+    axis: Literal["x", "y", "z"] | None = described(
+        "coordinate of a position variable: x, y or z of the design frame D",
+        "n/a", None)
+    pivot: str | None = described("name of the point an arm variable turns or extends about", "n/a", None)
 
     @pydantic.model_validator(mode="after")
     def _check(self):
@@ -507,27 +584,37 @@ class VariableConfig(Block):
 
 
 class WeightsConfig(Block):
-    saturation: NonNegative = 1.0
-    montecarlo: NonNegative = 1.0
+    saturation: NonNegative = described("weight of log10 P(sat) in the combined objective", "1", 1.0)
+    montecarlo: NonNegative = described("weight of the Monte Carlo measure in the combined objective", "1", 1.0)
 
 
 class SoftFailureConfig(Block):
     """``sigmoid((log d - log distance) / temperature)``: ``distance`` [m]."""
 
-    distance: Positive = 0.5
-    temperature: Positive = 0.5
+    distance: Positive = described("distance at which the smooth failure indicator is 1/2", "m", 0.5)
+    temperature: Positive = described("temperature of the sigmoid in log distance (smaller: sharper)", "1", 0.5)
 
 
 class OptimizeMonteCarloConfig(Block):
     """The smooth Monte Carlo objective: ``vehicles`` common random numbers flown ``duration_s`` [s]."""
 
-    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 16
-    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
-    measure: Literal["log_distance", "soft_failure"] = "log_distance"
-    seed: Annotated[int, Field(ge=0)] = 1
-    soft_failure: SoftFailureConfig = SoftFailureConfig()
-    perturbation: PerturbationConfig = PerturbationConfig()
-    substeps: Annotated[int, Field(ge=1, le=1000)] = 1
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = described(
+        "common-random-number vehicles of the smooth Monte Carlo objective",
+        "1", 16)
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = described(
+        "flight time of each closed loop of the objective",
+        "s", 2.0)
+    measure: Literal["log_distance", "soft_failure"] = described(
+        "per-vehicle measure: log_distance or soft_failure",
+        "n/a", "log_distance")
+    seed: Annotated[int, Field(ge=0)] = described("seed of the common random numbers", "1", 1)
+    soft_failure: SoftFailureConfig = described(
+        "the smooth failure indicator of the soft_failure measure",
+        "n/a", SoftFailureConfig())
+    perturbation: PerturbationConfig = described(
+        "the random perturbations of the objective's vehicles",
+        "n/a", PerturbationConfig())
+    substeps: Annotated[int, Field(ge=1, le=1000)] = described("RK4 steps per control period", "1", 1)
 
     def montecarlo(self) -> MonteCarloConfig:
         """The rollout settings as a :class:`MonteCarloConfig` (other keys at their defaults)."""
@@ -542,12 +629,18 @@ class EvaluateConfig(Block):
     test, :func:`mcdesign.monospinner.optimize_report.failure_comparison`); ``perturbation`` defaults to
     ``optimize.montecarlo.perturbation``."""
 
-    enabled: bool = True
-    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 2000
-    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 10.0
-    failure_distance: Positive = 5.0
-    seed: Annotated[int, Field(ge=0)] = 20260
-    perturbation: PerturbationConfig | None = None
+    enabled: bool = described("re-check the optimized and the reference design with a fresh Monte Carlo", "n/a", True)
+    vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = described("vehicles per design of the re-check", "1", 2000)
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = described(
+        "flight time of each closed loop of the re-check",
+        "s", 10.0)
+    failure_distance: Positive = described(
+        "a vehicle fails when its final distance to the reference exceeds this",
+        "m", 5.0)
+    seed: Annotated[int, Field(ge=0)] = described("seed of the re-check's vehicles", "1", 20260)
+    perturbation: PerturbationConfig | None = described(
+        "perturbations of the re-check (default optimize.montecarlo.perturbation)",
+        "n/a", None)
 
 
 class HeatmapConfig(Block):
@@ -555,12 +648,18 @@ class HeatmapConfig(Block):
     (``montecarlo_resolution`` [m] or ``montecarlo_results``) drawn under the optimizer paths; the other
     variables at the ``best`` or the ``reference`` design (``slice``)."""
 
-    enabled: bool = True
-    resolution: Positive = 0.005
-    results: str | None = None
-    montecarlo_resolution: Positive = 0.02
-    montecarlo_results: str | None = None
-    slice: Literal["best", "reference"] = "best"
+    enabled: bool = described("draw the optimizer paths over the saturation and Monte Carlo maps", "n/a", True)
+    resolution: Positive = described("grid spacing of the saturation map", "m", 0.005)
+    results: str | None = described(
+        "a sweep's results file to draw instead of computing the saturation map",
+        "n/a", None)
+    montecarlo_resolution: Positive = described("grid spacing of the Monte Carlo map", "m", 0.02)
+    montecarlo_results: str | None = described(
+        "a sweep's results file to draw instead of computing the Monte Carlo map",
+        "n/a", None)
+    slice: Literal["best", "reference"] = described(
+        "the other variables at the best or the reference design",
+        "n/a", "best")
 
 
 class OptimizeConfig(Block):
@@ -568,22 +667,38 @@ class OptimizeConfig(Block):
     log10 P(sat) of (46)-(54); ``montecarlo``; ``combined`` with ``weights``), the hover margin and its penalty,
     and Adam's settings (``learning_rate`` in normalized box units, ``iterations``, ``starts``)."""
 
-    variables: Annotated[list[VariableConfig], Field(min_length=1)]
-    objective: Literal["saturation", "montecarlo", "combined"] = "saturation"
-    weights: WeightsConfig = WeightsConfig()
-    hover_margin: Annotated[float, Field(gt=0, lt=1)] = 0.9
-    penalty: NonNegative = 100.0
-    fold_margin: NonNegative = 0.0
-    method: Literal["adam"] = "adam"
-    learning_rate: Positive = 0.03
-    iterations: Annotated[int, Field(ge=1, le=1_000_000)] = 60
-    starts: Annotated[int, Field(ge=1, le=100_000)] = 8
-    initial: list[list[Number]] = []
-    reference: list[Number] | None = None
-    seed: Annotated[int, Field(ge=0)] = 0
-    montecarlo: OptimizeMonteCarloConfig = OptimizeMonteCarloConfig()
-    evaluate: EvaluateConfig = EvaluateConfig()
-    heatmap: HeatmapConfig = HeatmapConfig()
+    variables: Annotated[list[VariableConfig], Field(min_length=1)] = described("the design variables", "n/a")
+    objective: Literal["saturation", "montecarlo", "combined"] = described(
+        "what is minimized: saturation (log10 P(sat) of (46)-(54)), montecarlo or combined",
+        "n/a", "saturation")
+    weights: WeightsConfig = described("weights of the combined objective", "n/a", WeightsConfig())
+    hover_margin: Annotated[float, Field(gt=0, lt=1)] = described(
+        "hover thrust fraction f_bar / max_thrust above which the hover penalty grows",
+        "1", 0.9)
+    penalty: NonNegative = described("weight of the hover-margin penalty", "1", 100.0)
+    fold_margin: NonNegative = described(
+        "margin on the smallest singular value of the dimensionless hover Jacobian, away from the fold (0: off)",
+        "1", 0.0)
+    method: Literal["adam"] = described("the optimizer (optax Adam)", "n/a", "adam")
+    learning_rate: Positive = described(
+        "Adam's learning rate in normalized box units (the bounds mapped to [0, 1])",
+        "1", 0.03)
+    iterations: Annotated[int, Field(ge=1, le=1_000_000)] = described("Adam iterations per start", "1", 60)
+    starts: Annotated[int, Field(ge=1, le=100_000)] = described(
+        "number of starts (random in the bounds unless initial gives them)",
+        "1", 8)
+    initial: list[list[Number]] = described(
+        "given starts, each a list of one value per variable in the variables' units",
+        "m, kg or deg", [])
+    reference: list[Number] | None = described(
+        "the baseline design to compare with, one value per variable in the variables' units",
+        "m, kg or deg", None)
+    seed: Annotated[int, Field(ge=0)] = described("seed of the random starts", "1", 0)
+    montecarlo: OptimizeMonteCarloConfig = described(
+        "the smooth Monte Carlo objective",
+        "n/a", OptimizeMonteCarloConfig())
+    evaluate: EvaluateConfig = described("the fresh Monte Carlo re-check of the result", "n/a", EvaluateConfig())
+    heatmap: HeatmapConfig = described("the maps drawn under the optimizer paths", "n/a", HeatmapConfig())
 
     @pydantic.model_validator(mode="after")
     def _check(self):
@@ -638,28 +753,40 @@ class SimulateConfig(Block):
     """``mcdesign simulate`` (Figs. 8-9): perturbed vehicles per scenario besides the nominal one, their seed
     (default: ``sweep.seed``), and the band (m) around the reference that counts as settled."""
 
-    vehicles: Annotated[int, Field(ge=0, le=10_000)] = 20
-    seed: Annotated[int, Field(ge=0)] | None = None
-    settle_tol_m: Positive = 0.05
+    vehicles: Annotated[int, Field(ge=0, le=10_000)] = described(
+        "perturbed vehicles per scenario besides the nominal one",
+        "1", 20)
+    seed: Annotated[int, Field(ge=0)] | None = described(
+        "seed of the perturbed vehicles (default sweep.seed)",
+        "1", None)
+    settle_tol_m: Positive = described("band around the reference that counts as settled", "m", 0.05)
 
 
 class MonospinnerConfig(Block):
     """A Monospinner config: the vehicle, its noise and controller, and the blocks of the commands that use them
     (``design``/``sweep``/``montecarlo``/``backend`` for the design study, ``optimize`` for the optimizer)."""
 
-    model: Literal["monospinner"] = "monospinner"
-    grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
-    description: str | None = None
-    vehicle: VehicleConfig
-    noise: NoiseConfig | None = None
-    control: ControlConfig = ControlConfig()
-    design: DesignConfig | None = None
-    sweep: SweepConfig = SweepConfig()
-    montecarlo: MonteCarloConfig = MonteCarloConfig()
-    plot: dict[str, Any] | None = None
-    backend: Literal["native", "mjx"] = "native"
-    optimize: OptimizeConfig | None = None
-    simulate: SimulateConfig = SimulateConfig()
+    model: Literal["monospinner"] = described("the vehicle model: monospinner", "n/a", "monospinner")
+    grid: dict[str, AxisSpec] | None = described(
+        "grid axes over any config value, by dotted path (mcdesign.grids)",
+        "n/a", None)
+    description: str | None = described("free-text description of the config", "n/a", None)
+    vehicle: VehicleConfig = described("the vehicle, explicit or from components", "n/a")
+    noise: NoiseConfig | None = described("measurement and actuator noise of Section 5.2", "n/a", None)
+    control: ControlConfig = described("the discrete LQR controller and estimator", "n/a", ControlConfig())
+    design: DesignConfig | None = described("the design grid over one component point (Figs. 6-7)", "n/a", None)
+    sweep: SweepConfig = described("what the design study evaluates and how it is chunked", "n/a", SweepConfig())
+    montecarlo: MonteCarloConfig = described(
+        "the nonlinear Monte Carlo test of Section 5.2.2",
+        "n/a", MonteCarloConfig())
+    plot: dict[str, Any] | None = described("options of the figures (free-form)", "n/a", None)
+    backend: Literal["native", "mjx"] = described(
+        "simulation backend of the Monte Carlo: native or mjx",
+        "n/a", "native")
+    optimize: OptimizeConfig | None = described("gradient-based design optimization", "n/a", None)
+    simulate: SimulateConfig = described(
+        "closed-loop scenarios of mcdesign simulate (Figs. 8-9)",
+        "n/a", SimulateConfig())
 
     @pydantic.field_validator("design")
     @classmethod

@@ -23,7 +23,7 @@ import pydantic
 import yaml
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
-from ..config import ConfigError, ConfigModel
+from ..config import ConfigError, ConfigModel, described
 from ..grids import AxisSpec
 from . import controller as td
 
@@ -94,29 +94,33 @@ Loop = Literal["continuous", "sampled"]
 class TorqueBounds(ConfigModel):
     """The bounds (12) on tau_tilde (N m)."""
 
-    xy: PosNum = float(_D["torque_bounds"]["xy"])
-    z: PosNum = float(_D["torque_bounds"]["z"])
+    xy: PosNum = described("roll/pitch torque bound tau_xy of (12)", "N m", float(_D["torque_bounds"]["xy"]))
+    z: PosNum = described("yaw torque bound tau_z of (12)", "N m", float(_D["torque_bounds"]["z"]))
 
 
 class Parameters(ConfigModel):
     """Vehicle inertia and controller gains (keys of ``mcdesign/data/quadrotor_fritsch.yaml``)."""
 
-    inertia: Annotated[tuple[PosNum, PosNum, PosNum], _as_tuple(3)] = tuple(float(v) for v in _D["inertia"])
+    inertia: Annotated[tuple[PosNum, PosNum, PosNum], _as_tuple(3)] = described(
+        "principal moments (J1, J1, J2) of the symmetric vehicle, body frame B",
+        "kg m^2", tuple(float(v) for v in _D["inertia"]))
     """The principal moments (J1, J1, J2), kg m^2."""
-    torque_bounds: TorqueBounds = TorqueBounds()
-    phi_l_deg: Num = float(_D["phi_l_deg"])
-    phi_u_deg: Num = float(_D["phi_u_deg"])
-    delta_phi_deg: Num = float(_D["delta_phi_deg"])
-    c_phi: Num = float(_D["c_phi"])
-    delta_phi: Num = float(_D["delta_phi"])
-    v_max: Num = float(_D["v_max"])
-    v_phi: Num = float(_D["v_phi"])
-    r_phi: Num = float(_D["r_phi"])
-    c_Omega: Num = float(_D["c_Omega"])
-    Omega_bar: Num = float(_D["Omega_bar"])
-    disturbance_bound_b: Num = float(_D["disturbance_bound_b"])
-    d_z: Num = float(_D["d_z"])
-    k: Num = float(_D["k"])
+    torque_bounds: TorqueBounds = described("the torque bounds (12)", "n/a", TorqueBounds())
+    phi_l_deg: Num = described("lower region boundary phi_l of (1)", "deg", float(_D["phi_l_deg"]))
+    phi_u_deg: Num = described("upper region boundary phi_u of (1)", "deg", float(_D["phi_u_deg"]))
+    delta_phi_deg: Num = described("interpolation width Delta phi of (32)", "deg", float(_D["delta_phi_deg"]))
+    c_phi: Num = described("spring gain c_phi of (17)", "N m/rad", float(_D["c_phi"]))
+    delta_phi: Num = described("damping delta_phi = d_perp of (32), (33)", "N m s", float(_D["delta_phi"]))
+    v_max: Num = described("largest tilt rate v_max of the switching curve (37)", "rad/s", float(_D["v_max"]))
+    v_phi: Num = described("ramp rate v_phi of the damping (36)", "rad/s", float(_D["v_phi"]))
+    r_phi: Num = described("switching-curve ratio r_phi of (35), 0 < r_phi < 1", "1", float(_D["r_phi"]))
+    c_Omega: Num = described("integral spring gain c_Omega of (20)", "N m/rad", float(_D["c_Omega"]))
+    Omega_bar: Num = described("integral state bound Omega_bar of (20)", "rad", float(_D["Omega_bar"]))
+    disturbance_bound_b: Num = described(
+        "bound b of (13) on the yaw disturbance torque",
+        "N m", float(_D["disturbance_bound_b"]))
+    d_z: Num = described("yaw damping d_z", "N m s", float(_D["d_z"]))
+    k: Num = described("constant k of the input transformation (10)", "1", float(_D["k"]))
 
     @model_validator(mode="after")
     def _paper_constraints(self):
@@ -153,12 +157,17 @@ class Simulation(ConfigModel):
     """Integration and judging of every closed loop. ``loop``: ``continuous`` (the paper's setting: the law
     evaluated at every RK4 stage) or ``sampled`` (zero-order hold at ``dt``)."""
 
-    loop: Loop = "continuous"
-    dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = 0.002  # s, control period
-    substeps: Annotated[int, Field(ge=1)] = 1  # RK4 steps per control period
-    horizon: Horizon = 4.0  # s
-    record_every: Annotated[int, Field(ge=1)] = 5  # control steps per recorded sample
-    tol_deg: Annotated[float, Field(gt=0, le=90, allow_inf_nan=False)] = 1.0  # converged: phi < tol
+    loop: Loop = described(
+        "control loop: continuous (law evaluated at every RK4 stage) or sampled (zero-order hold at "
+        "simulation.dt)",
+        "n/a", "continuous")
+    dt: Annotated[float, Field(gt=0, le=0.05, allow_inf_nan=False)] = described("control period", "s", 0.002)
+    substeps: Annotated[int, Field(ge=1)] = described("RK4 steps per control period", "1", 1)
+    horizon: Horizon = described("flight time of each scenario", "s", 4.0)
+    record_every: Annotated[int, Field(ge=1)] = described("control steps per recorded sample", "1", 5)
+    tol_deg: Annotated[float, Field(gt=0, le=90, allow_inf_nan=False)] = described(
+        "a loop has converged when the tilt error phi is below this",
+        "deg", 1.0)
 
     @model_validator(mode="after")
     def _record_period(self):
@@ -170,8 +179,10 @@ class Simulation(ConfigModel):
 class SetPointReference(ConfigModel):
     """A constant desired direction z_dI (north-east-down; hover is (0, 0, 1)), normalized."""
 
-    type: Literal["setpoint"] = "setpoint"
-    z: Vec3 = (0.0, 0.0, 1.0)
+    type: Literal["setpoint"] = described("reference kind: setpoint", "n/a", "setpoint")
+    z: Vec3 = described(
+        "constant desired direction z_dI, inertial frame I (north-east-down; hover is (0, 0, 1)), normalized",
+        "1", (0.0, 0.0, 1.0))
 
     @field_validator("z")
     @classmethod
@@ -187,10 +198,12 @@ class SetPointReference(ConfigModel):
 class ConeReference(ConfigModel):
     """z_d sweeping a cone of half angle ``half_angle_deg`` about e_z at ``rate`` rad/s from ``phase`` rad."""
 
-    type: Literal["cone"] = "cone"
-    half_angle_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 30.0
-    rate: Num = 3.0
-    phase: Num = 0.0
+    type: Literal["cone"] = described("reference kind: cone", "n/a", "cone")
+    half_angle_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = described(
+        "half angle of the cone about e_z",
+        "deg", 30.0)
+    rate: Num = described("angular rate of z_d about e_z", "rad/s", 3.0)
+    phase: Num = described("initial phase of z_d on the cone", "rad", 0.0)
 
     def build(self) -> td.Cone:
         return td.Cone(self.half_angle_deg, self.rate, self.phase)
@@ -199,12 +212,12 @@ class ConeReference(ConfigModel):
 class LissajousReference(ConfigModel):
     """z_d = p / |p|, p = (ax sin(wx t + phase), ay sin(wy t), 1) (wx, wy in rad/s)."""
 
-    type: Literal["lissajous"] = "lissajous"
-    ax: Num = 0.6
-    ay: Num = 0.4
-    wx: Num = 2.0
-    wy: Num = 3.0
-    phase: Num = 0.5
+    type: Literal["lissajous"] = described("reference kind: lissajous", "n/a", "lissajous")
+    ax: Num = described("amplitude ax of p = (ax sin(wx t + phase), ay sin(wy t), 1), z_d = p / |p|", "1", 0.6)
+    ay: Num = described("amplitude ay of p", "1", 0.4)
+    wx: Num = described("frequency wx of p", "rad/s", 2.0)
+    wy: Num = described("frequency wy of p", "rad/s", 3.0)
+    phase: Num = described("phase of the x component of p", "rad", 0.5)
 
     def build(self) -> td.Lissajous:
         return td.Lissajous(self.ax, self.ay, self.wx, self.wy, self.phase)
@@ -236,39 +249,45 @@ class InitialError(ConfigModel):
     error rates ``wt0`` = omega_tilde_B(0) (rad/s), and a rotation ``yaw_deg`` about z_d, which the error does
     not see. ``phi0_deg = 180`` gives z_dB(0) = -e_z exactly."""
 
-    phi0_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 170.0
-    azimuth_deg: Num = 30.0
-    wt0: Vec3 = (0.0, 0.0, 0.0)
-    yaw_deg: Num = 0.0
+    phi0_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = described(
+        "initial angle of z_dB from e_z",
+        "deg", 170.0)
+    azimuth_deg: Num = described("azimuth of the initial error about e_z", "deg", 30.0)
+    wt0: Vec3 = described("initial error rates omega_tilde_B(0), body frame B", "rad/s", (0.0, 0.0, 0.0))
+    yaw_deg: Num = described("rotation about z_d, which the error does not see", "deg", 0.0)
 
 
 class SetPointScenario(InitialError):
-    reference: Reference = SetPointReference()
+    reference: Reference = described("the reference of this scenario", "n/a", SetPointReference())
 
 
 class ConeScenario(InitialError):
-    reference: Reference = ConeReference()
+    reference: Reference = described("the reference of this scenario", "n/a", ConeReference())
 
 
 class LissajousScenario(InitialError):
-    reference: Reference = LissajousReference()
+    reference: Reference = described("the reference of this scenario", "n/a", LissajousReference())
 
 
 class ErrorIdentity(InitialError):
     """The common initial error of the error-identity check (run against every reference)."""
 
-    phi0_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 120.0
-    azimuth_deg: Num = -40.0
-    wt0: Vec3 = (1.0, -2.0, 3.0)
+    phi0_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = described(
+        "initial angle of z_dB from e_z",
+        "deg", 120.0)
+    azimuth_deg: Num = described("azimuth of the initial error about e_z", "deg", -40.0)
+    wt0: Vec3 = described("initial error rates omega_tilde_B(0), body frame B", "rad/s", (1.0, -2.0, 3.0))
 
 
 class Scenarios(ConfigModel):
     """The fixed-start scenarios of ``simulate``: one per reference, and the error-identity start."""
 
-    setpoint: SetPointScenario = SetPointScenario()
-    cone: ConeScenario = ConeScenario()
-    lissajous: LissajousScenario = LissajousScenario()
-    error_identity: ErrorIdentity = ErrorIdentity()
+    setpoint: SetPointScenario = described("the set-point scenario", "n/a", SetPointScenario())
+    cone: ConeScenario = described("the cone scenario", "n/a", ConeScenario())
+    lissajous: LissajousScenario = described("the Lissajous scenario", "n/a", LissajousScenario())
+    error_identity: ErrorIdentity = described(
+        "the common initial error of the error-identity check",
+        "n/a", ErrorIdentity())
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -281,14 +300,23 @@ class _Batch(ConfigModel):
     ``parameters.disturbance_bound_b``, ``horizon`` to ``simulation.horizon``; the validated config holds the
     resolved numbers."""
 
-    loop: Loop = "continuous"
-    rate_max: NonNegNum = 3.0  # rad/s
-    inertia_rel: Annotated[float, Field(ge=0, le=0.9, allow_inf_nan=False)] = 0.0
-    axis_tilt_deg: Annotated[float, Field(ge=0, le=90, allow_inf_nan=False)] = 0.0
-    disturbance_z: NonNegNum | None = None  # N m
-    disturbance_xy: NonNegNum = 0.0  # N m
-    reference: Reference = SetPointReference()
-    horizon: Horizon | None = None  # s
+    loop: Loop = described(
+        "control loop: continuous (law evaluated at every RK4 stage) or sampled (zero-order hold at "
+        "simulation.dt)",
+        "n/a", "continuous")
+    rate_max: NonNegNum = described("radius of the ball of initial error rates omega_tilde_B(0)", "rad/s", 3.0)
+    inertia_rel: Annotated[float, Field(ge=0, le=0.9, allow_inf_nan=False)] = described(
+        "relative spread of the inertia the vehicle has versus the one the controller assumes",
+        "1", 0.0)
+    axis_tilt_deg: Annotated[float, Field(ge=0, le=90, allow_inf_nan=False)] = described(
+        "tilt of the vehicle's principal axes from the assumed ones",
+        "deg", 0.0)
+    disturbance_z: NonNegNum | None = described(
+        "half-range of the yaw disturbance torque tau_hat_z ~ U(-dz, dz) (default parameters.disturbance_bound_b)",
+        "N m", None)
+    disturbance_xy: NonNegNum = described("half-range of the roll/pitch disturbance torques", "N m", 0.0)
+    reference: Reference = described("the desired thrust direction z_d the vehicles track", "n/a", SetPointReference())
+    horizon: Horizon | None = described("flight time of each closed loop (default simulation.horizon)", "s", None)
 
     def resolved(self, info: ValidationInfo):
         """This block with the inherited defaults filled in and checked against the other blocks."""
@@ -308,7 +336,7 @@ class _Batch(ConfigModel):
 class MonteCarlo(_Batch):
     """The random-start Monte Carlo of ``simulate`` (the paper's almost-global-convergence claim)."""
 
-    n: Annotated[int, Field(ge=1)] = 500
+    n: Annotated[int, Field(ge=1)] = described("number of random-start vehicles", "1", 500)
 
 
 def _distinct_numbers(v: list) -> list:
@@ -320,8 +348,10 @@ def _distinct_numbers(v: list) -> list:
 class SweepAxis(ConfigModel):
     """One grid axis: a controller parameter (config name and units) and its values."""
 
-    param: Literal[tuple(SWEEP_PARAMS)]  # type: ignore[valid-type]
-    values: Annotated[list[Num], Field(min_length=1)]
+    param: Literal[tuple(SWEEP_PARAMS)] = described("the controller parameter the axis varies (its config name)", "n/a")
+    values: Annotated[list[Num], Field(min_length=1)] = described(
+        "the parameter's values, in its config units (SWEEP_PARAMS: N m/rad, N m s, rad/s, N m, deg or 1)",
+        "as param")
 
     @field_validator("values")
     @classmethod
@@ -334,15 +364,26 @@ class Sweep(_Batch):
     perturbed vehicles. ``record_cell``: the (x, y) values of the cell whose closed loops ``--record`` keeps
     (default: the first cell)."""
 
-    x: SweepAxis
-    y: SweepAxis
-    n_vehicles: Annotated[int, Field(ge=1)] = 32
-    chunk_cells: Annotated[int, Field(ge=1)] = 4
-    loop: Loop = "sampled"
-    inertia_rel: Annotated[float, Field(ge=0, le=0.9, allow_inf_nan=False)] = 0.2
-    percentiles: Annotated[list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=1)] = [50.0, 90.0]
-    out_name: Annotated[str, Field(min_length=1, pattern=r"^[^/\\]+$")] = "quadrotor_sweep"
-    record_cell: Annotated[tuple[Num, Num], _as_tuple(2)] | None = None
+    x: SweepAxis = described("the grid's x axis", "n/a")
+    y: SweepAxis = described("the grid's y axis", "n/a")
+    n_vehicles: Annotated[int, Field(ge=1)] = described("perturbed vehicles per cell", "1", 32)
+    chunk_cells: Annotated[int, Field(ge=1)] = described("cells per compiled call", "1", 4)
+    loop: Loop = described(
+        "control loop: continuous (law evaluated at every RK4 stage) or sampled (zero-order hold at "
+        "simulation.dt)",
+        "n/a", "sampled")
+    inertia_rel: Annotated[float, Field(ge=0, le=0.9, allow_inf_nan=False)] = described(
+        "relative spread of the inertia the vehicle has versus the one the controller assumes",
+        "1", 0.2)
+    percentiles: Annotated[list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=1)] = described(
+        "percentiles of the per-cell convergence times that the results keep",
+        "%", [50.0, 90.0])
+    out_name: Annotated[str, Field(min_length=1, pattern=r"^[^/\\]+$")] = described(
+        "file-name stem of the sweep's figures",
+        "n/a", "quadrotor_sweep")
+    record_cell: Annotated[tuple[Num, Num], _as_tuple(2)] | None = described(
+        "(x, y) values of the cell whose closed loops --record keeps (default the first cell)",
+        "as the axes", None)
 
     @field_validator("percentiles")
     @classmethod
@@ -367,15 +408,19 @@ class Sweep(_Batch):
 class QuadrotorConfig(ConfigModel):
     """A ``model: quadrotor_fritsch`` config: scenarios (``simulate``) and the design sweep (``sweep``)."""
 
-    model: Literal["quadrotor_fritsch"]
-    grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
-    seed: Annotated[int, Field(ge=0)] = 0
-    integral: bool = True  # integral action (14), (20); False drops E_Omega and E_tau_hat
-    parameters: Parameters = Parameters()
-    simulation: Simulation = Simulation()
-    scenarios: Scenarios = Scenarios()
-    montecarlo: MonteCarlo = Field(default_factory=MonteCarlo, validate_default=True)
-    sweep: Sweep | None = None
+    model: Literal["quadrotor_fritsch"] = described("the vehicle model: quadrotor_fritsch", "n/a")
+    grid: dict[str, AxisSpec] | None = described(
+        "grid axes over any config value, by dotted path (mcdesign.grids)",
+        "n/a", None)
+    seed: Annotated[int, Field(ge=0)] = described("seed of the random starts and perturbations", "1", 0)
+    integral: bool = described("integral action (14), (20); false drops E_Omega and E_tau_hat", "n/a", True)
+    parameters: Parameters = described("vehicle inertia and controller gains", "n/a", Parameters())
+    simulation: Simulation = described("integration and judging of every closed loop", "n/a", Simulation())
+    scenarios: Scenarios = described("the fixed-start scenarios of simulate", "n/a", Scenarios())
+    montecarlo: MonteCarlo = described(
+        "the random-start Monte Carlo of simulate",
+        "n/a", default_factory=MonteCarlo, validate_default=True)
+    sweep: Sweep | None = described("the design study over two controller parameters", "n/a", None)
 
     @field_validator("montecarlo")
     @classmethod
