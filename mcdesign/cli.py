@@ -167,12 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y", help="dim on the vertical axis")
     p.add_argument("--facet", help="one panel per value of this dim")
     p.set_defaults(func=cmd_plot)
-    m = sub.add_parser("simulate", parents=command, help="closed-loop scenarios of one design (time histories + summary)")
+    m = sub.add_parser("simulate", parents=command,
+                       help="closed-loop scenarios of one design (time histories + summary)")
     m.add_argument("config")
     m.add_argument("--out", required=True)
     _with_set(m)
     m.set_defaults(func=cmd_simulate)
-    o = sub.add_parser("optimize", parents=command, help="gradient-based design optimization (optax) of the variables in optimize:")
+    o = sub.add_parser("optimize", parents=command,
+                       help="gradient-based design optimization (optax) of the variables in optimize:")
     o.add_argument("config")
     o.add_argument("--out", required=True)
     _with_set(o)

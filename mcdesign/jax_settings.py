@@ -30,8 +30,9 @@ def apply_settings(jax: ModuleType) -> None:
 
 
 class JaxImportFinder:
-    """A :data:`sys.meta_path` finder: finds ``jax`` through the other finders and makes its loader call :func:`apply_settings` once the module
-    has run. Finding without importing (``importlib.util.find_spec("jax")``) leaves the finder in place."""
+    """A :data:`sys.meta_path` finder: finds ``jax`` through the other finders and makes its loader call
+    :func:`apply_settings` once the module has run. Finding without importing (``importlib.util.find_spec("jax")``)
+    leaves the finder in place."""
 
     def __init__(self):
         self.searching = False

@@ -75,7 +75,8 @@ def test_set_errors_exit_2_naming_the_key(override, field, tmp_path):
 
 @pytest.mark.parametrize("override,line", [
     ("montecarlo.vehicels=3", "montecarlo.vehicels: unknown key (did you mean vehicles?)"),
-    ("vehicle.components.points.motor.mas=0.1", "vehicle.components.points.motor.mas: unknown key (did you mean mass?)"),
+    ("vehicle.components.points.motor.mas=0.1",
+     "vehicle.components.points.motor.mas: unknown key (did you mean mass?)"),
     ("sweep.chunksize=8", "sweep.chunksize: unknown key (did you mean chunk_size?)"),
 ])
 def test_misspelt_set_key_is_named_with_the_closest_key(override, line):

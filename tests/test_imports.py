@@ -166,6 +166,7 @@ def test_jax_runs_in_float64_whoever_imports_it_first(tmp_path):
     out = _fresh("import importlib.util, sys, mcdesign; assert 'jax' not in sys.modules; "
                  "importlib.util.find_spec('jax'); import jax; "
                  "print(jax.numpy.ones(1).dtype, jax.config.jax_compilation_cache_dir); "
-                 "print(mcdesign.sweep.__module__, mcdesign.ConfigError.__module__, mcdesign.sweeps.run_sweep.__name__)",
+                 "print(mcdesign.sweep.__module__, mcdesign.ConfigError.__module__, "
+                 "mcdesign.sweeps.run_sweep.__name__)",
                  env)
     assert out.splitlines() == [f"float64 {tmp_path / 'mcdesign' / 'jax'}", "mcdesign.api mcdesign.config run_sweep"]
