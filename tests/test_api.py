@@ -73,6 +73,37 @@ def test_set_errors_exit_2_naming_the_key(override, field, tmp_path):
     assert line.startswith("mcdesign: config error: ") and field in line, line
 
 
+@pytest.mark.parametrize("override,line", [
+    ("montecarlo.vehicels=3", "montecarlo.vehicels: unknown key (did you mean vehicles?)"),
+    ("vehicle.components.points.motor.mas=0.1",
+     "vehicle.components.points.motor.mas: unknown key (did you mean mass?)"),
+    ("sweep.chunksize=8", "sweep.chunksize: unknown key (did you mean chunk_size?)"),
+])
+def test_misspelt_set_key_is_named_with_the_closest_key(override, line):
+    rc, out, err = run_cli(["config", "show", SMOKE, "--set", override])
+    assert rc == 2 and out == ""
+    assert _one_error_line(err) == f"mcdesign: config error: {line}"
+
+
+def test_misspelt_block_is_named_not_the_missing_one(tmp_path):
+    """A misspelt top-level block is the error, not the required block it leaves missing; a key with no close
+    match lists the allowed keys."""
+    text = SMOKE.read_text()
+    assert "\nvehicle:\n" in text
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("\nvehicle:\n", "\nvehicel:\n"))
+    rc, out, err = run_cli(["analyze", bad])
+    assert rc == 2 and out == ""
+    assert _one_error_line(err) == "mcdesign: config error: vehicel: unknown key (did you mean vehicle?)"
+    with pytest.raises(mcdesign.ConfigError) as e:
+        mcdesign.load_config(bad)
+    assert (e.value.field, e.value.message) == ("vehicel", "unknown key (did you mean vehicle?)")
+    with pytest.raises(mcdesign.ConfigError) as e:
+        mcdesign.load_config(SMOKE, overrides=["noise.zzz=1"])
+    assert e.value.field == "noise.zzz"
+    assert e.value.message == "unknown key (allowed: actuator, extra_rate_process_noise, measurement)"
+
+
 def test_set_reaches_list_entries():
     cfg = mcdesign.load_config(SMOKE, overrides=["vehicle.components.points.electronics.position.0=-0.3"])
     assert cfg.to_dict()["vehicle"]["components"]["points"]["electronics"]["position"][0] == -0.3
@@ -92,6 +123,28 @@ def test_version_and_config_commands():
         assert rc == 0, err
         schema = json.loads(out)
         assert schema["type"] == "object" and "model" in schema["properties"]
+
+
+@pytest.mark.parametrize("argv", [["-q", "config", "show", SMOKE], ["config", "show", SMOKE, "-q"],
+                                  ["config", "-q", "show", SMOKE], ["sweep", SMOKE, "--out", "o", "-q"]])
+def test_quiet_and_verbose_go_before_or_after_the_command(argv):
+    from mcdesign.cli import build_parser
+
+    args = build_parser().parse_args([str(a) for a in argv])
+    assert (args.quiet, args.verbose) == (True, False)
+    args = build_parser().parse_args([str(a).replace("-q", "-v") for a in argv])
+    assert (args.quiet, args.verbose) == (False, True)
+    assert build_parser().parse_args([str(a) for a in argv if a != "-q"]).quiet is False
+    if argv[0] == "config":
+        rc, out, err = run_cli(argv)
+        assert rc == 0 and err == "" and yaml.safe_load(out)["model"] == "monospinner"
+
+
+def test_schema_help_names_every_model():
+    with pytest.raises(SystemExit) as e, contextlib.redirect_stdout(io.StringIO()) as out:
+        main(["config", "schema", "--help"])
+    text = " ".join(out.getvalue().split())
+    assert e.value.code == 0 and all(name in text for name in MODELS), text
 
 
 def test_command_a_model_does_not_offer_is_a_config_error(tmp_path):
@@ -119,3 +172,24 @@ def test_results_carry_the_wall_time_of_every_stage(tmp_path):
         assert timing[stage]["wall_s"] >= 0 and timing[stage]["compile_s"] >= 0
     assert timing["design"]["compile_s"] <= timing["design"]["wall_s"] + 1e-6
     assert "wall time by stage" in err and "design" in err
+
+
+def _properties(schema: dict):
+    """``(block, key, property)`` of every property of a JSON Schema and of its ``$defs`` (each block once)."""
+    blocks = {"<top>": schema, **schema.get("$defs", {})}
+    for block, node in blocks.items():
+        for key, prop in node.get("properties", {}).items():
+            yield block, key, prop
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_every_schema_property_has_a_description_and_units(name):
+    """Every key of every model's config (its blocks in ``$defs`` included) carries a description and units."""
+    schema = MODELS[name].schema.model_json_schema()
+    props = list(_properties(schema))
+    assert len(props) > 50 and len({b for b, _, _ in props}) > 5  # the walk reached the nested blocks
+    refs = {p.get("$ref", "").rpartition("/")[2] for _, _, p in props} - {""}
+    assert refs <= set(schema["$defs"]), refs - set(schema["$defs"])
+    bad = [f"{block}.{key}" for block, key, prop in props
+           if not str(prop.get("description", "")).strip() or not str(prop.get("units", "")).strip()]
+    assert not bad, bad
