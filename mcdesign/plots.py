@@ -8,7 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["new_figure", "save_figure", "cell_edges", "heatmap", "line_plot"]
+__all__ = ["new_figure", "save_figure", "cell_edges", "axis_positions", "draw_no_hover", "legend_outside", "heatmap",
+           "line_plot", "NO_HOVER_LABEL"]
+
+#: The legend text of the cells without a hover solution, drawn by :func:`draw_no_hover` on every map.
+NO_HOVER_LABEL = "no hover solution"
 
 
 def new_figure(ax=None, **subplots_kw):
@@ -21,13 +25,14 @@ def new_figure(ax=None, **subplots_kw):
 
 
 def save_figure(fig, stem: str | Path, *, dpi: int = 110, close: bool = True) -> list[Path]:
-    """Write ``stem``.png (at ``dpi``) and ``stem``.svg; close the figure unless ``close=False``."""
+    """Write ``stem``.png (at ``dpi``) and ``stem``.svg, cropped to everything drawn (no clipped label or legend);
+    close the figure unless ``close=False``."""
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in ("png", "svg"):
         p = stem.with_name(f"{stem.name}.{ext}")
-        fig.savefig(p, dpi=dpi if ext == "png" else None)
+        fig.savefig(p, dpi=dpi if ext == "png" else None, bbox_inches="tight", pad_inches=0.08)
         paths.append(p)
     if close:
         import matplotlib.pyplot as plt
@@ -45,6 +50,42 @@ def cell_edges(c: np.ndarray) -> np.ndarray:
     return np.concatenate([[c[0] - d[0] / 2], c[:-1] + d / 2, [c[-1] + d[-1] / 2]])
 
 
+def axis_positions(values) -> tuple[np.ndarray, list[str] | None]:
+    """``(positions, tick labels)`` of a coordinate on a figure axis: numbers stay where they are (labels None);
+    categories (strings such as ``principal``, ``entries``) are placed at 0, 1, 2, ... and labelled by name."""
+    v = np.asarray(values)
+    if np.issubdtype(v.dtype, np.number) or v.dtype == bool:
+        return v.astype(float), None
+    return np.arange(v.size, dtype=float), [str(a) for a in v]
+
+
+def draw_no_hover(ax, x_edges: np.ndarray, y_edges: np.ndarray, no_hover: np.ndarray):
+    """Draw the cells without a hover solution (``no_hover`` (ny, nx), True where none) hatched grey over a
+    map with cell boundaries ``x_edges`` (nx + 1,) and ``y_edges`` (ny + 1,). Every map draws them this one way;
+    returns the legend handle, or None when every cell hovers."""
+    from matplotlib import colors
+    from matplotlib.patches import Patch
+
+    no = np.asarray(no_hover, bool)
+    if not no.any():
+        return None
+    grey = ax.pcolor(x_edges, y_edges, np.ma.masked_where(~no, no.astype(float)), cmap=colors.ListedColormap(["0.88"]),
+                     shading="flat")
+    grey.set_hatch("////")
+    grey.set_edgecolor("0.55")
+    grey.set_linewidth(0.0)
+    return Patch(facecolor="0.88", hatch="////", edgecolor="0.3", label=NO_HOVER_LABEL)
+
+
+def legend_outside(ax, handles=None, *, ncol: int = 1, fontsize: float = 7):
+    """The legend of ``ax`` below its axes (outside the data area, so that no cell is covered); ``handles``
+    default to the axes' labelled artists. Layout engines (constrained, tight, ``bbox_inches="tight"``) make
+    room for it."""
+    kw = {} if handles is None else {"handles": handles}
+    return ax.legend(**kw, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=ncol, fontsize=fontsize,
+                     frameon=False, borderaxespad=0.0)
+
+
 def _label(ds, name: str) -> str:
     a = ds[name].attrs if name in ds.variables else {}
     text = a.get("long_name", name)
@@ -60,50 +101,91 @@ def _pick(da, keep: tuple):
     return da.isel(fixed), note
 
 
+def _is_count(ds, var: str) -> bool:
+    """Counts and fractions of counts (failures, failure fractions): drawn from a zero baseline, negative
+    entries (no Monte Carlo) missing."""
+    return np.issubdtype(ds[var].dtype, np.integer) or any(w in var for w in ("failure", "count", "fraction"))
+
+
+def _values(ds, da, var: str) -> np.ndarray:
+    v = np.asarray(da.values, dtype=float)
+    return np.where(v < 0, np.nan, v) if _is_count(ds, var) else v
+
+
+def _coord_text(d: str, v) -> str:
+    return f"{d} = {v:g}" if np.issubdtype(np.asarray(v).dtype, np.number) else f"{d} = {v}"
+
+
+def _title(ds, var: str, note: str) -> str:
+    head = _label(ds, var)
+    title = ds.attrs.get("title")
+    return (f"{title}: {head}" if title else head) + (f"\n({note})" if note else "")
+
+
 def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
     """``ds[var]`` over the dims ``x`` and ``y`` of an N-D results Dataset, one panel per value of ``facet``
-    (other dims at their first value, named in the title). Returns the Figure."""
+    (other dims at their first value, named in the title). Categorical dims (strings) get one labelled column
+    or row per value; counts and fractions start their colour scale at 0 (negative counts, no Monte Carlo, are
+    missing); where the Dataset has ``hover_ok`` on the same dims, cells without hover are drawn by
+    :func:`draw_no_hover`. Returns the Figure."""
     import matplotlib.pyplot as plt
 
     for d in (x, y) + ((facet,) if facet else ()):
         if d not in ds[var].dims:
             raise ValueError(f"{var} has no dim {d!r} (dims: {', '.join(ds[var].dims)})")
-    da, note = _pick(ds[var], (x, y) + ((facet,) if facet else ()))
+    keep = (x, y) + ((facet,) if facet else ())
+    da, note = _pick(ds[var], keep)
+    hover = None
+    if "hover_ok" in ds and set(ds["hover_ok"].dims) <= set(ds[var].dims):
+        hover = _pick(ds["hover_ok"].broadcast_like(ds[var]), keep)[0]
     facets = list(range(da.sizes[facet])) if facet else [None]
     if ax is not None and len(facets) > 1:
         raise ValueError("a faceted heatmap needs its own figure (ax=None)")
     if ax is None:
-        fig, axes = plt.subplots(1, len(facets), figsize=(4.6 * len(facets) + 1.2, 4.2), squeeze=False,
+        fig, axes = plt.subplots(1, len(facets), figsize=(4.6 * len(facets) + 1.2, 4.4), squeeze=False,
                                  constrained_layout=True)
         axes = list(axes[0])
     else:
         fig, axes = ax.figure, [ax]
-    vals = np.asarray(da.values, dtype=float)
+    vals = _values(ds, da, var)
     finite = vals[np.isfinite(vals)]
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    mesh = None
+    if _is_count(ds, var):
+        lo = 0.0
+    xs, xticks = axis_positions(ds[x].values)
+    ys, yticks = axis_positions(ds[y].values)
+    xe, ye = cell_edges(xs), cell_edges(ys)
+    mesh, handles = None, []
     for a, i in zip(axes, facets):
-        sub = da if i is None else da.isel({facet: i})
-        z = np.asarray(sub.transpose(y, x).values, dtype=float)
-        xs, ys = np.asarray(ds[x].values, float), np.asarray(ds[y].values, float)
-        mesh = a.pcolormesh(cell_edges(xs), cell_edges(ys), np.ma.masked_invalid(z), vmin=lo, vmax=hi if hi > lo else lo + 1,
+        sel = (lambda t: t) if i is None else (lambda t, i=i: t.isel({facet: i}))
+        z = _values(ds, sel(da).transpose(y, x), var)
+        mesh = a.pcolormesh(xe, ye, np.ma.masked_invalid(z), vmin=lo, vmax=hi if hi > lo else lo + 1,
                             cmap="magma_r" if "fail" in var else "viridis", shading="flat")
+        if hover is not None:
+            h = draw_no_hover(a, xe, ye, ~np.asarray(sel(hover).transpose(y, x).values, bool))
+            if h is not None and not handles:
+                handles.append(h)
+        if xticks is not None:
+            a.set_xticks(xs, xticks)
+        if yticks is not None:
+            a.set_yticks(ys, yticks)
         a.set_xlabel(_label(ds, x))
         a.set_ylabel(_label(ds, y))
         if i is not None:
-            fv = ds[facet].values[i]
-            a.set_title(f"{facet} = {fv:g}" if np.issubdtype(np.asarray(fv).dtype, np.number) else f"{facet} = {fv}",
-                        fontsize=9)
+            a.set_title(_coord_text(facet, ds[facet].values[i]), fontsize=9)
     cb = fig.colorbar(mesh, ax=axes, shrink=0.9)
-    units = ds[var].attrs.get("units")
-    cb.set_label(var + (f" [{units}]" if units not in (None, "", "1") else ""))
-    fig.suptitle(f"{_label(ds, var)}" + (f" ({note})" if note else ""), fontsize=10)
+    cb.set_label(_label(ds, var))
+    if handles:
+        legend_outside(axes[0], handles)
+    fig.suptitle(_title(ds, var, note), fontsize=10)
     return fig
 
 
 def line_plot(ds, var: str, *, x: str, ax=None):
     """``ds[var]`` against the dim ``x``, one line per value of the next dim that varies, with the 95 % band
-    of ``{var}_lower``/``{var}_upper`` when the Dataset has them. Returns the Figure."""
+    of ``{var}_lower``/``{var}_upper`` when the Dataset has them; counts and fractions from a zero baseline
+    (negative counts, no Monte Carlo, missing); a categorical ``x`` gets one labelled tick per value. Returns the
+    Figure."""
     if x not in ds[var].dims:
         raise ValueError(f"{var} has no dim {x!r} (dims: {', '.join(ds[var].dims)})")
     other = next((d for d in ds[var].dims if d != x and ds.sizes[d] > 1), None)
@@ -111,22 +193,23 @@ def line_plot(ds, var: str, *, x: str, ax=None):
     da, note = _pick(ds[var], keep)
     bands = [f"{var}_lower", f"{var}_upper"]
     lo_hi = [_pick(ds[b], keep)[0] for b in bands] if all(b in ds for b in bands) else None
-    fig, ax = new_figure(ax, figsize=(6.4, 4.2), constrained_layout=True)
-    xs = np.asarray(ds[x].values, float)
+    fig, ax = new_figure(ax, figsize=(6.4, 4.4), constrained_layout=True)
+    xs, xticks = axis_positions(ds[x].values)
     for i in range(da.sizes[other]) if other else [None]:
         sel = (lambda a: a) if i is None else (lambda a, i=i: a.isel({other: i}))
-        v = None if i is None else ds[other].values[i]
-        label = None if i is None else (f"{other} = {v:g}" if np.issubdtype(np.asarray(v).dtype, np.number)
-                                        else f"{other} = {v}")
-        (line,) = ax.plot(xs, np.asarray(sel(da).values, float), marker="o", ms=3, label=label)
+        label = None if i is None else _coord_text(other, ds[other].values[i])
+        (line,) = ax.plot(xs, _values(ds, sel(da), var), marker="o", ms=3, label=label)
         if lo_hi is not None:
             ax.fill_between(xs, np.asarray(sel(lo_hi[0]).values, float), np.asarray(sel(lo_hi[1]).values, float),
                             color=line.get_color(), alpha=0.2, lw=0, label="95 % interval" if i in (None, 0) else None)
+    if xticks is not None:
+        ax.set_xticks(xs, xticks)
+    if _is_count(ds, var):
+        ax.set_ylim(bottom=0.0)
     ax.set_xlabel(_label(ds, x))
     ax.set_ylabel(_label(ds, var))
     ax.grid(alpha=0.3)
     if other or lo_hi is not None:
-        ax.legend(fontsize=7)
-    if note:
-        ax.set_title(note, fontsize=8)
+        legend_outside(ax, ncol=2)
+    ax.set_title(_title(ds, var, note), fontsize=9)
     return fig

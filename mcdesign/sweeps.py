@@ -529,14 +529,16 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
         ds.attrs.update({"Conventions": CONVENTIONS, "model": study.model, "seed": int(study.seed),
                          "config_yaml": yaml.safe_dump(cfg, sort_keys=False), **provenance()})
     if out is not None and jax.process_index() == 0:
-        with timer.section("plot"):
-            for p in study.plot(ds, out):
-                _log(f"figure: {p}")
-        with timer.section("write"):  # the file holds every stage's time but its own write
+        # results first: a figure that fails to draw never loses them (the file holds every stage's time but
+        # its own write and the figures')
+        with timer.section("write"):
             ds.attrs.update(_timing_attrs(timer, t0))
             write_dataset(ds, out / "results.nc")
             if trajectories is not None:
                 save_npz(out / "trajectories.npz", **trajectories)
+        with timer.section("plot"):
+            for p in study.plot(ds, out):
+                _log(f"figure: {p}")
     ds.attrs.update(_timing_attrs(timer, t0))
     logger.debug("wall time by stage (s, of which compilation):\n%s", "\n".join(
         f"  {k:<24} {v['wall_s']:9.3f}  {v['compile_s']:9.3f}" for k, v in timer.table().items()))

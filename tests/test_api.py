@@ -109,13 +109,15 @@ def test_unknown_model(tmp_path):
 
 def test_results_carry_the_wall_time_of_every_stage(tmp_path):
     """The breakdown of a sweep's wall time by stage (startup, config, each stage with its compilation, gather,
-    dataset, plot; the write of the file itself only in the printed table) is stored in the results and printed
-    with -v."""
+    dataset) is stored in the results and printed with -v; the file is written before the figures are drawn, so
+    the write and the plot appear only in the printed table."""
     rc, out, err = run_cli(["-v", "sweep", SMOKE, "--out", tmp_path])
     assert rc == 0, err
     timing = json.loads(read_dataset(tmp_path / "results.nc").attrs["timing_json"])
-    for stage in ("startup", "config", "design", "gather", "dataset", "plot"):
+    for stage in ("startup", "config", "design", "gather", "dataset"):
         assert stage in timing, timing
         assert timing[stage]["wall_s"] >= 0 and timing[stage]["compile_s"] >= 0
+    assert "plot" not in timing and "write" not in timing
     assert timing["design"]["compile_s"] <= timing["design"]["wall_s"] + 1e-6
-    assert "wall time by stage" in err and "design" in err
+    table = err[err.index("wall time by stage"):]
+    assert all(f"  {stage} " in table for stage in ("design", "write", "plot")), table

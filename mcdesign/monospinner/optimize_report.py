@@ -24,7 +24,7 @@ import numpy as np
 from ..binomial import clopper_pearson, fisher_exact
 from ..engine import vehicle_keys
 from ..metrics import to_jsonable
-from ..plots import cell_edges, save_figure
+from ..plots import cell_edges, draw_no_hover, legend_outside, save_figure
 from ..results import atomic_write_bytes, read_dataset, save_npz
 from ..sweeps import pad_rows
 from .optimize import Compiled, Problem, closed_form, draw_starts, fresh_montecarlo_fn, make_problem, optimize
@@ -136,10 +136,7 @@ def plot_paths(out: Path, panels: list, paths_xy: list, best_xy, chosen_xy, grid
             hi = pn["vmax"]
         m = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), cmap=pn.get("cmap", "viridis"),
                           norm=colors.Normalize(lo, hi), shading="flat")
-        no = ~np.asarray(pn["hover_ok"], bool)
-        if no.any():
-            ax.pcolormesh(xe, ye, np.ma.masked_where(~no, no.astype(float)), cmap=colors.ListedColormap(["0.85"]),
-                          shading="flat")
+        no_hover = draw_no_hover(ax, xe, ye, ~np.asarray(pn["hover_ok"], bool))
         cb = fig.colorbar(m, ax=ax, shrink=0.85)
         cb.set_label(pn["label"])
         for k, p in enumerate(paths_xy):
@@ -160,7 +157,8 @@ def plot_paths(out: Path, panels: list, paths_xy: list, best_xy, chosen_xy, grid
         ax.set_xlabel("electronics x in the design frame [m]")
         ax.set_ylabel("electronics y in the design frame [m]")
         ax.set_title(pn["title"], fontsize=9)
-        ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+        handles, _ = ax.get_legend_handles_labels()
+        legend_outside(ax, handles + ([no_hover] if no_hover is not None else []), ncol=2)
     fig.suptitle(title, fontsize=10)
     return save_figure(fig, Path(out) / "optimize_paths", dpi=130)
 

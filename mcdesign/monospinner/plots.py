@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..binomial import clopper_pearson
-from ..plots import cell_edges, new_figure, save_figure
+from ..plots import cell_edges, draw_no_hover, legend_outside, new_figure, save_figure
 
 __all__ = ["plot_results", "saturation_map", "failure_map", "interval_width_map", "failure_interval", "chosen_cell",
            "plot_time_history"]
@@ -50,22 +50,14 @@ def _subtitle(ds) -> str:
 
 
 def _decorate(ax, ds, hover, extra_masks=()):
-    """No-hover cells hatched grey, further masks ``(mask, colour, label)`` drawn flat, the chosen cell marked,
-    axes labelled in the design frame."""
+    """No-hover cells by :func:`mcdesign.plots.draw_no_hover`, further masks ``(mask, colour, label)`` drawn
+    flat, the chosen cell marked, axes labelled in the design frame, the legend below the map."""
     from matplotlib import colors
     from matplotlib.patches import Patch, Rectangle
 
     x, y = ds["x"].values, ds["y"].values
     xe, ye = cell_edges(x), cell_edges(y)
-    handles = []
-    no = ~hover
-    if no.any():
-        grey = ax.pcolor(xe, ye, np.ma.masked_where(~no, no.astype(float)), cmap=colors.ListedColormap(["0.88"]),
-                         shading="flat")
-        grey.set_hatch("////")
-        grey.set_edgecolor("0.55")
-        grey.set_linewidth(0.0)
-        handles.append(Patch(facecolor="0.88", hatch="////", edgecolor="0.3", label="no hover solution"))
+    handles = [h for h in [draw_no_hover(ax, xe, ye, ~hover)] if h is not None]
     for mask, colour, label in extra_masks:
         if mask.any():
             ax.pcolormesh(xe, ye, np.ma.masked_where(~mask, mask.astype(float)),
@@ -85,7 +77,7 @@ def _decorate(ax, ds, hover, extra_masks=()):
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
     if handles:
-        ax.legend(handles=handles, loc="lower left", fontsize=7, framealpha=0.85)
+        legend_outside(ax, handles)
 
 
 def saturation_map(ds, ax=None):

@@ -11,7 +11,7 @@ vehicle:
   torque_to_thrust: 0.016471
   drag_coefficients_B: [6.9966e-05, 6.9721e-05, 6.9769e-05]
   propeller_inertia: 8.8208e-06
-  thrust_coefficient: 6e-06
+  thrust_coefficient: 6.0e-06
   motor_time_constant: 0.075
   gravity: 9.81
   max_thrust: 2.8267
