@@ -1,5 +1,6 @@
 # The Monospinner of Section 6 (paper_vehicle of data/monospinner.yaml: eq. (55) inside its print rounding
-# plus the calibrated unprinted parameters). `mcdesign analyze configs/monospinner_paper.yaml --json`
+# plus the calibrated unprinted parameters). `mcdesign analyze configs/monospinner_paper.yaml --json`; `mcdesign sweep
+# configs/monospinner_paper.yaml --out DIR`: its saturation probability and Monte Carlo (results.nc without dims)
 model: monospinner
 vehicle:
   mass: 0.208
@@ -22,3 +23,5 @@ control:
 noise:
   measurement: [0.005, 0.005, 0.005, 0.005, 0.005, 0.05, 0.05, 0.05, 0.05]
   actuator: 0.2
+sweep:
+  metrics: [saturation, montecarlo]   # `mcdesign sweep`: the closed form and the Monte Carlo of this one design

@@ -390,12 +390,16 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool) -> s
     return "fused" if native and opts == DEFAULT_OPTIONS else "engine"
 
 
-def _nominal_fn(opts: ModelOptions, vary: str, dtype, estimator_input: str):
+def _nominal_fn(opts: ModelOptions, vary: str | None, dtype, estimator_input: str):
     """``(numbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design of one cell (the
-    varied point at ``xy``, m) and its discrete controller (46), (49), (50) at ``numbers["rate_hz"]``."""
+    varied point at ``xy``, m; with ``vary=None`` the explicit vehicle ``numbers["params"]``, ``xy`` unused) and
+    its discrete controller (46), (49), (50) at ``numbers["rate_hz"]``."""
     def nominal(numbers, xy, guess):
-        z = jnp.asarray(numbers["z"], xy.dtype)
-        p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
+        if vary is None:
+            p = numbers["params"].astype(dtype)
+        else:
+            z = jnp.asarray(numbers["z"], xy.dtype)
+            p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
         d = design(p, numbers["lqr_costs"], opts, omega_guess=guess)
         control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"],
                    "estimator_input": estimator_input}
@@ -405,7 +409,7 @@ def _nominal_fn(opts: ModelOptions, vary: str, dtype, estimator_input: str):
     return nominal
 
 
-def _nominal_program(opts: ModelOptions, vary: str, dtype, estimator_input: str):
+def _nominal_program(opts: ModelOptions, vary: str | None, dtype, estimator_input: str):
     """:func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``; every number, the
     control rate included, is an argument (traced inside :func:`_chunk_program`)."""
     nominal = _nominal_fn(opts, vary, dtype, estimator_input)
@@ -417,7 +421,7 @@ def _nominal_program(opts: ModelOptions, vary: str, dtype, estimator_input: str)
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(opts: ModelOptions, vary: str, dtype, estimator_input: str, plant: MonospinnerPlant,
+def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input: str, plant: MonospinnerPlant,
                    scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool, per_vehicle: bool, simulate=None):
     """One Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and their Monte Carlo
     (:func:`_montecarlo_program`), ``(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> dict``.
@@ -473,12 +477,13 @@ def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh
     return montecarlo_cells
 
 
-def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
-                     name: str = "montecarlo", label: str = "Monte Carlo", per_vehicle: bool = False):
+def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *,
+                     simulate=None, name: str = "montecarlo", label: str = "Monte Carlo", per_vehicle: bool = False):
     """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
     controllable linear model, and ``record(n) -> dict`` recording ``n`` closed loops of ``design.chosen``.
 
-    ``xy_all`` (n_cells, 2) holds every cell's position (m). ``simulate(pp, cp, keys, mc_dtype, record) ->
+    ``xy_all`` (n_cells, 2) holds every cell's position (m). With ``dcfg=None`` the one cell is the explicit
+    vehicle of ``setup`` (``xy_all`` unused, ``record`` flies that vehicle). ``simulate(pp, cp, keys, mc_dtype, record) ->
     (summary, rollouts)`` runs the vehicles of one cell; the default is the native engine
     (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
 
@@ -487,7 +492,6 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     (``vehicle_mass``, ``vehicle_inertia_moments``, ``vehicle_drag_factor``); the stage name gets the suffix
     ``_per_vehicle`` so checkpoints of a run without them are never reused.
     """
-    comp, aero = setup.vehicle_data
     mc_dtype = jnp.float32 if mc.precision == "float32" else jnp.float64
     fused = choose_implementation(mc.implementation, setup.opts, simulate is None) == "fused"
     if fused and (simulate is not None or setup.opts != DEFAULT_OPTIONS):
@@ -497,15 +501,20 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     nveh = mc.vehicles
     sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
     estimator_input = str(setup.control.get("estimator_input", "true"))
-    design_numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z),
-                      "lqr_costs": jax.tree.map(jnp.asarray, setup.control["lqr_costs"]),
+    if dcfg is None:
+        vary, vehicle_numbers, chosen = None, {"params": setup.params()}, np.zeros(2)
+    else:
+        comp, aero = setup.vehicle_data
+        vary, chosen = dcfg.vary, dcfg.chosen
+        vehicle_numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z)}
+    design_numbers = {**vehicle_numbers, "lqr_costs": jax.tree.map(jnp.asarray, setup.control["lqr_costs"]),
                       "noise": jax.tree.map(jnp.asarray, setup.noise),
                       "rate_hz": jnp.asarray(float(setup.control["rate_hz"]))}
     mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
-    nominal = functools.partial(_nominal_fn(setup.opts, dcfg.vary, dtype, estimator_input), design_numbers)
+    nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype, estimator_input), design_numbers)
 
-    fn = functools.partial(_chunk_program(setup.opts, dcfg.vary, jnp.dtype(dtype), estimator_input, structure, scen,
+    fn = functools.partial(_chunk_program(setup.opts, vary, jnp.dtype(dtype), estimator_input, structure, scen,
                                           nveh, jnp.dtype(mc_dtype), fused, bool(per_vehicle), simulate),
                            design_numbers, mc_numbers)
 
@@ -528,7 +537,7 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
                   select=select)
 
     def record(n: int) -> dict:
-        pp, cp, _ = nominal(jnp.asarray(dcfg.chosen, dtype), None)
+        pp, cp, _ = nominal(jnp.asarray(chosen, dtype), None)
         keys = vehicle_keys(seed + 1, jnp.arange(1), n)[0]
         _, res = jax.jit(simulate_recorded)(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)

@@ -1,5 +1,7 @@
 """The Monospinner design study (Section 5.2): a grid over the position of one component point (the
-electronics, Figs. 6 and 7), run by the shared driver :func:`mcdesign.sweeps.run_sweep`.
+electronics, Figs. 6 and 7), or the one design of an explicit vehicle (a 0-dimensional study, e.g.
+``configs/monospinner_paper.yaml``, which ``grid:`` blocks over noise, perturbation or control settings extend),
+run by the shared driver :func:`mcdesign.sweeps.run_sweep`.
 
 Stages:
 
@@ -10,7 +12,7 @@ Stages:
 3. ``montecarlo`` (``montecarlo_mjx`` on MJX): the nonlinear Monte Carlo test of Section 5.2.2
    (:func:`mcdesign.monospinner.loop.montecarlo_stage`) in every cell with a hover solution.
 
-Cells are the row-major flattening of the (y, x) grid; vehicle keys come from the sweep seed and the global cell
+Cells are the row-major flattening of the (y, x) grid (one cell for an explicit vehicle); vehicle keys come from the sweep seed and the global cell
 index (:func:`mcdesign.engine.vehicle_keys`).
 """
 
@@ -60,8 +62,18 @@ def _position(xy, z):
 
 def _numbers(comp, aero, z):
     """The traced numbers of a cell function: the components (a pytree whose static fields are its
-    structure), the aerodynamic constants and the design-frame z (m), as arrays."""
-    return comp, jax.tree.map(jnp.asarray, aero), jnp.asarray(z)
+    structure), the aerodynamic constants and the design-frame z (m), as arrays; for an explicit vehicle
+    (``vary=None`` in the programs) ``comp`` is its VehicleParams and ``aero`` None."""
+    return comp, None if aero is None else jax.tree.map(jnp.asarray, aero), jnp.asarray(z)
+
+
+def _cell_vehicle(numbers, vary: str | None, xy, dtype):
+    """The VehicleParams of one cell: the components with the point ``vary`` at ``xy`` (m, design frame), or the
+    explicit vehicle itself when ``vary`` is None."""
+    comp, aero, z = numbers[:3]
+    if vary is None:
+        return comp.astype(dtype)
+    return vehicle_with_point(comp, aero, vary, _position(xy, z), dtype)
 
 
 @functools.lru_cache(maxsize=64)
@@ -87,11 +99,11 @@ def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
 
 
 @functools.lru_cache(maxsize=64)
-def _design_program(opts, vary: str, dtype, saturation: bool, estimator_input: str):
+def _design_program(opts, vary: str | None, dtype, saturation: bool, estimator_input: str):
     def design_cells(numbers, xy, guesses):
-        comp, aero, z, lqr_costs, noise, rate_hz = numbers
+        lqr_costs, noise, rate_hz = numbers[3:]
         control = {"rate_hz": rate_hz.astype(dtype), "lqr_costs": lqr_costs, "estimator_input": estimator_input}
-        p = vehicle_with_point(comp, aero, vary, _position(xy, z), dtype)
+        p = _cell_vehicle(numbers, vary, xy, dtype)
         d = design(p, lqr_costs, opts, omega_guess=guesses)
         h = d.hover
         out = {
@@ -114,13 +126,17 @@ def _design_program(opts, vary: str, dtype, saturation: bool, estimator_input: s
                             f"{opts!r}-{vary}-{jnp.dtype(dtype).name}-{saturation}-{estimator_input}")
 
 
-def design_cells_fn(setup: Setup, vary: str, z: float, dtype, noise=None, components=None):
+def design_cells_fn(setup: Setup, vary: str | None, z: float, dtype, noise=None, components=None):
     """Jitted ``(xy (n, 2), guesses (n, k, 3)) -> dict``: hover (with extra starts), the linear model,
-    controllability, LQR and (with ``noise``) the saturation metrics (46)-(54) at each position.
+    controllability, LQR and (with ``noise``) the saturation metrics (46)-(54) at each position; with
+    ``vary=None``, of the explicit vehicle of ``setup`` in every cell (``xy`` unused).
 
     As for :func:`hover_cells_fn`, the vehicle's numbers, the LQR costs and the noise are arguments of one
     program per (model options, point, dtype, estimator input); the control rate (Hz) is an argument too."""
-    comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
+    if vary is None:
+        comp, aero = setup.params(), None
+    else:
+        comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
     control = setup.control
     prog = _design_program(setup.opts, vary, jnp.dtype(dtype), noise is not None,
                            str(control.get("estimator_input", "true")))
@@ -139,7 +155,9 @@ def evaluate_design_cells(setup: Setup, design_cfg: DesignConfig, xy: np.ndarray
 
 
 class MonospinnerStudy:
-    """The :class:`mcdesign.sweeps.Study` of a Monospinner config with a ``design:`` block.
+    """The :class:`mcdesign.sweeps.Study` of a Monospinner config: the grid of its ``design:`` block over a
+    components vehicle (dims ``(y, x)``), or the one design of an explicit vehicle (no dims: one cell, no
+    ``design:`` block).
 
     ``per_vehicle``: keep every Monte Carlo vehicle's final distance (m), failure and perturbation draws in the
     results (dims ``(y, x, vehicle)``; see :func:`mcdesign.monospinner.loop.montecarlo_stage`)."""
@@ -150,13 +168,19 @@ class MonospinnerStudy:
         self.config = config
         self.per_vehicle = bool(per_vehicle)
         self.setup = setup = Setup.of(config)
-        if setup.vehicle_kind != "components":
-            raise ConfigError("vehicle", "a sweep needs the components form of the vehicle (vehicle.components)")
-        if config.design is None:
-            raise ConfigError("design", "missing required block (the grid over the varied point)")
-        self.design_cfg = dcfg = config.design
-        if dcfg.vary not in setup.components.names:
-            raise ConfigError("design.vary", f"unknown point {dcfg.vary!r} (points: {', '.join(setup.components.names)})")
+        self.explicit = setup.vehicle_kind != "components"
+        if self.explicit:
+            if config.design is not None:
+                raise ConfigError("design", "grids the position of a component point: it needs vehicle.components "
+                                  "(an explicit vehicle is swept as its one design, without a design block)")
+            self.design_cfg = dcfg = None
+        else:
+            if config.design is None:
+                raise ConfigError("design", "missing required block (the grid over the varied point)")
+            self.design_cfg = dcfg = config.design
+            if dcfg.vary not in setup.components.names:
+                raise ConfigError("design.vary",
+                                  f"unknown point {dcfg.vary!r} (points: {', '.join(setup.components.names)})")
         self.sweep_cfg = scfg = config.sweep
         self.seed = scfg.seed
         metrics = scfg.metrics
@@ -211,21 +235,26 @@ class MonospinnerStudy:
         return out
 
     def axes(self):
+        if self.explicit:
+            return []
         v = self.design_cfg.vary
         return [Axis("y", self.design_cfg.y_values, {"units": "m", "long_name": f"{v} y (design frame)"}),
                 Axis("x", self.design_cfg.x_values, {"units": "m", "long_name": f"{v} x (design frame)"})]
 
     def stages(self, grid: Grid):
         dcfg, scfg, setup, dtype = self.design_cfg, self.sweep_cfg, self.setup, self.dtype
-        xy_all = np.stack([grid.values("x"), grid.values("y")], axis=1)
+        if self.explicit:  # one cell; its position is unused
+            vary, z, xy_all = None, 0.0, np.zeros((grid.n, 2))
+        else:
+            vary, z, xy_all = dcfg.vary, dcfg.z, np.stack([grid.values("x"), grid.values("y")], axis=1)
         chunk = scfg.chunk_size
         stages = []
-        if scfg.hover_continuation:
-            f1 = hover_cells_fn(setup, dcfg.vary, dcfg.z, dtype)
+        if scfg.hover_continuation and not self.explicit:
+            f1 = hover_cells_fn(setup, vary, z, dtype)
             stages.append(Stage("hover1", "hover (pass 1)", chunk,
                                 lambda cells, done: jax.tree.map(np.asarray, f1(shard(jnp.asarray(xy_all[cells], dtype))))))
-        nb = neighbours(grid.shape)
-        f2 = design_cells_fn(setup, dcfg.vary, dcfg.z, dtype,
+        nb = neighbours(grid.shape if not self.explicit else (1, 1))
+        f2 = design_cells_fn(setup, vary, z, dtype,
                              setup.noise if "saturation" in scfg.metrics else None)
 
         def compute2(cells, done):
@@ -240,7 +269,7 @@ class MonospinnerStudy:
 
         # float32 designs whose Riccati, Lyapunov or controllability test did not converge are evaluated
         # again in float64 (needs jax_enable_x64; without it float64 is float32 and there is nothing to gain)
-        f64 = design_cells_fn(setup, dcfg.vary, dcfg.z, jnp.float64, setup.noise if "saturation" in scfg.metrics
+        f64 = design_cells_fn(setup, vary, z, jnp.float64, setup.noise if "saturation" in scfg.metrics
                               else None) if dtype != jnp.float64 and jax.config.jax_enable_x64 else None
         stages.append(Stage("design", "design + saturation", chunk, compute2))
         if self.mc_cfg is not None:
@@ -275,7 +304,7 @@ class MonospinnerStudy:
         return r
 
     def trajectories(self, n: int, results):
-        if self._record is None or self.design_cfg.chosen is None:
+        if self._record is None or (not self.explicit and self.design_cfg.chosen is None):
             raise ConfigError("--record", "recording needs the montecarlo metric and design.chosen")
         return self._record(n)
 
@@ -285,7 +314,7 @@ class MonospinnerStudy:
             if k == "code":  # the first hover pass only seeds the second
                 continue
             name = RENAMES.get(k, k)
-            data_vars[name] = (_dims(k, v), grid.reshape(v), attrs_of(name))
+            data_vars[name] = (_dims(k, v, grid.dims), grid.reshape(v), attrs_of(name))
         if "failures" in res:
             data_vars.update(self._failure_fraction(grid, res["failures"]))
         coords = {**grid.coords(), "axis": ("axis", np.array(["x", "y", "z"]), attrs_of("axis"))}
@@ -295,14 +324,15 @@ class MonospinnerStudy:
         ds = xr.Dataset(data_vars, coords=coords)
         setup, dcfg, scfg = self.setup, self.design_cfg, self.sweep_cfg
         ds.attrs.update({
-            "title": "mcdesign sweep over the " + dcfg.vary + " position",
+            "title": "mcdesign sweep of one explicit vehicle" if dcfg is None else
+            "mcdesign sweep over the " + dcfg.vary + " position",
             "metrics": ",".join(scfg.metrics),
             "precision": scfg.precision,
             "control_rate_hz": setup.control["rate_hz"],
             "noise_measurement_std": json.dumps(np.asarray(setup.noise["measurement"]).tolist()) if setup.noise else "",
             "noise_actuator_std": float(setup.noise["actuator"]) if setup.noise else float("nan"),
-            "chosen_x": float(dcfg.chosen[0]) if dcfg.chosen is not None else float("nan"),
-            "chosen_y": float(dcfg.chosen[1]) if dcfg.chosen is not None else float("nan"),
+            "chosen_x": float(dcfg.chosen[0]) if dcfg is not None and dcfg.chosen is not None else float("nan"),
+            "chosen_y": float(dcfg.chosen[1]) if dcfg is not None and dcfg.chosen is not None else float("nan"),
             "hover_codes": json.dumps({str(k): v for k, v in HOVER_REASONS.items()}),
         })
         if self.mc_cfg is not None:
@@ -317,22 +347,24 @@ class MonospinnerStudy:
         k = grid.reshape(failures).astype(float)
         lower, upper = clopper_pearson(k, n, 0.95)
         frac = np.where(k >= 0, k / n, np.nan)
-        return {name: (("y", "x"), v, attrs_of(name)) for name, v in
+        return {name: (grid.dims, v, attrs_of(name)) for name, v in
                 (("failure_fraction", frac), ("failure_fraction_lower", lower), ("failure_fraction_upper", upper))}
 
     def plot(self, ds, out: Path):
-        return plot_results(ds, out)
+        """The maps of a design grid (:func:`plot_results`); one explicit vehicle has no map."""
+        return [] if self.explicit else plot_results(ds, out)
 
 
 _VEHICLE_DIMS = {"final_distance": ("vehicle",), "failed": ("vehicle",), "vehicle_mass": ("vehicle",),
                  "vehicle_inertia_moments": ("vehicle", "principal"), "vehicle_drag_factor": ("vehicle", "axis")}
 
 
-def _dims(name: str, v: np.ndarray) -> tuple[str, ...]:
-    """The dims of a per-cell output ``v`` (leading axis: cells) in the results: ``(y, x)`` and its own."""
+def _dims(name: str, v: np.ndarray, grid_dims: tuple[str, ...]) -> tuple[str, ...]:
+    """The dims of a per-cell output ``v`` (leading axis: cells) in the results: the grid's (``(y, x)``, none for
+    one explicit vehicle) and its own."""
     if name == "omega_BE_B":
-        return ("y", "x", "axis")
+        return (*grid_dims, "axis")
     extra = _VEHICLE_DIMS.get(name, ())
     if len(extra) != np.ndim(v) - 1:
         raise ValueError(f"results variable {name}: per-cell shape {np.shape(v)[1:]} does not fit dims {extra}")
-    return ("y", "x", *extra)
+    return (*grid_dims, *extra)
