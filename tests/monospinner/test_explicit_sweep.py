@@ -36,7 +36,7 @@ def test_one_explicit_vehicle_is_a_zero_dimensional_result(single, paper_json):
     assert bool(ds["hover_ok"]) and bool(ds["controllable"])
     sat = paper_json["saturation"]
     np.testing.assert_allclose(float(ds["log10_p_sat"]), sat["log10_p_sat"], rtol=1e-9)
-    np.testing.assert_allclose(float(ds["std_u"]), sat["std_u"], rtol=1e-9)
+    np.testing.assert_allclose(float(ds["std_u_closed_form"]), sat["std_u"], rtol=1e-9)
     np.testing.assert_allclose(float(ds["f_bar"]), paper_json["hover"]["f_bar"], rtol=1e-12)
     k = int(ds["failures"])
     assert 0 <= k <= 2 and float(ds["failure_fraction"]) == k / 2
@@ -52,7 +52,7 @@ def test_grid_over_noise_on_one_explicit_vehicle(single):
     p = ds["log10_p_sat"].values
     assert np.all(np.diff(p) > 0), p
     mine = ds.isel({d: 1})
-    for name in ("log10_p_sat", "std_u", "failures", "std_u_montecarlo"):
+    for name in ("log10_p_sat", "std_u_closed_form", "failures", "std_u_montecarlo"):
         np.testing.assert_array_equal(mine[name].values, single[name].values)
 
 
