@@ -21,6 +21,7 @@ the per-cell arrays become an ``xarray.Dataset``. :func:`run_sweep` does the res
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import logging
 import os
@@ -95,7 +96,9 @@ class Stage(NamedTuple):
 
     ``compute(cells, done) -> arrays``: ``cells`` the global indices of one chunk (padded, so always
     ``padded_chunk_size(chunk_size)`` long), ``done`` the complete per-cell results of the earlier stages;
-    it returns arrays with the leading axis ``len(cells)``. ``select(done) -> cells`` limits the stage to some
+    it returns arrays with the leading axis ``len(cells)``. A ``compute`` that runs long per chunk may be a
+    generator function instead: it yields the fraction of the chunk done so far (a float in (0, 1]) after each
+    part of its work, which the driver reports as progress, and returns the arrays. ``select(done) -> cells`` limits the stage to some
     cells (default: all); the others get ``fill[name]`` (default by dtype: NaN, -1, False).
     """
 
@@ -349,13 +352,32 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
                    enabled=progress and pid == 0)
     for i in mine:
         part = todo_cells[i * chunk:(i + 1) * chunk]
-        res = stage.compute(pad_rows(part, chunk), done)
+        reported = [0.0]
+
+        def report(fraction: float, size=part.size, reported=reported) -> None:
+            bar.update(size * fraction - reported[0])
+            reported[0] = size * fraction
+
+        res = _evaluate(stage.compute, pad_rows(part, chunk), done, report)
         store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
-        bar.update(part.size)
+        report(1.0)
     bar.close()
     _barrier(f"stage-{stage.name}")
     with timer.section("gather"):
         return _gather(stage, grid, cells, store)
+
+
+def _evaluate(compute, cells: np.ndarray, done: Arrays, report: Callable[[float], None]) -> Arrays:
+    """``compute(cells, done)``'s arrays; a generator's yields (fractions of the chunk done) go to ``report``."""
+    out = compute(cells, done)
+    if not inspect.isgenerator(out):
+        return out
+    while True:
+        try:
+            fraction = next(out)
+        except StopIteration as stop:
+            return stop.value
+        report(min(1.0, float(fraction)))
 
 
 def _gather(stage, grid, cells, store) -> dict:

@@ -10,10 +10,15 @@ is pure elementwise arithmetic. Two drivers run that same step function:
 
 * ``"pallas"``: a Pallas (Triton) kernel, grid ``(cells, vehicle blocks)``. The per-cell constants (controller
   matrices, nominal frame, geometry) are scalar loads shared by a block; each lane's state stays in registers for
-  all ``n_steps`` control steps; HBM is read once at the start and written once at the end.
+  all the control steps of a call; HBM is read once at the start of a call and written once at its end.
 * ``"xla"``: ``lax.scan`` over the same step on ``(cells, vehicles)`` arrays (CPU, and the reference for the
   kernel: tests compare the two, and both against the engine), with the Kalman update as two batched matrix
   products instead of scalar multiply-adds (a smaller XLA program; the same numbers up to rounding).
+
+A rollout is three steps: :func:`fused_start` (perturbed vehicles, initial states, packing and the initial
+carry, in XLA for both drivers), :func:`fused_advance` (the loop over a range of control steps, with either
+driver; the horizon may be split into consecutive calls, which give the same carry as one call, so a sweep
+can report progress between them) and :func:`fused_result`; :func:`fused_monte_carlo` runs all three.
 
 Same closed loop as the engine (measurement (47)-(48) in the nominal C frame, Kalman filter (49) with
 ``x_hat' = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z``, LQR (50), actuator noise, clipping, first-order motor
@@ -45,7 +50,7 @@ import numpy as np
 from ..engine import RolloutResult
 from .saturation import MEASURED
 
-__all__ = ["pack", "fused_monte_carlo", "default_impl"]
+__all__ = ["pack", "FusedRun", "fused_start", "fused_advance", "fused_result", "fused_monte_carlo", "default_impl"]
 
 # ------------------------------------------------------------------------------------------------------------
 # packing: per-cell constants (scalars inside the kernel) and per-lane values (vectors)
@@ -60,7 +65,6 @@ CELL_LAYOUT = (("M", (12, 12)), ("N", (12,)), ("Kf", (12, 9)), ("K", (12,)), ("f
                ("g", ()), ("n_stages", ()))
 # per-lane values: 1/m, I_B and I_B^-1 (symmetric: xx yy zz xy xz yz), drag, initial state (14)
 LANE_LAYOUT = (("inv_m", ()), ("I", (6,)), ("Iinv", (6,)), ("drag", (3,)), ("x0", (14,)))
-OUT_ROWS = 18  # final state (14), alive, sum saturated, sum du, sum du^2
 
 
 def _size(shape):
@@ -86,7 +90,6 @@ def _pow2(n):
 
 
 CELL_WIDTH, LANE_WIDTH = _pow2(_width(CELL_LAYOUT)), _pow2(_width(LANE_LAYOUT))
-OUT_WIDTH = _pow2(OUT_ROWS)
 
 
 def _unpack(get, layout):
@@ -399,6 +402,10 @@ def _estimate_stacked(M, Kf):
     return estimate
 
 
+CARRY_ROWS = 31  # the loop's carry: state (14), x_hat (12), u_prev, alive, sum saturated, sum du, sum du^2
+CARRY_WIDTH = _pow2(CARRY_ROWS)
+
+
 def _outputs(carry):
     return list(carry[0:14]) + [carry[27], carry[28], carry[29], carry[30]]
 
@@ -415,15 +422,9 @@ class _Loader(NamedTuple):
     estimate: object = _estimate_scalar
 
 
-def _simulate(st, ld, lane, k0, k1, dtype):
-    """The whole rollout of the lanes ``lane`` (struct of arrays): the output rows of :data:`OUT_ROWS`."""
-    carry = _init(st, ld, lane, k0, k1, dtype)
-    carry = jax.lax.fori_loop(0, st.n_steps, lambda k, cr: _step(st, ld, lane, (k0, k1), k, cr, dtype), carry)
-    return _outputs(carry)
-
-
-def _run_xla(st, cell, lanes, keys, dtype):
-    """``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``, ``keys (C, 2, V)`` -> ``(C, OUT_ROWS, V)``."""
+def _xla_views(cell, lanes):
+    """The per-cell constants (``(C, 1)`` columns), per-lane values (``(C, V)`` rows) and loader of the
+    ``lax.scan`` driver (and of the initial carry): ``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``."""
     c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
     lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
     n_cells = cell.shape[0]
@@ -432,12 +433,25 @@ def _run_xla(st, cell, lanes, keys, dtype):
         i = _offset(CELL_LAYOUT, name)
         return cell[:, i:i + _size(shape)].reshape(n_cells, *shape)
 
-    ld = _Loader(lambda: c, 4, _estimate_stacked(mat("M", (12, 12)), mat("Kf", (12, 9))))
-    return jnp.stack(_simulate(st, ld, lane, keys[:, 0, :], keys[:, 1, :], dtype), axis=1)
+    return lane, _Loader(lambda: c, 4, _estimate_stacked(mat("M", (12, 12)), mat("Kf", (12, 9))))
 
 
-def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype, consts):
-    """One program: ``block`` lanes of one cell. ``consts="reload"``: the ~330 per-cell scalars are loaded inside
+def _steps(st, ld, lane, k0, k1, carry, start, stop, dtype):
+    """The carry after the control steps ``start, ..., stop - 1`` (static or traced bounds)."""
+    return jax.lax.fori_loop(start, stop, lambda k, cr: _step(st, ld, lane, (k0, k1), k, cr, dtype), carry)
+
+
+def _advance_xla(st, run, start, stop, dtype):
+    """``lax.scan`` driver: the carry of ``run`` advanced over the control steps ``start, ..., stop - 1``."""
+    lane, ld = _xla_views(run.cell, run.lanes)
+    carry = tuple(run.carry[:, i, :] for i in range(CARRY_ROWS))
+    carry = _steps(st, ld, lane, run.keys[:, 0, :], run.keys[:, 1, :], carry, start, stop, dtype)
+    return run._replace(carry=jnp.stack(carry, axis=1))
+
+
+def _kernel(cell_ref, lane_ref, key_ref, carry_ref, bounds_ref, out_ref, *, st, dtype, consts):
+    """One program: ``block`` lanes of one cell, from the carry ``carry_ref`` over the control steps
+    ``bounds_ref[0], ..., bounds_ref[1] - 1``. ``consts="reload"``: the ~330 per-cell scalars are loaded inside
     the time loop at each step (cached loads, nothing live across the loop); ``"hoist"``: loaded once before it
     (kept in registers or spilled, as the compiler decides)."""
     get = lambda i: cell_ref[i]  # noqa: E731
@@ -449,17 +463,24 @@ def _kernel(cell_ref, lane_ref, key_ref, out_ref, *, st, dtype, consts):
         load = lambda: _unpack(get, CELL_LAYOUT)  # noqa: E731
     ld = _Loader(load, bound("n_stages"))
     lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
-    outs = _simulate(st, ld, lane, key_ref[0, :], key_ref[1, :], dtype)
-    for i, a in enumerate(outs):
+    carry = tuple(carry_ref[i, :] for i in range(CARRY_ROWS))
+    carry = _steps(st, ld, lane, key_ref[0, :], key_ref[1, :], carry, bounds_ref[0], bounds_ref[1], dtype)
+    for i, a in enumerate(carry):
         out_ref[i, :] = a
-    for i in range(len(outs), OUT_WIDTH):
-        out_ref[i, :] = jnp.zeros_like(outs[0])
+    for i in range(len(carry), CARRY_WIDTH):
+        out_ref[i, :] = jnp.zeros_like(carry[0])
 
 
-def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interpret: bool, consts: str):
+def _advance_pallas(st, run, start, stop, dtype, block: int, num_warps: int, interpret: bool, consts: str):
+    """Pallas (Triton) driver, grid ``(cells, vehicle blocks)``: as :func:`_advance_xla`. Vehicles are padded to
+    a multiple of ``block`` (repeating the last) for the call and cut back after it."""
     from jax.experimental import pallas as pl
 
-    n_cells, _, V = lanes.shape
+    n_cells, _, V = run.lanes.shape
+    Vp = -(-V // block) * block
+    pad = ((0, 0), (0, 0), (0, Vp - V))
+    carry = jnp.pad(run.carry, ((0, 0), (0, CARRY_WIDTH - CARRY_ROWS), (0, 0)))
+    bounds = jnp.stack([jnp.asarray(start, jnp.int32), jnp.asarray(stop, jnp.int32)])
     kern = functools.partial(_kernel, st=st, dtype=dtype, consts=consts)
     kw = {}
     if not interpret:
@@ -468,15 +489,18 @@ def _run_pallas(st, cell, lanes, keys, dtype, block: int, num_warps: int, interp
         kw["compiler_params"] = plt.CompilerParams(num_warps=num_warps, num_stages=1)
     out = pl.pallas_call(
         kern,
-        out_shape=jax.ShapeDtypeStruct((n_cells, OUT_WIDTH, V), dtype),
-        grid=(n_cells, V // block),
+        out_shape=jax.ShapeDtypeStruct((n_cells, CARRY_WIDTH, Vp), dtype),
+        grid=(n_cells, Vp // block),
         in_specs=[pl.BlockSpec((None, CELL_WIDTH), lambda i, j: (i, 0)),
                   pl.BlockSpec((None, LANE_WIDTH, block), lambda i, j: (i, 0, j)),
-                  pl.BlockSpec((None, 2, block), lambda i, j: (i, 0, j))],
-        out_specs=pl.BlockSpec((None, OUT_WIDTH, block), lambda i, j: (i, 0, j)),
+                  pl.BlockSpec((None, 2, block), lambda i, j: (i, 0, j)),
+                  pl.BlockSpec((None, CARRY_WIDTH, block), lambda i, j: (i, 0, j)),
+                  pl.BlockSpec((2,), lambda i, j: (0,))],
+        out_specs=pl.BlockSpec((None, CARRY_WIDTH, block), lambda i, j: (i, 0, j)),
         interpret=interpret, **kw,
-    )(cell, lanes, keys)
-    return out[:, :OUT_ROWS]
+    )(run.cell, jnp.pad(run.lanes, pad, mode="edge"), jnp.pad(run.keys, pad, mode="edge"),
+      jnp.pad(carry, pad, mode="edge"), bounds)
+    return run._replace(carry=out[:, :CARRY_ROWS, :V])
 
 
 def default_impl() -> str:
@@ -490,28 +514,25 @@ def _lane_keys(key):
     return data.astype(jnp.uint32)
 
 
-def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,
-                      block: int = 64, num_warps: int = 2, interpret: bool = False,
-                      consts: str = "reload") -> RolloutResult:
-    """Rollouts of ``keys.shape[1]`` perturbed copies of each of ``C`` nominal cells.
+class FusedRun(NamedTuple):
+    """A fused Monte Carlo between two control steps: ``cell (C, CELL_WIDTH)`` the packed per-cell constants,
+    ``lanes (C, LANE_WIDTH, V)`` the packed per-lane values, ``keys (C, 2, V)`` the lanes' noise keys (uint32),
+    ``carry (C, CARRY_ROWS, V)`` the loop's carry (state, estimate, last command, alive, sums)."""
+    cell: jax.Array
+    lanes: jax.Array
+    keys: jax.Array
+    carry: jax.Array
+
+
+def fused_start(plant, scenario, pp, cp, keys, dtype=jnp.float32) -> FusedRun:
+    """The fused Monte Carlo of ``C`` nominal cells before its first control step: the perturbed vehicles and
+    initial states (the engine's functions and key splits), packed (:func:`pack`), and the initial carry (the
+    estimate from the first noisy measurement, ``u_prev = 0``, alive, zero sums).
 
     ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
     vehicle keys (:func:`mcdesign.engine.vehicle_keys`), split as the engine does into a perturbation key and a
-    rollout key. Returns a :class:`~mcdesign.engine.RolloutResult` with leaves ``(C, V, ...)`` (no trajectory)
-    that :func:`mcdesign.monospinner.loop.summarize` accepts. ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on
-    GPU); ``block``: lanes per kernel program (a power of two; vehicles are padded up to a multiple of it);
-    ``num_warps``: Triton warps per program; ``interpret``: run the kernel in Pallas's interpreter (CPU tests);
-    ``consts``: ``"reload"`` (per-cell constants re-read at each control step) or ``"hoist"`` (read once).
-    """
+    rollout key."""
     st = _static(plant, scenario)
-    impl = impl or default_impl()
-    if impl not in ("pallas", "xla"):
-        raise ValueError(f"fused rollout: impl must be 'pallas' or 'xla', got {impl!r}")
-    if consts not in ("reload", "hoist"):
-        raise ValueError(f"fused rollout: consts must be 'reload' or 'hoist', got {consts!r}")
-    if block < 1 or block & (block - 1):
-        raise ValueError(f"fused rollout: block must be a power of two, got {block}")
-    n_cells, V = keys.shape[:2]
 
     def per_cell(ppc, cpc, kc):
         kp, kr = jnp.moveaxis(jax.vmap(jax.random.split)(kc), 1, 0)
@@ -522,16 +543,38 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
         return cell, lanes, _lane_keys(noise_key).T
 
     cell, lanes, lk = jax.vmap(per_cell)(pp, cp, keys)
+    lane, ld = _xla_views(cell, lanes)
+    carry = _init(st, ld, lane, lk[:, 0, :], lk[:, 1, :], dtype)
+    return FusedRun(cell, lanes, lk, jnp.stack(carry, axis=1))
+
+
+def fused_advance(plant, scenario, run: FusedRun, start, stop, dtype=jnp.float32, *, impl: str | None = None,
+                  block: int = 64, num_warps: int = 2, interpret: bool = False,
+                  consts: str = "reload") -> FusedRun:
+    """``run`` advanced over the control steps ``start, ..., stop - 1`` (ints or traced int32 scalars; the step
+    index sets the time and the noise draws, so any split of ``0, ..., n_steps - 1`` into consecutive calls gives
+    the same carry as one call). ``impl``: ``"pallas"`` / ``"xla"`` (default: pallas on GPU); ``block``: lanes
+    per kernel program (a power of two); ``num_warps``: Triton warps per program; ``interpret``: run the kernel
+    in Pallas's interpreter (CPU tests); ``consts``: ``"reload"`` (per-cell constants re-read at each control
+    step) or ``"hoist"`` (read once)."""
+    st = _static(plant, scenario)
+    impl = impl or default_impl()
+    if impl not in ("pallas", "xla"):
+        raise ValueError(f"fused rollout: impl must be 'pallas' or 'xla', got {impl!r}")
+    if consts not in ("reload", "hoist"):
+        raise ValueError(f"fused rollout: consts must be 'reload' or 'hoist', got {consts!r}")
+    if block < 1 or block & (block - 1):
+        raise ValueError(f"fused rollout: block must be a power of two, got {block}")
     if impl == "pallas":
-        Vp = -(-V // block) * block
-        pad = ((0, 0), (0, 0), (0, Vp - V))
-        lanes_p = jnp.pad(lanes, pad, mode="edge")
-        out = _run_pallas(st, cell, lanes_p, jnp.pad(lk, pad, mode="edge"), dtype, block, num_warps, interpret,
-                          consts)
-        out = out[:, :, :V]
-    else:
-        out = _run_xla(st, cell, lanes, lk, dtype)
-    out = jnp.moveaxis(out, 1, 2)  # (C, V, OUT_ROWS)
+        return _advance_pallas(st, run, start, stop, dtype, block, num_warps, interpret, consts)
+    return _advance_xla(st, run, start, stop, dtype)
+
+
+def fused_result(scenario, run: FusedRun) -> RolloutResult:
+    """The :class:`~mcdesign.engine.RolloutResult` of a run after its last control step: leaves ``(C, V, ...)``
+    (no trajectory), as :func:`mcdesign.monospinner.loop.summarize` accepts."""
+    out = jnp.stack(_outputs([run.carry[:, i, :] for i in range(CARRY_ROWS)]), axis=2)  # (C, V, 18)
+    dtype = run.carry.dtype
     xf = out[..., :14]
     alive = out[..., 14] > 0.5
     ref_f = scenario.reference(scenario.n_steps * scenario.dt).astype(dtype)
@@ -539,3 +582,15 @@ def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl:
     failed = ~alive | ~(dist <= scenario.failure_distance)
     stats = {"saturated": out[..., 15], "u": out[..., 16], "u2": out[..., 17]}
     return RolloutResult(xf, failed, alive, stats, {"failed": failed, "distance": dist}, None)
+
+
+def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,
+                      block: int = 64, num_warps: int = 2, interpret: bool = False,
+                      consts: str = "reload") -> RolloutResult:
+    """Rollouts of ``keys.shape[1]`` perturbed copies of each of ``C`` nominal cells over the whole horizon:
+    :func:`fused_start`, :func:`fused_advance` over ``0, ..., n_steps - 1`` and :func:`fused_result` (arguments
+    as theirs)."""
+    run = fused_start(plant, scenario, pp, cp, keys, dtype)
+    run = fused_advance(plant, scenario, run, 0, scenario.n_steps, dtype, impl=impl, block=block,
+                        num_warps=num_warps, interpret=interpret, consts=consts)
+    return fused_result(scenario, run)

@@ -34,7 +34,7 @@ from ..engine import monte_carlo, vehicle_keys
 from ..rotations import inv3, quat_to_rotmat, uniform_rotation
 from .saturation import MEASURED, DiscreteController, discrete_controller
 from .analysis import design
-from .fused import fused_monte_carlo
+from .fused import FusedRun, fused_advance, fused_result, fused_start
 from .vehicle import VehicleParams, vehicle_with_point
 from ..sweeps import Stage, shard
 from .schema import ControlConfig, DesignConfig, MonteCarloConfig
@@ -357,21 +357,13 @@ def cell_montecarlo(plant, controller, scenario, pp: PlantParams, cp: Controller
     return summarize(res, scenario.n_steps), res
 
 
-def _fused_cells(plant, scen, mc_dtype, per_vehicle: bool = False):
-    """Per-cell summaries (and with ``per_vehicle`` the :func:`vehicle_outcomes`) of
-    :func:`mcdesign.monospinner.fused.fused_monte_carlo` for a chunk of cells; over several local devices the
-    chunk is split with ``shard_map`` (the kernel is one custom call that XLA cannot partition)."""
-    def per_cell(r):
-        return {**summarize(r, scen.n_steps), **(vehicle_outcomes(r) if per_vehicle else {})}
-
-    def run(pp, cp, keys):
-        res = fused_monte_carlo(plant, scen, pp, cp, keys, mc_dtype)
-        return jax.vmap(per_cell)(res)
-
+def _over_local_devices(fn, in_specs):
+    """``fn`` split over the local devices along its cells axis with ``shard_map`` (the fused kernel is one
+    custom call that XLA cannot partition); ``fn`` itself on one device."""
     devs = jax.local_devices()
     if len(devs) == 1:
-        return run
-    return jax.shard_map(run, mesh=Mesh(np.array(devs), ("cells",)), in_specs=PartitionSpec("cells"),
+        return fn
+    return jax.shard_map(fn, mesh=Mesh(np.array(devs), ("cells",)), in_specs=in_specs,
                          out_specs=PartitionSpec("cells"))
 
 
@@ -416,61 +408,145 @@ def _nominal_program(opts: ModelOptions, vary: str, dtype, estimator_input: str)
     return nominal_cells
 
 
+PROGRESS_PARTS = 10
+"""Consecutive parts of the horizon in which a fused Monte Carlo chunk runs, reporting progress after each."""
+
+
+def _cast(tree, dtype):
+    """The floating leaves of ``tree`` cast to ``dtype``."""
+    return jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
+def _perturbed(plant: MonospinnerPlant, numbers) -> MonospinnerPlant:
+    """``plant`` with the perturbation sizes ``numbers["perturbation"]`` (arguments of the programs)."""
+    return dataclasses.replace(plant, perturbation=dataclasses.replace(plant.perturbation, **numbers["perturbation"]))
+
+
+def _draw_outputs(plant_n: MonospinnerPlant, pp: PlantParams, ok, keys, mc_dtype, per_vehicle: bool) -> dict:
+    """The chunk's outputs that come from the vehicles drawn, not from their rollouts: ``mc_controller_ok``,
+    ``inertia_draws_nonphysical`` and with ``per_vehicle`` the :func:`perturbation_draws`."""
+    s = {"mc_controller_ok": ok,
+         "inertia_draws_nonphysical": jax.vmap(lambda p, k: nonphysical_count(plant_n, p, k))(_cast(pp, mc_dtype),
+                                                                                                keys)}
+    if per_vehicle:
+        s.update(jax.vmap(lambda p, k: perturbation_draws(plant_n, p, k))(pp, keys))
+    return s
+
+
+def _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle) -> str:
+    return (f"{opts!r}-{vary}-{dtype.name}-{estimator_input}-{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-"
+            f"{per_vehicle}")
+
+
 @functools.lru_cache(maxsize=32)
 def _chunk_program(opts: ModelOptions, vary: str, dtype, estimator_input: str, plant: MonospinnerPlant,
-                   scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool, per_vehicle: bool, simulate=None):
-    """One Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and their Monte Carlo
-    (:func:`_montecarlo_program`), ``(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> dict``.
-    With the native plant it is an :func:`mcdesign.cache.exported_program` (a later run skips tracing it)."""
+                   scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool, simulate=None):
+    """The engine's Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and the
+    rollouts of their vehicles (``simulate``, default :func:`cell_montecarlo`),
+    ``(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> dict``. The perturbation sizes
+    (``mc_numbers["perturbation"]``, replacing those of ``plant``) and the seed's root key
+    (``mc_numbers["root_key"]``) are arguments, so sweeps and grid groups that differ only in them share one
+    compilation. With the native plant it is an :func:`mcdesign.cache.exported_program` (a later run skips
+    tracing it)."""
     nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
-    montecarlo_cells = _montecarlo_program(plant, scen, nveh, mc_dtype, fused, per_vehicle, simulate)
+    ctrl = LQGController()
 
     def montecarlo_chunk(design_numbers, mc_numbers, xy, guess, cells):
         pp, cp, ok = nominal_cells(design_numbers, xy, guess)
-        return montecarlo_cells(mc_numbers, pp, cp, ok, cells)
-
-    program = jax.jit(montecarlo_chunk)
-    if simulate is not None:
-        return program
-    return exported_program(program, "monospinner-montecarlo", f"{opts!r}-{vary}-{dtype.name}-{estimator_input}-"
-                            f"{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-{fused}-{per_vehicle}")
-
-
-def _montecarlo_program(plant: MonospinnerPlant, scen: MonospinnerScenario, nveh: int, mc_dtype, fused: bool,
-                        per_vehicle: bool, simulate=None):
-    """The Monte Carlo of a chunk of nominal cells for one static structure (plant options and perturbation
-    model, scenario, vehicle count, dtype, implementation): ``(numbers, pp, cp, ok, cell_index) -> dict``
-    (traced inside :func:`_chunk_program`). The perturbation sizes (``numbers["perturbation"]``, replacing those
-    of ``plant``) and the seed's root key (``numbers["root_key"]``) are arguments, so sweeps and grid groups that
-    differ only in them share one compilation."""
-    ctrl = LQGController()
-
-    def montecarlo_cells(numbers, pp, cp, ok, cell_index):
-        plant_n = dataclasses.replace(plant, perturbation=dataclasses.replace(plant.perturbation,
-                                                                               **numbers["perturbation"]))
+        plant_n = _perturbed(plant, mc_numbers)
         if simulate is None:
             def sim(pp, cp, keys, mc_dtype, record=False):
                 return cell_montecarlo(plant_n, ctrl, scen, pp, cp, keys, mc_dtype, record=record)
         else:
             sim = simulate
-        if fused:
-            simulate_cells = _fused_cells(plant_n, scen, mc_dtype, per_vehicle)
-        else:
-            def simulate_cell(pp, cp, keys):
-                summary, res = sim(pp, cp, keys, mc_dtype)
-                return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
 
-            simulate_cells = jax.vmap(simulate_cell)
-        keys = vehicle_keys(numbers["root_key"], cell_index, nveh)
-        s = simulate_cells(pp, cp, keys)
-        s["mc_controller_ok"] = ok
-        pp_mc = jax.tree.map(lambda a: a.astype(mc_dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, pp)
-        s["inertia_draws_nonphysical"] = jax.vmap(lambda p, k: nonphysical_count(plant_n, p, k))(pp_mc, keys)
-        if per_vehicle:
-            s.update(jax.vmap(lambda p, k: perturbation_draws(plant_n, p, k))(pp, keys))
-        return s
+        def simulate_cell(pp, cp, keys):
+            summary, res = sim(pp, cp, keys, mc_dtype)
+            return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
 
-    return montecarlo_cells
+        keys = vehicle_keys(mc_numbers["root_key"], cells, nveh)
+        return {**jax.vmap(simulate_cell)(pp, cp, keys), **_draw_outputs(plant_n, pp, ok, keys, mc_dtype, per_vehicle)}
+
+    program = jax.jit(montecarlo_chunk)
+    if simulate is not None:
+        return program
+    return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, estimator_input, plant,
+                                                                           scen, nveh, mc_dtype, per_vehicle))
+
+
+class _FusedPrograms(NamedTuple):
+    """A fused Monte Carlo chunk as three programs (each an :func:`mcdesign.cache.exported_program` where it can
+    be exported), so that the horizon runs in parts with progress between them:
+
+    * ``start(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> {"run", "draws"}``: the
+      nominal designs, the perturbed vehicles and the initial carry (:func:`mcdesign.monospinner.fused.fused_start`,
+      as a dict of its fields) and the :func:`_draw_outputs`;
+    * ``advance(run, start_step, stop_step) -> run``: :func:`mcdesign.monospinner.fused.fused_advance`, split over
+      the local devices with ``shard_map``;
+    * ``finish(run) -> dict``: the per-cell :func:`summarize` (and with ``per_vehicle`` the :func:`vehicle_outcomes`).
+    """
+    start: object
+    advance: object
+    finish: object
+
+
+@functools.lru_cache(maxsize=32)
+def _fused_programs(opts: ModelOptions, vary: str, dtype, estimator_input: str, plant: MonospinnerPlant,
+                    scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool) -> _FusedPrograms:
+    """The :class:`_FusedPrograms` of one static structure (arguments as :func:`_chunk_program`'s)."""
+    nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
+    key = _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle)
+
+    def start(design_numbers, mc_numbers, xy, guess, cells):
+        pp, cp, ok = nominal_cells(design_numbers, xy, guess)
+        plant_n = _perturbed(plant, mc_numbers)
+        keys = vehicle_keys(mc_numbers["root_key"], cells, nveh)
+        run = fused_start(plant_n, scen, pp, cp, keys, mc_dtype)
+        return {"run": run._asdict(), "draws": _draw_outputs(plant_n, pp, ok, keys, mc_dtype, per_vehicle)}
+
+    def advance_cells(run, first, stop):
+        return fused_advance(plant, scen, FusedRun(**run), first, stop, mc_dtype)._asdict()
+
+    advance = _over_local_devices(advance_cells, (PartitionSpec("cells"), PartitionSpec(), PartitionSpec()))
+
+    def finish(run):
+        def per_cell(r):
+            return {**summarize(r, scen.n_steps), **(vehicle_outcomes(r) if per_vehicle else {})}
+
+        return jax.vmap(per_cell)(fused_result(scen, FusedRun(**run)))
+
+    return _FusedPrograms(exported_program(jax.jit(start), "monospinner-montecarlo-start", key),
+                          exported_program(jax.jit(advance), "monospinner-montecarlo-advance", key),
+                          exported_program(jax.jit(finish), "monospinner-montecarlo-finish", key))
+
+
+def _fused_chunk(programs: _FusedPrograms, design_numbers, mc_numbers, n_steps: int, args):
+    """A generator over the :data:`PROGRESS_PARTS` parts of a fused chunk's horizon (``args``: the sharded
+    ``(xy, guess, cells)``): it yields the fraction of the steps done after each part and returns the chunk's
+    arrays (numpy).
+
+    Why parts and not a callback from inside the one program (``jax.debug.callback`` in the time loop): a
+    callback cannot be exported (:mod:`mcdesign.cache` would trace the program in every run, seconds on a
+    CPU), has no counterpart inside the Triton kernel's own time loop, and is a side effect in the loop body.
+    Why not smaller chunks: each chunk repeats the whole loop's per-step overhead, which is what the default
+    config's single chunk saves (``montecarlo.chunk_cells``). The parts run the same step function over
+    consecutive step ranges (the step index sets the time and the noise draws), so the carry, and every
+    result, is the one of a single call; each part reads and writes the lanes' carry once (31 numbers per
+    lane). The next part is dispatched before waiting for the last, so the device never waits for the host."""
+    out = programs.start(design_numbers, mc_numbers, *args)
+    run = out["run"]
+    bounds = np.unique(np.round(np.linspace(0, n_steps, PROGRESS_PARTS + 1)).astype(np.int64))
+    pending = None
+    for first, stop in zip(bounds[:-1], bounds[1:]):
+        run = programs.advance(run, np.int32(first), np.int32(stop))
+        if pending is not None:
+            jax.block_until_ready(pending[0])
+            yield pending[1] / n_steps
+        pending = (run, int(stop))
+    result = {**programs.finish(run), **out["draws"]}
+    result = jax.tree.map(np.asarray, result)
+    yield 1.0
+    return result
 
 
 def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *, simulate=None,
@@ -505,19 +581,29 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
     nominal = functools.partial(_nominal_fn(setup.opts, dcfg.vary, dtype, estimator_input), design_numbers)
 
-    fn = functools.partial(_chunk_program(setup.opts, dcfg.vary, jnp.dtype(dtype), estimator_input, structure, scen,
-                                          nveh, jnp.dtype(mc_dtype), fused, bool(per_vehicle), simulate),
-                           design_numbers, mc_numbers)
+    statics = (setup.opts, dcfg.vary, jnp.dtype(dtype), estimator_input, structure, scen, nveh, jnp.dtype(mc_dtype),
+               bool(per_vehicle))
 
     def simulate_recorded(pp, cp, keys):
         if simulate is not None:
             return simulate(pp, cp, keys, mc_dtype, record=True)
         return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=True)
 
-    def compute(cells, done):
+    def chunk_arguments(cells, done):
         xy = jnp.asarray(xy_all[cells], dtype)
         g = jnp.asarray(done["omega_BE_B"][cells], dtype)
-        return jax.tree.map(np.asarray, fn(*shard((xy, g, jnp.asarray(cells, jnp.int32)))))
+        return shard((xy, g, jnp.asarray(cells, jnp.int32)))
+
+    if fused:
+        programs = _fused_programs(*statics)
+
+        def compute(cells, done):
+            return _fused_chunk(programs, design_numbers, mc_numbers, scen.n_steps, chunk_arguments(cells, done))
+    else:
+        program = _chunk_program(*statics, simulate)
+
+        def compute(cells, done):
+            return jax.tree.map(np.asarray, program(design_numbers, mc_numbers, *chunk_arguments(cells, done)))
 
     def select(done):
         return np.flatnonzero(done["hover_ok"] & done["controllable"])
