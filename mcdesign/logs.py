@@ -7,7 +7,6 @@ usual; without configuration the package prints nothing below WARNING.
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import sys
 import time
@@ -138,4 +137,8 @@ def _notebook_bars() -> bool:
         return False
     if "qt" in shell or "spyder" in shell:
         return False
-    return importlib.util.find_spec("ipywidgets") is not None
+    try:
+        import ipywidgets  # noqa: F401
+    except ImportError:
+        return False
+    return True
