@@ -19,7 +19,7 @@ import scipy.stats
 import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.monospinner.fused import _normals, fused_monte_carlo
+from mcdesign.monospinner.fused import _normals, fused_advance, fused_monte_carlo, fused_start
 from mcdesign.monospinner.loop import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
@@ -79,6 +79,25 @@ def test_pallas_kernel_equals_scan_driver_and_ignores_block_size(paper):
         np.testing.assert_allclose(fp.final_state, fx.final_state, rtol=0, atol=1e-12)
         np.testing.assert_allclose(fp.step_stats["u2"], fx.step_stats["u2"], rtol=1e-12)
     assert float(jnp.std(fx.final_state[..., 13])) > 0  # the noise made the vehicles differ
+
+
+def test_horizon_in_parts_equals_one_call(paper):
+    """The horizon run as consecutive calls of ``fused_advance`` (50 steps as 0-7, 7-31, 31-50, the bounds as
+    traced int32 scalars, as a sweep runs its parts) gives bit for bit the carry of one call over 0-50: the
+    step index alone sets the time and the noise, with the scan driver and with the kernel."""
+    s, d, pp, cp = paper
+    plant, _, scen = _triple(s, vehicles=6, duration_s=0.05, noise=True, scenario="step",
+                             step={"time_s": 0.01, "ramp_s": 0.02})
+    keys = vehicle_keys(2, jnp.arange(2), 6)
+    run0 = jax.jit(lambda p, c, k: fused_start(plant, scen, p, c, k, jnp.float64))(_cells(pp, 2), _cells(cp, 2), keys)
+    for kw in ({"impl": "xla"}, {"impl": "pallas", "block": 4, "interpret": True}):
+        advance = jax.jit(lambda r, a, b: fused_advance(plant, scen, r, a, b, jnp.float64, **kw))
+        whole = advance(run0, jnp.int32(0), jnp.int32(scen.n_steps)).carry
+        run = run0
+        for a, b in ((0, 7), (7, 31), (31, scen.n_steps)):
+            run = advance(run, jnp.int32(a), jnp.int32(b))
+        np.testing.assert_array_equal(np.asarray(run.carry), np.asarray(whole), err_msg=kw["impl"])
+        assert float(jnp.std(whole[:, 13])) > 0  # the noise made the vehicles differ
 
 
 def test_noise_is_standard_normal_and_independent():
