@@ -118,7 +118,7 @@ class Progress:
             if self.done >= self.total:
                 when = f"done in {now - self.t0:.1f} s"
             else:
-                when = "time left unknown yet (compiling)" if left is None else f"{left:.0f} s left"
+                when = "time left unknown yet" if left is None else f"{left:.0f} s left"
             logger.info("%s: %.4g/%.4g %ss (%.0f %%), %s, %s", self.label, self.done, self.total, self.unit,
                         100.0 * self.done / self.total, rate, when)
 

@@ -98,8 +98,9 @@ class Stage(NamedTuple):
     ``padded_chunk_size(chunk_size)`` long), ``done`` the complete per-cell results of the earlier stages;
     it returns arrays with the leading axis ``len(cells)``. A ``compute`` that runs long per chunk may be a
     generator function instead: it yields the fraction of the chunk done so far (a float in (0, 1]) after each
-    part of its work, which the driver reports as progress, and returns the arrays. ``select(done) -> cells`` limits the stage to some
-    cells (default: all); the others get ``fill[name]`` (default by dtype: NaN, -1, False).
+    part of its work, which the driver reports as progress, and returns the arrays. ``select(done) -> cells``
+    limits the stage to some cells (default: all); the others get ``fill[name]`` (default by dtype: NaN, -1,
+    False).
     """
 
     name: str
@@ -352,11 +353,11 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
                    enabled=progress and pid == 0)
     for i in mine:
         part = todo_cells[i * chunk:(i + 1) * chunk]
-        reported = [0.0]
+        shown = [0.0]  # the cells of this chunk reported so far
 
-        def report(fraction: float, size=part.size, reported=reported) -> None:
-            bar.update(size * fraction - reported[0])
-            reported[0] = size * fraction
+        def report(fraction: float, size=part.size, shown=shown) -> None:
+            bar.update(size * fraction - shown[0])
+            shown[0] = max(shown[0], size * fraction)
 
         res = _evaluate(stage.compute, pad_rows(part, chunk), done, report)
         store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})

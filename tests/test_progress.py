@@ -63,7 +63,7 @@ def test_time_left_excludes_a_slow_first_unit(records):
     assert p.rate() == pytest.approx(0.5)
     assert p.seconds_left() == pytest.approx(7 * 2.0)
     assert "14 s left" in records[-1]
-    assert "compiling" in records[0]
+    assert "time left unknown yet" in records[0]
     for _ in range(7):
         clock.t += 2.0
         p.update(1)

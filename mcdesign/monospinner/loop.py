@@ -497,27 +497,27 @@ def _fused_programs(opts: ModelOptions, vary: str, dtype, estimator_input: str, 
     nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
     key = _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle)
 
-    def start(design_numbers, mc_numbers, xy, guess, cells):
+    def montecarlo_start(design_numbers, mc_numbers, xy, guess, cells):
         pp, cp, ok = nominal_cells(design_numbers, xy, guess)
         plant_n = _perturbed(plant, mc_numbers)
         keys = vehicle_keys(mc_numbers["root_key"], cells, nveh)
         run = fused_start(plant_n, scen, pp, cp, keys, mc_dtype)
         return {"run": run._asdict(), "draws": _draw_outputs(plant_n, pp, ok, keys, mc_dtype, per_vehicle)}
 
-    def advance_cells(run, first, stop):
+    def montecarlo_advance(run, first, stop):
         return fused_advance(plant, scen, FusedRun(**run), first, stop, mc_dtype)._asdict()
 
-    advance = _over_local_devices(advance_cells, (PartitionSpec("cells"), PartitionSpec(), PartitionSpec()))
+    advance = _over_local_devices(montecarlo_advance, (PartitionSpec("cells"), PartitionSpec(), PartitionSpec()))
 
-    def finish(run):
+    def montecarlo_finish(run):
         def per_cell(r):
             return {**summarize(r, scen.n_steps), **(vehicle_outcomes(r) if per_vehicle else {})}
 
         return jax.vmap(per_cell)(fused_result(scen, FusedRun(**run)))
 
-    return _FusedPrograms(exported_program(jax.jit(start), "monospinner-montecarlo-start", key),
+    return _FusedPrograms(exported_program(jax.jit(montecarlo_start), "monospinner-montecarlo-start", key),
                           exported_program(jax.jit(advance), "monospinner-montecarlo-advance", key),
-                          exported_program(jax.jit(finish), "monospinner-montecarlo-finish", key))
+                          exported_program(jax.jit(montecarlo_finish), "monospinner-montecarlo-finish", key))
 
 
 def _fused_chunk(programs: _FusedPrograms, design_numbers, mc_numbers, n_steps: int, args):
