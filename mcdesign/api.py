@@ -15,9 +15,9 @@ from typing import Any, Iterable, Mapping
 from .config import ConfigError, ConfigModel, ResultsError, apply_overrides, load_yaml, validate_config
 from .grids import GridStudy, plot_grid
 from .models import ModelSpec
-from .registry import model_of, model_spec
+from .registry import MODELS, model_of, model_spec
 from .results import read_dataset
-from .sweeps import run_sweep
+from .sweeps import check_output_folder, run_sweep
 from .timing import Timer
 
 __all__ = ["load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot", "example_config",
@@ -49,6 +49,9 @@ def load_config(source: ConfigLike, overrides: Iterable[str] = ()) -> ConfigMode
         if not overrides:
             return source
         source = source.to_dict()
+    if not isinstance(source, (str, os.PathLike, Mapping)):
+        raise ConfigError("config", f"must be a path to a YAML file, a mapping or a config from load_config, "
+                          f"got {type(source).__name__}")
     data = load_yaml(source) if isinstance(source, (str, os.PathLike)) else dict(source)
     data = apply_overrides(data, overrides)
     spec = model_of(data)
@@ -113,13 +116,15 @@ def simulate(config: ConfigLike, *, out: str | os.PathLike | None = None, overri
     """The model's closed-loop scenarios (Monospinner: the Fig. 8 reference step and the Fig. 9 hand launch);
     returns a JSON-able summary; time-history figures go to ``out`` when given."""
     spec, cfg = _resolve(config, overrides)
-    return _offered(spec, "simulate")(cfg, None if out is None else Path(out))
+    run = _offered(spec, "simulate")
+    return run(cfg, None if out is None else check_output_folder(out, entries={}))
 
 
 def optimize(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
     """Gradient-based design optimization (optax) of the config's ``optimize:`` variables; returns the summary."""
     spec, cfg = _resolve(config, overrides)
-    return _offered(spec, "optimize")(cfg, None if out is None else Path(out))
+    run = _offered(spec, "optimize")
+    return run(cfg, None if out is None else check_output_folder(out, entries={}))
 
 
 def open_results(path: str | os.PathLike):
@@ -144,9 +149,33 @@ def plot(results: Any, out: str | os.PathLike | None = None, *, x: str | None = 
     target = Path(out) if out is not None else folder
     if target is None:
         raise ConfigError("out", "plotting a Dataset needs an output folder")
+    source = str(results) if isinstance(results, (str, os.PathLike)) else "the Dataset"
+    _check_results(ds, source)
+    chosen = [(name, d) for name, d in (("--x", x), ("--y", y), ("--facet", facet)) if d is not None]
+    for i, (name, d) in enumerate(chosen):
+        if d not in ds.dims:
+            raise ConfigError(name, f"no dim {d!r} in these results (dims: {', '.join(map(str, ds.dims))})")
+        for other, d_other in chosen[:i]:
+            if d == d_other:
+                raise ConfigError(name, f"must differ from {other} (both are {d!r})")
+    target = check_output_folder(target, field="out" if out is not None else "dir", entries={})
     if x is not None or y is not None or facet is not None or "grid_json" in ds.attrs:
-        for name, d in (("--x", x), ("--y", y), ("--facet", facet)):
-            if d is not None and d not in ds.dims:
-                raise ConfigError(name, f"no dim {d!r} in these results (dims: {', '.join(map(str, ds.dims))})")
-        return plot_grid(ds, target, x=x, y=y, facet=facet)
-    return model_spec(ds.attrs.get("model", "monospinner")).plot(ds, target)
+        made = plot_grid(ds, target, x=x, y=y, facet=facet)
+    else:
+        made = model_spec(ds.attrs["model"]).plot(ds, target)
+    if not made:
+        raise ResultsError(source, f"nothing to draw: these {ds.attrs['model']} results hold none of the "
+                           f"variables its figures show (they hold: {', '.join(map(str, ds.data_vars)) or 'none'})")
+    return made
+
+
+def _check_results(ds, source: str) -> None:
+    """Refuse (a :class:`ResultsError` naming ``source``) a Dataset that is not a sweep's results: the
+    ``model`` (a known one) and ``config_yaml`` attributes that every sweep writes, and at least one variable."""
+    for attr in ("model", "config_yaml"):
+        if attr not in ds.attrs:
+            raise ResultsError(source, f"not results of mcdesign sweep (no {attr!r} attribute)")
+    if ds.attrs["model"] not in MODELS:
+        raise ResultsError(source, f"results of an unknown model {ds.attrs['model']!r} (known: {', '.join(MODELS)})")
+    if not ds.data_vars:
+        raise ResultsError(source, "holds no variables")

@@ -48,8 +48,9 @@ def init_distributed(args) -> None:
     --num-processes N --process-id I`` starts it explicitly. On CPU-only machines the processes use gloo
     collectives for their barriers.
     """
-    if not (args.distributed or args.num_processes):
+    if not (args.distributed or args.num_processes or args.coordinator or args.process_id):
         return
+    check_distributed_args(args)
     try:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     except (AttributeError, KeyError, ValueError):  # a JAX without the option keeps its default
@@ -58,7 +59,29 @@ def init_distributed(args) -> None:
     if args.coordinator:
         kw = {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
               "process_id": args.process_id}
-    jax.distributed.initialize(**kw)
+    try:
+        jax.distributed.initialize(**kw)
+    except (RuntimeError, ValueError) as e:  # jax raises these for a cluster it cannot find or join
+        detail = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ConfigError("--coordinator" if args.coordinator else "--distributed",
+                          f"could not start jax.distributed ({detail})") from None
+
+
+def check_distributed_args(args) -> None:
+    """Refuse ``--coordinator HOST:PORT --num-processes N --process-id I`` that cannot name one process of a
+    cluster: all three together (or none, for auto-detection), a port in 1-65535, ``N >= 1``, ``0 <= I < N``."""
+    if args.coordinator is None:
+        if args.num_processes or args.process_id:
+            raise ConfigError("--coordinator", "--num-processes and --process-id need --coordinator HOST:PORT")
+        return
+    host, colon, port = args.coordinator.rpartition(":")
+    if not colon or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError("--coordinator", f"must be HOST:PORT with a port in 1-65535, got {args.coordinator!r}")
+    if args.num_processes < 1:
+        raise ConfigError("--num-processes", f"must be at least 1 with --coordinator, got {args.num_processes}")
+    if not 0 <= args.process_id < args.num_processes:
+        raise ConfigError("--process-id", f"must be in 0..{args.num_processes - 1} (--num-processes "
+                          f"{args.num_processes}), got {args.process_id}")
 
 
 def cmd_sweep(args) -> int:

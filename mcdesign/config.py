@@ -12,13 +12,14 @@ from __future__ import annotations
 import re
 from pathlib import Path
 import copy
-from typing import Any, Iterable, Mapping, TypeVar
+from collections.abc import Iterable
+from typing import Annotated, Any, Mapping, TypeVar
 
 import numpy as np
 import pydantic
 import yaml
 
-__all__ = ["ConfigError", "ConfigModel", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
+__all__ = ["ConfigError", "ConfigModel", "Seed", "SEED_MAX", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
            "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
 
 
@@ -158,6 +159,12 @@ class ConfigModel(pydantic.BaseModel):
         return self.model_dump(mode="json", by_alias=True)
 
 
+SEED_MAX = 2**63 - 1
+"""The largest seed ``jax.random.PRNGKey`` takes (a signed 64-bit integer)."""
+
+Seed = Annotated[int, pydantic.Field(ge=0, le=SEED_MAX)]
+"""A random seed: an integer in ``[0, 2**63 - 1]``, the range of ``jax.random.PRNGKey``."""
+
 M = TypeVar("M", bound=pydantic.BaseModel)
 
 
@@ -218,8 +225,12 @@ def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
     """A copy of ``cfg`` with each ``dotted.key=value`` set (``--set``). Integer parts index lists
     (``vehicle.components.points.electronics.position.0=-0.3``); missing mappings are created, so the schema
     then names any unknown key; an index outside its list, or a path through a scalar, is an error naming it."""
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Iterable):
+        raise ConfigError("overrides", f"must be a list of 'dotted.key=value' strings, got {type(overrides).__name__}")
     out = copy.deepcopy(dict(cfg))
     for item in overrides:
+        if not isinstance(item, str):
+            raise ConfigError("overrides", f"each override must be a 'dotted.key=value' string, got {item!r}")
         key, eq, text = item.partition("=")
         key = key.strip()
         if not eq or not key or any(not p for p in key.split(".")):

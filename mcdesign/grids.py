@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,9 @@ from .plots import heatmap, line_plot, save_figure
 from .sweeps import Axis, Grid, Stage
 
 __all__ = ["AxisSpec", "GridStudy", "axis_units", "PREFERRED_VARIABLES"]
+
+MAX_GROUPS = 100_000
+"""The most combinations of ``grid`` values one sweep takes (each is a validated config and a study)."""
 
 #: Variables the generic N-D figures draw when a results file has them (first the Monte Carlo, then the closed form).
 PREFERRED_VARIABLES = ("failure_fraction", "failures", "failure_count", "log10_p_sat")
@@ -124,9 +128,11 @@ class GridStudy:
         base.pop("grid", None)
         self.paths = list(grid)
         self.values = [grid[p].grid_values() for p in self.paths]
+        combinations = math.prod(v.size for v in self.values)
+        if combinations > MAX_GROUPS:
+            raise ConfigError("grid", f"{float(combinations):.3g} combinations of grid values "
+                              f"({' x '.join(str(v.size) for v in self.values)}; at most {MAX_GROUPS})")
         self.groups = list(itertools.product(*[v.tolist() for v in self.values]))
-        if len(self.groups) > 100_000:
-            raise ConfigError("grid", f"{len(self.groups)} combinations of grid values (at most 100000)")
         self.studies = []
         for combo in self.groups:
             sets = [f"{p}={json.dumps(v)}" for p, v in zip(self.paths, combo)]
@@ -143,6 +149,32 @@ class GridStudy:
                 raise ConfigError("grid", f"the model's own grid changes with {_group_label(self.paths, combo)}; "
                                           "grid values must not change the design block")
         self.n_inner = Grid(self.inner_axes).n
+
+    def workload(self, grid: Grid) -> dict:
+        """The size of the whole sweep for :func:`mcdesign.sweeps.check_workload`: the model's workload of every
+        group, cells, vehicle-steps and per-cell results summed, the largest chunk, steps and recorded loop."""
+        total: dict = {"cells": grid.n, "fields": {"cells": "grid"}}
+        for study in self.studies:
+            if not callable(getattr(study, "workload", None)):
+                break
+            w = dict(study.workload(Grid(study.axes())))
+            fields = w.pop("fields", {})
+            for key, value in w.items():
+                if key == "cells":
+                    continue
+                if key in ("vehicle_steps", "bytes_per_cell"):
+                    value = value * w.get("cells", self.n_inner)
+                    key = "vehicle_steps" if key == "vehicle_steps" else "bytes_results"
+                if key in ("vehicle_steps", "bytes_results"):
+                    total[key] = total.get(key, 0) + value
+                else:
+                    total[key] = max(total.get(key, 0), value)
+            for key, field in fields.items():
+                total["fields"].setdefault(key, field)
+        if "bytes_results" in total:
+            total["bytes_per_cell"] = total.pop("bytes_results") / grid.n
+        total["fields"]["cells"] = "grid"
+        return total
 
     def axes(self):
         outer = [Axis(p, v, {"long_name": p, "units": axis_units(p), "grid_path": p})

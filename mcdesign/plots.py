@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import ConfigError
+
 __all__ = ["new_figure", "save_figure", "cell_edges", "heatmap", "line_plot"]
 
 
@@ -23,12 +25,16 @@ def new_figure(ax=None, **subplots_kw):
 def save_figure(fig, stem: str | Path, *, dpi: int = 110, close: bool = True) -> list[Path]:
     """Write ``stem``.png (at ``dpi``) and ``stem``.svg; close the figure unless ``close=False``."""
     stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
-    for ext in ("png", "svg"):
-        p = stem.with_name(f"{stem.name}.{ext}")
-        fig.savefig(p, dpi=dpi if ext == "png" else None)
-        paths.append(p)
+    try:
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        for ext in ("png", "svg"):
+            p = stem.with_name(f"{stem.name}.{ext}")
+            fig.savefig(p, dpi=dpi if ext == "png" else None)
+            paths.append(p)
+    except (IsADirectoryError, NotADirectoryError, PermissionError, FileExistsError) as e:
+        raise ConfigError(str(e.filename or stem), f"cannot write the figure there ({e.strerror}); move what is "
+                          f"in the way, or write elsewhere") from None
     if close:
         import matplotlib.pyplot as plt
 

@@ -29,6 +29,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -50,7 +51,7 @@ from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, sav
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
            "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "check_workload",
-           "memory_bytes", "LIMITS"]
+           "memory_bytes", "check_memory", "check_limit", "LIMITS"]
 
 Arrays = Mapping[str, np.ndarray]
 
@@ -237,16 +238,32 @@ class OutputLock:
         return False
 
 
-def check_output_folder(out: Path) -> None:
-    """Refuse, before any work, an output path that is a file, cannot be created or is not writable."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError("--out", f"{out} is a file, not a folder")
+OUTPUT_ENTRIES = {"results.nc": "file", "trajectories.npz": "file", ".lock": "file", "checkpoints": "folder"}
+"""What a sweep keeps in its output folder, and of which type."""
+
+
+def check_output_folder(out: str | Path, field: str = "--out", entries: Mapping[str, str] = OUTPUT_ENTRIES) -> Path:
+    """The output folder ``out``, created; refused (a :class:`ConfigError` naming ``field``), before any work,
+    when it is empty, too long, a file, cannot be created, is not writable (a probe file is created there, so a
+    read-only mount is found too), or holds one of ``entries`` (name -> ``"file"`` or ``"folder"``) of the
+    other type."""
+    if str(out) == "":
+        raise ConfigError(field, "must name a folder, got ''")
+    out = Path(out)
     try:
+        if out.exists() and not out.is_dir():
+            raise ConfigError(field, f"{out} is a file, not a folder")
         out.mkdir(parents=True, exist_ok=True)
+        for name, kind in entries.items():
+            p = out / name
+            if p.exists() and p.is_dir() != (kind == "folder"):
+                raise ConfigError(field, f"{p} is a {'folder' if p.is_dir() else 'file'}, where the output needs "
+                                  f"a {kind}; move it away")
+        with tempfile.TemporaryFile(dir=out):
+            pass
     except OSError as e:
-        raise ConfigError("--out", f"cannot create {out} ({e.strerror})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise ConfigError("--out", f"{out} is not writable")
+        raise ConfigError(field, f"cannot write into {out} ({e.strerror or type(e).__name__})") from None
+    return out
 
 
 class CheckpointStore:
@@ -385,15 +402,23 @@ def _gather(stage, grid, cells, store) -> dict:
 # resources: refuse what cannot run, warn about what runs long
 # ------------------------------------------------------------------------------------------------------------
 
-LIMITS = {"cells": 10_000_000, "vehicle_steps": 10**13}
-"""Sanity limits of one sweep (above them ``force`` is needed): grid cells, and vehicle-steps (simulated
-vehicles x integration steps, summed over the cells)."""
+LIMITS = {"cells": 10_000_000, "vehicle_steps": 10**13, "steps": 10**9}
+"""Sanity limits of one run (above them ``force`` is needed): grid cells, vehicle-steps (simulated vehicles x
+integration steps, summed over the cells), and integration steps of one vehicle (duration x rate x substeps)."""
 
 VEHICLE_STEPS_PER_S = 2e7
 """A rough throughput of the closed-loop engine per device [vehicle-steps/s] (CPU core order), for the ETA."""
 
 LONG_RUN_S = 3600.0
 """Runs estimated longer than this [s] are announced with a warning and their ETA."""
+
+RESULT_OVERHEAD = 8
+"""Bytes held while a sweep gathers, labels and writes its results, per byte of per-cell results: the loaded
+checkpoints, the index of cells, the stacked arrays, the Dataset and the netCDF buffers (measured: about 7 for
+1e6 cells of 16 float64 variables, 2026-12-18)."""
+
+MEMORY_FRACTION = 0.8
+"""The share of :func:`memory_bytes` one run may plan to use."""
 
 
 def memory_bytes() -> tuple[int | None, str]:
@@ -415,30 +440,50 @@ def _gib(b: float) -> str:
     return f"{b / 2**30:.3g} GiB"
 
 
-def check_workload(study: Study, grid: Grid, *, force: bool = False) -> dict:
+def check_memory(need: float, field: str, what: str) -> None:
+    """Refuse (a :class:`ConfigError` naming ``field``) a working set of ``need`` bytes, described by ``what``
+    (``"one chunk"``), that is larger than :data:`MEMORY_FRACTION` of :func:`memory_bytes`."""
+    mem, where = memory_bytes()
+    if mem is not None and need > MEMORY_FRACTION * mem:
+        raise ConfigError(field, f"{what} needs about {_gib(need)}, more than the {_gib(mem)} of {where} allows; "
+                          f"make it smaller")
+
+
+def check_limit(key: str, n: float, field: str, *, force: bool = False) -> None:
+    """Refuse ``n`` above the sanity limit ``LIMITS[key]`` (a :class:`ConfigError` naming ``field``) unless
+    ``force``."""
+    limit = LIMITS[key]
+    if n > limit and not force:
+        raise ConfigError(field, f"{key.replace('_', '-')} {float(n):.3g} exceed the sanity limit "
+                          f"{float(limit):.3g}; check the config, or pass --force (force=True) for a "
+                          f"deliberately large run")
+
+
+def check_workload(study: Study, grid: Grid, *, force: bool = False, record: int = 0) -> dict:
     """Refuse a sweep that cannot or should not run, before any stage; return its workload.
 
     ``study.workload(grid)`` (optional) gives ``cells``, ``vehicle_steps`` (vehicles x integration steps over
-    every cell), ``bytes_per_chunk`` (the largest working set of one chunk) [B] and ``fields`` (which config
-    field sets each of them). A chunk larger than the memory of :func:`memory_bytes` is a :class:`ConfigError`
-    naming its field; more than :data:`LIMITS` cells or vehicle-steps one unless ``force``; a run estimated
-    longer than :data:`LONG_RUN_S` at :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
+    every cell), ``steps`` (integration steps of one vehicle), ``bytes_per_chunk`` (the largest working set of
+    one chunk) [B], ``bytes_per_cell`` (the per-cell results) [B], ``bytes_per_record`` (one recorded closed
+    loop of ``--record``) [B] and ``fields`` (which config field sets each of them). A chunk, the gathered
+    results (``bytes_per_cell`` x cells x :data:`RESULT_OVERHEAD`) or ``record`` recorded loops larger than
+    the memory of :func:`memory_bytes` is a :class:`ConfigError` naming its field; more than :data:`LIMITS`
+    cells, vehicle-steps or steps one unless ``force``; a run estimated longer than :data:`LONG_RUN_S` at
+    :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
     """
     w = dict(study.workload(grid)) if callable(getattr(study, "workload", None)) else {}
     w.setdefault("cells", grid.n)
-    fields = {"cells": "grid", "vehicle_steps": "montecarlo", "bytes_per_chunk": "chunk_size",
-              **w.pop("fields", {})}
-    mem, where = memory_bytes()
-    need = w.get("bytes_per_chunk")
-    if need is not None and mem is not None and need > 0.8 * mem:
-        raise ConfigError(fields["bytes_per_chunk"], f"one chunk needs about {_gib(need)}, more than the "
-                          f"{_gib(mem)} of {where} allows; make it smaller")
-    for key, limit in LIMITS.items():
-        n = w.get(key)
-        if n is not None and n > limit and not force:
-            raise ConfigError(fields[key], f"{key.replace('_', '-')} {float(n):.3g} exceed the sanity limit "
-                              f"{float(limit):.3g}; check the config, or pass --force (force=True) for a "
-                              f"deliberately large run")
+    fields = {"cells": "grid", "vehicle_steps": "montecarlo", "steps": "montecarlo", "bytes_per_chunk": "chunk_size",
+              "bytes_per_cell": "grid", **w.pop("fields", {}), "bytes_per_record": "--record"}
+    for key in LIMITS:
+        if w.get(key) is not None:
+            check_limit(key, w[key], fields[key], force=force)
+    if w.get("bytes_per_chunk") is not None:
+        check_memory(w["bytes_per_chunk"], fields["bytes_per_chunk"], "one chunk")
+    check_memory(w["cells"] * w.get("bytes_per_cell", 64) * RESULT_OVERHEAD, fields["bytes_per_cell"],
+                 f"gathering the results of {w['cells']} cells")
+    if record:
+        check_memory(record * w.get("bytes_per_record", 0), "--record", f"recording {record} closed loops")
     if w.get("vehicle_steps"):
         eta = float(w["vehicle_steps"]) / (VEHICLE_STEPS_PER_S * max(1, jax.device_count()))
         w["eta_s"] = eta
@@ -501,22 +546,21 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
-    out = None if out is None else Path(out)
     if out is None:
         return _sweep(study, None, restart, record, progress, timer, force)
     if jax.process_index() == 0:
-        check_output_folder(out)
+        out = check_output_folder(out)
         remove_stale_temporaries(out)
         with OutputLock(out):
             return _sweep(study, out, restart, record, progress, timer, force)
-    return _sweep(study, out, restart, record, progress, timer, force)
+    return _sweep(study, Path(out), restart, record, progress, timer, force)
 
 
 def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer,
            force: bool = False):
     t0 = time.time()
     grid = Grid(study.axes())
-    check_workload(study, grid, force=force)
+    check_workload(study, grid, force=force, record=record)
     store = CheckpointStore(out, config_hash(study.config), restart)
     results: dict[str, np.ndarray] = {}
     for stage in study.stages(grid):

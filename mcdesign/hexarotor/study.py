@@ -493,15 +493,26 @@ class HexarotorStudy:
                 Axis("beta", np.asarray(sw.beta_deg, float),
                      {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "deg"})]
 
+    VEHICLE_BYTES = 8192
+    """Working set of one Monte Carlo vehicle [B]: state, controller memory, RK4 stages and step statistics."""
+    RECORD_SAMPLE_BYTES = 2 * 48 * 8
+    """One recorded sample of one closed loop of ``--record`` [B]: position, attitude, rates, rotor speeds and
+    commands, forces and the desired attitude (48 numbers), on the device and in numpy."""
+
     def workload(self, grid: Grid) -> dict:
         """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``, ``vehicle_steps`` (cells
-        x ``sweep.n_vehicles`` x control steps x RK4 substeps) and ``bytes_per_chunk`` [B] (``sweep.chunk_cells``
-        x vehicles x 8 KiB of state, controller memory, RK4 stages and step statistics per vehicle)."""
+        x ``sweep.n_vehicles`` x control steps x RK4 substeps), ``steps`` per vehicle, ``bytes_per_chunk`` [B]
+        (``sweep.chunk_cells`` x vehicles x 8 KiB of state, controller memory, RK4 stages and step statistics
+        per vehicle), ``bytes_per_cell`` (the per-vehicle outcomes) and ``bytes_per_record`` [B]."""
         sw, sc = self.config.sweep, self.scenario
-        return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * sc.n_steps * max(1, sc.substeps),
-                "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * 8192,
-                "fields": {"cells": "sweep.alpha_deg", "vehicle_steps": "sweep.n_vehicles",
-                           "bytes_per_chunk": "sweep.chunk_cells"}}
+        steps = sc.n_steps * max(1, sc.substeps)
+        return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * steps, "steps": steps,
+                "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * self.VEHICLE_BYTES,
+                "bytes_per_cell": sw.n_vehicles * 16 * 8 + 256,
+                "bytes_per_record": (sc.n_steps // sc.record_every + 1) * self.RECORD_SAMPLE_BYTES
+                + self.VEHICLE_BYTES,
+                "fields": {"cells": "sweep.alpha_deg", "vehicle_steps": "sweep.n_vehicles", "steps": "sweep.duration_s",
+                           "bytes_per_chunk": "sweep.chunk_cells", "bytes_per_cell": "sweep.n_vehicles"}}
 
     def stages(self, grid: Grid):
         alphas, betas = grid.values("alpha"), grid.values("beta")

@@ -28,7 +28,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from ..cache import exported_program
-from ..config import ConfigError
+from ..config import SEED_MAX, ConfigError
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from ..engine import monte_carlo, vehicle_keys
 from ..rotations import inv3, quat_to_rotmat, uniform_rotation
@@ -529,7 +529,7 @@ def montecarlo_stage(setup, dcfg: DesignConfig, mc: MonteCarloConfig, xy_all: np
 
     def record(n: int) -> dict:
         pp, cp, _ = nominal(jnp.asarray(dcfg.chosen, dtype), None)
-        keys = vehicle_keys(seed + 1, jnp.arange(1), n)[0]
+        keys = vehicle_keys((seed + 1) % (SEED_MAX + 1), jnp.arange(1), n)[0]  # the sweep seed + 1 (wrapped)
         _, res = jax.jit(simulate_recorded)(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)
         t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every

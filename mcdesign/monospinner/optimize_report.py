@@ -26,7 +26,7 @@ from ..engine import vehicle_keys
 from ..metrics import to_jsonable
 from ..plots import cell_edges, save_figure
 from ..results import atomic_write_bytes, read_dataset, save_npz
-from ..sweeps import pad_rows
+from ..sweeps import RESULT_OVERHEAD, check_limit, check_memory, pad_rows
 from .optimize import Compiled, Problem, closed_form, draw_starts, fresh_montecarlo_fn, make_problem, optimize
 from .schema import DesignConfig, MonospinnerConfig
 from .study import design_cells_fn
@@ -218,10 +218,47 @@ def _heatmaps(prob: Problem, comp: Compiled, config: MonospinnerConfig, res: dic
     summary["figures"] = [str(p) for p in figs]
 
 
+HEATMAP_CELL_BYTES = 256
+"""One cell of a heatmap [B]: its coordinates and the design outputs of the sweep's per-cell function."""
+VEHICLE_BYTES = 4096
+"""Working set of one simulated vehicle [B] (as :attr:`mcdesign.monospinner.study.MonospinnerStudy.VEHICLE_BYTES`)."""
+
+
+def check_workload(config: MonospinnerConfig) -> None:
+    """Refuse, before any optimization, maps and Monte Carlo runs that exceed :data:`mcdesign.sweeps.LIMITS` or
+    the memory (:func:`mcdesign.sweeps.check_memory`): the Fig. 6 heatmap's cells (``optimize.heatmap.resolution``),
+    the Monte Carlo map's vehicle-steps, and the steps and vehicles of the objective's and the re-check's runs."""
+    ocfg, dcfg = config.optimize, config.design
+    rate = config.control.rate_hz
+    mc, ev, hm = ocfg.montecarlo, ocfg.evaluate, ocfg.heatmap
+    uses_mc = ocfg.effective_weights[1] > 0
+    runs = [("optimize.montecarlo", mc.vehicles * ocfg.starts, mc.duration_s * rate * mc.substeps, uses_mc),
+            ("optimize.evaluate", ev.vehicles, ev.duration_s * rate, ev.enabled)]
+    for field, vehicles, steps, used in runs:
+        if used:
+            check_limit("steps", steps, "control.rate_hz")
+            check_limit("vehicle_steps", vehicles * steps, f"{field}.vehicles")
+            check_memory(vehicles * VEHICLE_BYTES, f"{field}.vehicles", f"{vehicles} vehicles")
+    if not hm.enabled or dcfg is None:
+        return
+    maps = [("optimize.heatmap.resolution", hm.resolution, hm.results is None)]
+    maps.append(("optimize.heatmap.montecarlo_resolution", hm.montecarlo_resolution,
+                 hm.montecarlo_results is None and uses_mc))
+    for field, resolution, used in maps:
+        if not used:
+            continue
+        nx, ny = dcfg.counts_at(resolution)
+        check_limit("cells", nx * ny, field)
+        check_memory(nx * ny * HEATMAP_CELL_BYTES * RESULT_OVERHEAD, field, f"a heatmap of {nx} x {ny} cells")
+        if field.endswith("montecarlo_resolution"):
+            check_limit("vehicle_steps", nx * ny * mc.vehicles * mc.duration_s * rate * mc.substeps, field)
+
+
 def run_optimize(config: MonospinnerConfig, out: Path | None = None, *, verbose: bool = True) -> dict:
     """``mcdesign optimize CONFIG --out DIR``: optimize, re-evaluate, and (with ``out``) save the path, the figures
     and ``DIR/optimize.json``. Returns the summary (JSON-able)."""
     setup, ocfg, prob = make_problem(config)
+    check_workload(config)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ import numpy as np
 import pydantic
 from pydantic import Field
 
-from ..config import ConfigError, ConfigModel
+from ..config import ConfigError, ConfigModel, Seed
 from ..grids import AxisSpec
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
@@ -347,14 +347,23 @@ class DesignConfig(Block):
 
     @pydantic.model_validator(mode="after")
     def _size(self):
-        nx, ny = self.x_values.size, self.y_values.size
+        nx, ny = self.counts_at(self.resolution)
         if nx * ny > 50_000_000:
             raise config_error("resolution", f"grid of {nx} x {ny} cells is too large")
         return self
 
     @staticmethod
-    def _axis(lo: float, hi: float, res: float) -> np.ndarray:
-        return lo + res * np.arange(int(np.floor((hi - lo) / res + 1e-9)) + 1)
+    def _count(lo: float, hi: float, res: float) -> int:
+        return int(np.floor((hi - lo) / res + 1e-9)) + 1
+
+    @classmethod
+    def _axis(cls, lo: float, hi: float, res: float) -> np.ndarray:
+        return lo + res * np.arange(cls._count(lo, hi, res))
+
+    def counts_at(self, resolution: float) -> tuple[int, int]:
+        """``(nx, ny)``: how many grid values the box has along x and y every ``resolution`` [m] (nothing is
+        allocated, so a size can be checked before the grid is made)."""
+        return self._count(self.x[0], self.x[1], resolution), self._count(self.y[0], self.y[1], resolution)
 
     @property
     def x_values(self) -> np.ndarray:
@@ -379,7 +388,7 @@ class SweepConfig(Block):
 
     metrics: Annotated[list[Literal["saturation", "montecarlo"]], Field(min_length=1)] = ["saturation"]
     chunk_size: Annotated[int, Field(ge=1)] = 4096
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Seed = 0
     precision: Precision = "float64"
     hover_continuation: bool = True
 
@@ -524,7 +533,7 @@ class OptimizeMonteCarloConfig(Block):
     vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 16
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
     measure: Literal["log_distance", "soft_failure"] = "log_distance"
-    seed: Annotated[int, Field(ge=0)] = 1
+    seed: Seed = 1
     soft_failure: SoftFailureConfig = SoftFailureConfig()
     perturbation: PerturbationConfig = PerturbationConfig()
     substeps: Annotated[int, Field(ge=1, le=1000)] = 1
@@ -546,7 +555,7 @@ class EvaluateConfig(Block):
     vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = 2000
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 10.0
     failure_distance: Positive = 5.0
-    seed: Annotated[int, Field(ge=0)] = 20260
+    seed: Seed = 20260
     perturbation: PerturbationConfig | None = None
 
 
@@ -580,7 +589,7 @@ class OptimizeConfig(Block):
     starts: Annotated[int, Field(ge=1, le=100_000)] = 8
     initial: list[list[Number]] = []
     reference: list[Number] | None = None
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Seed = 0
     montecarlo: OptimizeMonteCarloConfig = OptimizeMonteCarloConfig()
     evaluate: EvaluateConfig = EvaluateConfig()
     heatmap: HeatmapConfig = HeatmapConfig()
@@ -639,7 +648,7 @@ class SimulateConfig(Block):
     (default: ``sweep.seed``), and the band (m) around the reference that counts as settled."""
 
     vehicles: Annotated[int, Field(ge=0, le=10_000)] = 20
-    seed: Annotated[int, Field(ge=0)] | None = None
+    seed: Seed | None = None
     settle_tol_m: Positive = 0.05
 
 

@@ -35,6 +35,7 @@ from ..engine import rollout, vehicle_keys
 from ..metrics import settling_time, to_jsonable
 from ..plots import save_figure
 from ..results import atomic_write_bytes
+from ..sweeps import check_limit, check_memory
 from . import analyze, loop
 from .analysis import design
 from .plots import plot_time_history
@@ -223,6 +224,27 @@ def resolve(config: Any) -> tuple[analyze.Setup, dict, MonospinnerConfig]:
     return analyze.Setup.of(config), config.montecarlo.settings(), config
 
 
+RECORD_SAMPLE_BYTES = 10 * 8 * 6
+"""One recorded sample of one lane [B]: 10 numbers (position, roll/pitch, body rates, thrust, its command), on
+the device, in numpy, and the summary's errors and distances."""
+
+
+def check_workload(config: MonospinnerConfig, vehicles: int) -> None:
+    """Refuse, before any simulation, a run whose steps exceed :data:`mcdesign.sweeps.LIMITS` or whose recorded
+    closed loops (``vehicles + 1`` lanes per scenario) do not fit in memory, and a step that starts after the end."""
+    mc, rate = config.montecarlo, config.control.rate_hz
+    control_steps = mc.duration_s * rate
+    check_limit("steps", control_steps * mc.substeps, "control.rate_hz")
+    samples = int(round(control_steps)) // mc.record_every  # recorded at t = k * record_every / rate_hz
+    last_sample_s = (samples - 1) * mc.record_every / rate
+    if last_sample_s < mc.step.time_s:
+        raise ConfigError("montecarlo.duration_s", f"{mc.duration_s:g} s records nothing at or after the step's "
+                          f"event time montecarlo.step.time_s = {mc.step.time_s:g} s (last sample at "
+                          f"{last_sample_s:g} s); make it longer")
+    check_memory(len(SCENARIOS) * (vehicles + 1) * samples * RECORD_SAMPLE_BYTES, "montecarlo.record_every",
+                 f"recording {vehicles + 1} closed loops of {samples:.3g} samples")
+
+
 def simulate(config: Any, out: Path | None = None, *, vehicles: int | None = None, seed: int | None = None,
              settle_tol_m: float | None = None) -> dict:
     """``mcdesign simulate`` for a Monospinner config: the Fig. 8 step and the Fig. 9 hand launch.
@@ -242,6 +264,7 @@ def simulate(config: Any, out: Path | None = None, *, vehicles: int | None = Non
     settle_tol_m = sim.settle_tol_m if settle_tol_m is None else float(settle_tol_m)
     seed = (config.sweep.seed if sim.seed is None else sim.seed) if seed is None else int(seed)
     dtype = jnp.float32 if mc_base["precision"] == "float32" else jnp.float64
+    check_workload(config, vehicles)
     runs = run_scenarios(setup, mc_base, vehicles=vehicles, seed=seed, dtype=dtype)
     summary = {"model": "monospinner", "seed": seed, "vehicles": vehicles, "duration_s": mc_base["duration_s"],
                "control_rate_hz": setup.control["rate_hz"]}

@@ -189,21 +189,37 @@ class MonospinnerStudy:
     (46)-(54) iterations, with XLA's temporaries (an upper estimate)."""
     VEHICLE_BYTES = 4096
     """Working set of one Monte Carlo vehicle [B]: plant, controller and noise state with their RK4 stages."""
+    RESULT_CELL_BYTES = 256
+    """Per-cell results of the design stages [B] (about 20 numbers and the equilibrium rates, 8 B each)."""
+    PER_VEHICLE_BYTES = 128
+    """Per-vehicle results of ``--per-vehicle`` [B]: final distance, failure and the perturbation draws."""
+    RECORD_SAMPLE_BYTES = 2 * 10 * 8
+    """One recorded sample of one closed loop [B]: position, roll/pitch, body rates, thrust and its command
+    (10 numbers), on the device and in numpy."""
 
     def workload(self, grid: Grid) -> dict:
         """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``; ``vehicle_steps``
         = cells x vehicles x duration_s x rate_hz x substeps (every cell counted, as hover is unknown before
-        the run); ``bytes_per_chunk`` [B], the larger of a design chunk (``sweep.chunk_size`` cells) and a Monte
-        Carlo chunk (``montecarlo.chunk_cells`` x ``vehicles``); ``fields``: the config fields behind them."""
+        the run) and ``steps`` per vehicle; ``bytes_per_chunk`` [B], the larger of a design chunk
+        (``sweep.chunk_size`` cells) and a Monte Carlo chunk (``montecarlo.chunk_cells`` x ``vehicles``);
+        ``bytes_per_cell`` and ``bytes_per_record`` [B]; ``fields``: the config fields behind them."""
         itemsize = 4 if self.sweep_cfg.precision == "float32" else 8
         design_bytes = min(self.sweep_cfg.chunk_size, grid.n) * self.DESIGN_CELL_BYTES * itemsize // 8
-        out = {"cells": grid.n, "bytes_per_chunk": design_bytes,
+        out = {"cells": grid.n, "bytes_per_chunk": design_bytes, "bytes_per_cell": self.RESULT_CELL_BYTES,
                "fields": {"cells": "design.resolution", "bytes_per_chunk": "sweep.chunk_size",
-                          "vehicle_steps": "montecarlo.vehicles"}}
+                          "vehicle_steps": "montecarlo.vehicles", "bytes_per_cell": "design.resolution",
+                          "steps": "control.rate_hz"}}
         mc = self.mc_cfg
         if mc is not None:
-            steps = int(round(mc.duration_s * self.setup.control["rate_hz"])) * mc.substeps
+            control_steps = int(round(mc.duration_s * self.setup.control["rate_hz"]))
+            steps = control_steps * mc.substeps
+            out["steps"] = steps
             out["vehicle_steps"] = grid.n * mc.vehicles * steps
+            out["bytes_per_record"] = (control_steps // mc.record_every + 1) * self.RECORD_SAMPLE_BYTES \
+                + self.VEHICLE_BYTES
+            if self.per_vehicle:
+                out["bytes_per_cell"] += mc.vehicles * self.PER_VEHICLE_BYTES
+                out["fields"]["bytes_per_cell"] = "montecarlo.vehicles"
             mc_bytes = min(mc.chunk_cells, grid.n) * mc.vehicles * self.VEHICLE_BYTES
             if mc_bytes > design_bytes:
                 out["bytes_per_chunk"] = mc_bytes

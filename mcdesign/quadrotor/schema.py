@@ -23,7 +23,7 @@ import pydantic
 import yaml
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
-from ..config import ConfigError, ConfigModel
+from ..config import ConfigError, ConfigModel, Seed
 from ..grids import AxisSpec
 from . import controller as td
 
@@ -369,7 +369,7 @@ class QuadrotorConfig(ConfigModel):
 
     model: Literal["quadrotor_fritsch"]
     grid: dict[str, AxisSpec] | None = None  # sweeps over any config value (mcdesign.grids)
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Seed = 0
     integral: bool = True  # integral action (14), (20); False drops E_Omega and E_tau_hat
     parameters: Parameters = Parameters()
     simulation: Simulation = Simulation()
