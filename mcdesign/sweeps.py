@@ -446,17 +446,17 @@ def check_memory(need: float, field: str, what: str) -> None:
     mem, where = memory_bytes()
     if mem is not None and need > MEMORY_FRACTION * mem:
         raise ConfigError(field, f"{what} needs about {_gib(need)}, more than the {_gib(mem)} of {where} allows; "
-                          f"make it smaller")
+                          f"change this value to make the run smaller")
 
 
-def check_limit(key: str, n: float, field: str, *, force: bool = False) -> None:
+def check_limit(key: str, n: float, field: str, *, force: bool = False, forceable: bool = True) -> None:
     """Refuse ``n`` above the sanity limit ``LIMITS[key]`` (a :class:`ConfigError` naming ``field``) unless
-    ``force``."""
+    ``force``; ``forceable``: the command offers ``--force`` (the message says so)."""
     limit = LIMITS[key]
     if n > limit and not force:
+        hint = "; check the config, or pass --force (force=True) for a deliberately large run" if forceable else ""
         raise ConfigError(field, f"{key.replace('_', '-')} {float(n):.3g} exceed the sanity limit "
-                          f"{float(limit):.3g}; check the config, or pass --force (force=True) for a "
-                          f"deliberately large run")
+                          f"{float(limit):.3g}{hint}")
 
 
 def check_workload(study: Study, grid: Grid, *, force: bool = False, record: int = 0) -> dict:

@@ -43,7 +43,7 @@ from mcdesign.engine import monte_carlo, rollout, vehicle_keys
 from mcdesign.metrics import settling_time, to_jsonable
 from mcdesign.rotations import (quat_conjugate, quat_from_rpy, quat_multiply, quat_normalize, quat_to_rotmat,
                                 rpy_from_quat)
-from mcdesign.sweeps import Axis, Grid, Stage, config_hash, shard
+from mcdesign.sweeps import Axis, Grid, Stage, check_limit, check_memory, config_hash, shard
 
 from . import plots
 from .controller import AssumptionError, DelayedSampledFeedback, ZeroMomentController, controller_params
@@ -398,10 +398,30 @@ def fig5_metrics(tr: dict, tol_pos: float, tol_att_rad: float) -> list:
 
 
 # ================================================================================================= simulate
+SIMULATE_SAMPLE_BYTES = 4 * 48 * 8
+"""One recorded sample of one closed loop of ``simulate`` [B]: 48 numbers, on the device, in numpy and in the
+metrics' and figures' arrays."""
+
+
+def check_simulate_workload(config: HexarotorConfig) -> None:
+    """Refuse, before any simulation, closed loops whose steps (duration x control rate x substeps) exceed
+    :data:`mcdesign.sweeps.LIMITS`, or whose records (the three phases, and one lane per Fig. 5 start) do not
+    fit in memory."""
+    sim = config.simulation
+    runs = [("simulation.three_phase.phase_duration_s", 3 * sim.three_phase.phase_duration_s, 1),
+            ("simulation.fig5.duration_s", sim.fig5.duration_s, len(sim.fig5.angles_deg) ** 2)]
+    for field, duration_s, lanes in runs:
+        steps = duration_s / config.dt
+        check_limit("steps", steps * sim.substeps, field, forceable=False)
+        check_memory(lanes * (steps / sim.record_every + 1) * SIMULATE_SAMPLE_BYTES, "simulation.record_every",
+                     f"recording {lanes} closed loops of {steps:.3g} steps")
+
+
 def simulate(config: HexarotorConfig, out: Path | None = None) -> dict:
     """Three-phase simulation and Fig. 5 batch, ideal and realistic: a JSON-able summary; with ``out``, the
     figures (PNG + SVG) and ``summary.json`` there."""
     cfg = config
+    check_simulate_workload(cfg)
     out = None if out is None else Path(out)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

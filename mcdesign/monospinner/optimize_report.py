@@ -236,8 +236,8 @@ def check_workload(config: MonospinnerConfig) -> None:
             ("optimize.evaluate", ev.vehicles, ev.duration_s * rate, ev.enabled)]
     for field, vehicles, steps, used in runs:
         if used:
-            check_limit("steps", steps, "control.rate_hz")
-            check_limit("vehicle_steps", vehicles * steps, f"{field}.vehicles")
+            check_limit("steps", steps, "control.rate_hz", forceable=False)
+            check_limit("vehicle_steps", vehicles * steps, f"{field}.vehicles", forceable=False)
             check_memory(vehicles * VEHICLE_BYTES, f"{field}.vehicles", f"{vehicles} vehicles")
     if not hm.enabled or dcfg is None:
         return
@@ -248,10 +248,11 @@ def check_workload(config: MonospinnerConfig) -> None:
         if not used:
             continue
         nx, ny = dcfg.counts_at(resolution)
-        check_limit("cells", nx * ny, field)
+        check_limit("cells", nx * ny, field, forceable=False)
         check_memory(nx * ny * HEATMAP_CELL_BYTES * RESULT_OVERHEAD, field, f"a heatmap of {nx} x {ny} cells")
         if field.endswith("montecarlo_resolution"):
-            check_limit("vehicle_steps", nx * ny * mc.vehicles * mc.duration_s * rate * mc.substeps, field)
+            map_steps = nx * ny * mc.vehicles * mc.duration_s * rate * mc.substeps
+            check_limit("vehicle_steps", map_steps, field, forceable=False)
 
 
 def run_optimize(config: MonospinnerConfig, out: Path | None = None, *, verbose: bool = True) -> dict:

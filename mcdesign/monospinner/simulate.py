@@ -234,7 +234,7 @@ def check_workload(config: MonospinnerConfig, vehicles: int) -> None:
     closed loops (``vehicles + 1`` lanes per scenario) do not fit in memory, and a step that starts after the end."""
     mc, rate = config.montecarlo, config.control.rate_hz
     control_steps = mc.duration_s * rate
-    check_limit("steps", control_steps * mc.substeps, "control.rate_hz")
+    check_limit("steps", control_steps * mc.substeps, "control.rate_hz", forceable=False)
     samples = int(round(control_steps)) // mc.record_every  # recorded at t = k * record_every / rate_hz
     last_sample_s = (samples - 1) * mc.record_every / rate
     if last_sample_s < mc.step.time_s:

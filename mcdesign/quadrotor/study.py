@@ -37,7 +37,7 @@ from ..config import ConfigError
 from ..engine import monte_carlo, rollout, vehicle_keys
 from ..metrics import last_exit_time, to_jsonable
 from ..rotations import rotation_about_axis, rotation_to_direction, uniform_rotation
-from ..sweeps import Axis, Grid, Stage, shard
+from ..sweeps import Axis, Grid, Stage, check_limit, check_memory, shard
 from . import controller as td
 from .plant import QuadrotorAttitude, nominal_params
 from .plots import plot_identity, plot_montecarlo, plot_setpoint, plot_sweep, plot_tracking
@@ -332,10 +332,32 @@ def _time_optimal(phi0, J1, tau):
 # ----------------------------------------------------------------------------------------------------------
 
 
+SIMULATE_SAMPLE_BYTES = 4 * 24 * 8
+"""One recorded sample of one closed loop of ``simulate`` [B]: 24 numbers, on the device, in numpy, in the
+summary's and the figures' arrays."""
+
+
+def check_simulate_workload(config: QuadrotorConfig) -> None:
+    """Refuse, before any simulation, fixed starts (recorded every step, four lanes per reference) and a Monte
+    Carlo (``montecarlo.n`` lanes) whose steps exceed :data:`mcdesign.sweeps.LIMITS` or whose records do not fit
+    in memory."""
+    sim, mc = config.simulation, config.montecarlo
+    steps = sim.horizon / sim.dt
+    check_limit("steps", steps * sim.substeps, "simulation.dt", forceable=False)
+    check_memory(3 * 4 * (steps + 1) * SIMULATE_SAMPLE_BYTES, "simulation.dt",
+                 f"recording 12 closed loops of {steps:.3g} steps")
+    mc_steps = mc.horizon / sim.dt
+    check_limit("steps", mc_steps * sim.substeps, "montecarlo.horizon", forceable=False)
+    check_limit("vehicle_steps", mc.n * mc_steps * sim.substeps, "montecarlo.n", forceable=False)
+    check_memory(mc.n * (mc_steps / sim.record_every + 1) * SIMULATE_SAMPLE_BYTES, "montecarlo.n",
+                 f"recording {mc.n} closed loops")
+
+
 def simulate(config: QuadrotorConfig, out: Path | None = None) -> dict:
     """Run the scenarios of a config and return a JSON-able summary: linearizations (45), (48), (49), one fixed
     start per reference, the error identity, the undesired equilibrium, the random-start Monte Carlo. With
     ``out``: figures (PNG + SVG) and ``quadrotor_summary.json`` there."""
+    check_simulate_workload(config)
     cp, sim, integral = config.parameters.gains(), config.simulation, config.integral
     pp = nominal_params(config.parameters.inertia)
     J = np.asarray(pp["J"])
