@@ -89,7 +89,7 @@ def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides
     ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``.
     ``per_vehicle``: keep every Monte Carlo vehicle's outcome and perturbation draws (dims ``(y, x, vehicle)``;
     models that do not offer it raise a :class:`ConfigError` naming ``--per-vehicle``). ``force``: run beyond
-    the sanity limits on cells and vehicle-steps (:data:`mcdesign.sweeps.LIMITS`)."""
+    the sanity limits on cells, vehicle-steps and steps per vehicle (:data:`mcdesign.sweeps.LIMITS`)."""
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")

@@ -465,21 +465,21 @@ def check_workload(study: Study, grid: Grid, *, force: bool = False, record: int
     ``study.workload(grid)`` (optional) gives ``cells``, ``vehicle_steps`` (vehicles x integration steps over
     every cell), ``steps`` (integration steps of one vehicle), ``bytes_per_chunk`` (the largest working set of
     one chunk) [B], ``bytes_per_cell`` (the per-cell results) [B], ``bytes_per_record`` (one recorded closed
-    loop of ``--record``) [B] and ``fields`` (which config field sets each of them). A chunk, the gathered
-    results (``bytes_per_cell`` x cells x :data:`RESULT_OVERHEAD`) or ``record`` recorded loops larger than
-    the memory of :func:`memory_bytes` is a :class:`ConfigError` naming its field; more than :data:`LIMITS`
-    cells, vehicle-steps or steps one unless ``force``; a run estimated longer than :data:`LONG_RUN_S` at
+    loop of ``--record``) [B] and ``fields`` (which config field sets each of them). In this order: a chunk
+    larger than the memory of :func:`memory_bytes` is a :class:`ConfigError` naming its field; more than
+    :data:`LIMITS` cells, vehicle-steps or steps one unless ``force``; gathered results (``bytes_per_cell`` x
+    cells x :data:`RESULT_OVERHEAD`) or ``record`` recorded loops larger than the memory one; a run estimated longer than :data:`LONG_RUN_S` at
     :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
     """
     w = dict(study.workload(grid)) if callable(getattr(study, "workload", None)) else {}
     w.setdefault("cells", grid.n)
     fields = {"cells": "grid", "vehicle_steps": "montecarlo", "steps": "montecarlo", "bytes_per_chunk": "chunk_size",
               "bytes_per_cell": "grid", **w.pop("fields", {}), "bytes_per_record": "--record"}
+    if w.get("bytes_per_chunk") is not None:
+        check_memory(w["bytes_per_chunk"], fields["bytes_per_chunk"], "one chunk")
     for key in LIMITS:
         if w.get(key) is not None:
             check_limit(key, w[key], fields[key], force=force)
-    if w.get("bytes_per_chunk") is not None:
-        check_memory(w["bytes_per_chunk"], fields["bytes_per_chunk"], "one chunk")
     check_memory(w["cells"] * w.get("bytes_per_cell", 64) * RESULT_OVERHEAD, fields["bytes_per_cell"],
                  f"gathering the results of {w['cells']} cells")
     if record:

@@ -345,7 +345,9 @@ def test_quadrotor_horizon_has_an_upper_limit(tmp_path):
     assert rc == 2 and len(_lines(err)) == 1 and "simulation.horizon" in err, err
 
 
-def test_cell_limit_and_force():
+def test_cell_limit_and_force(monkeypatch):
+    # the cell limit alone: on a machine with 1 TiB, the results of these 1.4e7 cells fit in memory
+    monkeypatch.setattr(mcdesign.sweeps, "memory_bytes", lambda: (2**40, "RAM"))
     study = mcdesign.api.load_config(ROOT / "configs" / "default.yaml", ["design.resolution=0.0001",
                                                                          "sweep.metrics=[saturation]",
                                                                          "sweep.chunk_size=1000"])
