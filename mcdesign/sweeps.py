@@ -241,12 +241,15 @@ class OutputLock:
 OUTPUT_ENTRIES = {"results.nc": "file", "trajectories.npz": "file", ".lock": "file", "checkpoints": "folder"}
 """What a sweep keeps in its output folder, and of which type."""
 
+OUTPUT_FILE_SUFFIXES = (".png", ".svg", ".json", ".npz", ".nc")
+"""Names that every command writes as files (figures, summaries, arrays): a folder with such a name is in the way."""
+
 
 def check_output_folder(out: str | Path, field: str = "--out", entries: Mapping[str, str] = OUTPUT_ENTRIES) -> Path:
     """The output folder ``out``, created; refused (a :class:`ConfigError` naming ``field``), before any work,
     when it is empty, too long, a file, cannot be created, is not writable (a probe file is created there, so a
     read-only mount is found too), or holds one of ``entries`` (name -> ``"file"`` or ``"folder"``) of the
-    other type."""
+    other type or a folder named like a file that the commands write (:data:`OUTPUT_FILE_SUFFIXES`)."""
     if str(out) == "":
         raise ConfigError(field, "must name a folder, got ''")
     out = Path(out)
@@ -259,6 +262,9 @@ def check_output_folder(out: str | Path, field: str = "--out", entries: Mapping[
             if p.exists() and p.is_dir() != (kind == "folder"):
                 raise ConfigError(field, f"{p} is a {'folder' if p.is_dir() else 'file'}, where the output needs "
                                   f"a {kind}; move it away")
+        in_the_way = sorted(p for p in out.iterdir() if p.suffix in OUTPUT_FILE_SUFFIXES and p.is_dir())
+        if in_the_way:
+            raise ConfigError(field, f"{in_the_way[0]} is a folder, where the output writes a file; move it away")
         with tempfile.TemporaryFile(dir=out):
             pass
     except OSError as e:
@@ -463,21 +469,28 @@ def check_workload(study: Study, grid: Grid, *, force: bool = False, record: int
     """Refuse a sweep that cannot or should not run, before any stage; return its workload.
 
     ``study.workload(grid)`` (optional) gives ``cells``, ``vehicle_steps`` (vehicles x integration steps over
-    every cell), ``steps`` (integration steps of one vehicle), ``bytes_per_chunk`` (the largest working set of
-    one chunk) [B], ``bytes_per_cell`` (the per-cell results) [B], ``bytes_per_record`` (one recorded closed
-    loop of ``--record``) [B] and ``fields`` (which config field sets each of them). In this order: a chunk
-    larger than the memory of :func:`memory_bytes` is a :class:`ConfigError` naming its field; more than
-    :data:`LIMITS` cells, vehicle-steps or steps one unless ``force``; gathered results (``bytes_per_cell`` x
-    cells x :data:`RESULT_OVERHEAD`) or ``record`` recorded loops larger than the memory one; a run estimated longer than :data:`LONG_RUN_S` at
+    every cell), ``steps`` (integration steps of one vehicle), ``bytes_per_cell_run`` (the working set of one
+    cell's vehicles) [B], ``bytes_per_chunk`` (the largest working set of one chunk) [B], ``bytes_per_cell``
+    (the per-cell results) [B], ``bytes_per_record`` (one recorded closed loop of ``--record``) [B] and
+    ``fields`` (which config field sets each of them). In this order: more than :data:`LIMITS` steps is a
+    :class:`ConfigError` naming its field unless ``force``; one cell's vehicles, then a chunk, larger than the
+    memory of :func:`memory_bytes` one; more than :data:`LIMITS` cells or vehicle-steps one unless ``force``;
+    gathered results (``bytes_per_cell`` x cells x :data:`RESULT_OVERHEAD`) or ``record`` recorded loops
+    larger than the memory one. A run estimated longer than :data:`LONG_RUN_S` at
     :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
     """
     w = dict(study.workload(grid)) if callable(getattr(study, "workload", None)) else {}
     w.setdefault("cells", grid.n)
     fields = {"cells": "grid", "vehicle_steps": "montecarlo", "steps": "montecarlo", "bytes_per_chunk": "chunk_size",
+              "bytes_per_cell_run": "montecarlo",
               "bytes_per_cell": "grid", **w.pop("fields", {}), "bytes_per_record": "--record"}
+    if w.get("steps") is not None:  # a horizon out of range first: it also sizes the chunk
+        check_limit("steps", w["steps"], fields["steps"], force=force)
+    if w.get("bytes_per_cell_run") is not None:
+        check_memory(w["bytes_per_cell_run"], fields["bytes_per_cell_run"], "the vehicles of one cell")
     if w.get("bytes_per_chunk") is not None:
         check_memory(w["bytes_per_chunk"], fields["bytes_per_chunk"], "one chunk")
-    for key in LIMITS:
+    for key in ("cells", "vehicle_steps"):
         if w.get(key) is not None:
             check_limit(key, w[key], fields[key], force=force)
     check_memory(w["cells"] * w.get("bytes_per_cell", 64) * RESULT_OVERHEAD, fields["bytes_per_cell"],

@@ -202,7 +202,8 @@ class MonospinnerStudy:
         = cells x vehicles x duration_s x rate_hz x substeps (every cell counted, as hover is unknown before
         the run) and ``steps`` per vehicle; ``bytes_per_chunk`` [B], the larger of a design chunk
         (``sweep.chunk_size`` cells) and a Monte Carlo chunk (``montecarlo.chunk_cells`` x ``vehicles``);
-        ``bytes_per_cell`` and ``bytes_per_record`` [B]; ``fields``: the config fields behind them."""
+        ``bytes_per_cell_run`` (one cell's vehicles), ``bytes_per_cell`` and ``bytes_per_record`` [B];
+        ``fields``: the config fields behind them."""
         itemsize = 4 if self.sweep_cfg.precision == "float32" else 8
         design_bytes = min(self.sweep_cfg.chunk_size, grid.n) * self.DESIGN_CELL_BYTES * itemsize // 8
         out = {"cells": grid.n, "bytes_per_chunk": design_bytes, "bytes_per_cell": self.RESULT_CELL_BYTES,
@@ -220,6 +221,8 @@ class MonospinnerStudy:
             if self.per_vehicle:
                 out["bytes_per_cell"] += mc.vehicles * self.PER_VEHICLE_BYTES
                 out["fields"]["bytes_per_cell"] = "montecarlo.vehicles"
+            out["bytes_per_cell_run"] = mc.vehicles * self.VEHICLE_BYTES
+            out["fields"]["bytes_per_cell_run"] = "montecarlo.vehicles"
             mc_bytes = min(mc.chunk_cells, grid.n) * mc.vehicles * self.VEHICLE_BYTES
             if mc_bytes > design_bytes:
                 out["bytes_per_chunk"] = mc_bytes

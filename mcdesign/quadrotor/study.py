@@ -529,18 +529,20 @@ class QuadrotorStudy:
 
     def workload(self, grid: Grid) -> dict:
         """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``, ``vehicle_steps`` (cells
-        x ``sweep.n_vehicles`` x control steps x RK4 substeps), ``steps`` per vehicle, ``bytes_per_chunk`` [B]
-        (``sweep.chunk_cells`` x vehicles x their state and recorded phi), ``bytes_per_cell`` (the per-vehicle
-        metrics) and ``bytes_per_record`` [B]."""
+        x ``sweep.n_vehicles`` x control steps x RK4 substeps), ``steps`` per vehicle, ``bytes_per_cell_run`` and
+        ``bytes_per_chunk`` [B] (one cell's or ``sweep.chunk_cells`` cells' vehicles x their state and recorded
+        phi), ``bytes_per_cell`` (the per-vehicle metrics) and ``bytes_per_record`` [B]."""
         sw, sc = self.config.sweep, self.scenario
         steps = sc.n_steps * max(1, sc.substeps)
         samples = sc.n_steps // sc.record_every + 1
         return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * steps, "steps": steps,
+                "bytes_per_cell_run": sw.n_vehicles * (self.VEHICLE_BYTES + 8 * samples),
                 "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * (self.VEHICLE_BYTES + 8 * samples),
                 "bytes_per_cell": sw.n_vehicles * 8 * (len(_METRICS) + len(sw.percentiles)) + 64,
                 "bytes_per_record": samples * self.RECORD_SAMPLE_BYTES + self.VEHICLE_BYTES,
                 "fields": {"cells": "sweep.x", "vehicle_steps": "sweep.n_vehicles", "steps": "simulation.dt",
-                           "bytes_per_chunk": "sweep.chunk_cells", "bytes_per_cell": "sweep.n_vehicles"}}
+                           "bytes_per_cell_run": "sweep.n_vehicles", "bytes_per_chunk": "sweep.chunk_cells",
+                           "bytes_per_cell": "sweep.n_vehicles"}}
 
     def axes(self) -> list[Axis]:
         sw = self.config.sweep
