@@ -451,8 +451,8 @@ def check_memory(need: float, field: str, what: str) -> None:
     (``"one chunk"``), that is larger than :data:`MEMORY_FRACTION` of :func:`memory_bytes`."""
     mem, where = memory_bytes()
     if mem is not None and need > MEMORY_FRACTION * mem:
-        raise ConfigError(field, f"{what} needs about {_gib(need)}, more than the {_gib(mem)} of {where} allows; "
-                          f"change this value to make the run smaller")
+        raise ConfigError(field, f"{what} would need about {_gib(need)}, more than the {_gib(mem)} of {where} "
+                          f"allows; change this value to make the run smaller")
 
 
 def check_limit(key: str, n: float, field: str, *, force: bool = False, forceable: bool = True) -> None:

@@ -134,7 +134,7 @@ S = ["--set"]
 CLI_CASES = [
     # --- workloads that cannot fit or exceed the sanity limits
     ("cells-9e6-memory", lambda t: ["sweep", SMOKE_SAT, "--out", t / "o", *S, "design.resolution=0.0000534"], 2,
-     "design.resolution: gathering the results of 8982009 cells needs about"),
+     "design.resolution: gathering the results of 8982009 cells would need about"),
     ("cells-3.6e7-limit", lambda t: ["sweep", SMOKE_SAT, "--out", t / "o", *S, "design.resolution=0.0000267"], 2,
      "design.resolution: cells 3.59e+07 exceed the sanity limit"),
     ("cells-1e11-in-validation", lambda t: ["sweep", SMOKE_SAT, "--out", t / "o", *S, "design.resolution=1e-12"],
@@ -250,3 +250,15 @@ def test_seed_at_the_top_of_the_range_is_accepted():
     """The largest seed PRNGKey takes validates (and the check above refuses one more)."""
     cfg = mcdesign.load_config(SMOKE_SAT, [f"sweep.seed={2**63 - 1}"])
     assert cfg.sweep.seed == 2**63 - 1
+
+
+def test_a_figure_write_that_meets_a_folder_names_the_path(tmp_path):
+    """The last line of defence behind the output-folder check: a figure file that cannot be written."""
+    import matplotlib.pyplot as plt
+
+    from mcdesign.plots import save_figure
+
+    (tmp_path / "f.png").mkdir()
+    with pytest.raises(ConfigError) as e:
+        save_figure(plt.figure(), tmp_path / "f")
+    assert e.value.field == str(tmp_path / "f.png") and "Is a directory" in e.value.message
