@@ -19,8 +19,8 @@ import numpy as np
 import pydantic
 import yaml
 
-__all__ = ["ConfigError", "ConfigModel", "Seed", "SEED_MAX", "load_yaml", "parse_scalar", "apply_overrides", "validate_config",
-           "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
+__all__ = ["ConfigError", "ConfigModel", "Seed", "SEED_MAX", "load_yaml", "parse_scalar", "apply_overrides",
+           "validate_config", "field_name", "check_keys", "get_number", "get_array", "get_int", "get_bool"]
 
 
 class ConfigError(ValueError):

@@ -160,14 +160,11 @@ class GridStudy:
             w = dict(study.workload(Grid(study.axes())))
             fields = w.pop("fields", {})
             for key, value in w.items():
-                if key == "cells":
-                    continue
-                if key in ("vehicle_steps", "bytes_per_cell"):
-                    value = value * w.get("cells", self.n_inner)
-                    key = "vehicle_steps" if key == "vehicle_steps" else "bytes_results"
-                if key in ("vehicle_steps", "bytes_results"):
+                if key == "vehicle_steps":
                     total[key] = total.get(key, 0) + value
-                else:
+                elif key == "bytes_per_cell":
+                    total["bytes_results"] = total.get("bytes_results", 0) + value * w.get("cells", self.n_inner)
+                elif key != "cells":
                     total[key] = max(total.get(key, 0), value)
             for key, field in fields.items():
                 total["fields"].setdefault(key, field)

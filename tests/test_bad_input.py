@@ -24,7 +24,7 @@ import yaml
 import mcdesign
 import mcdesign.sweeps
 from mcdesign.cli import main
-from mcdesign.config import ConfigError
+from mcdesign.config import ConfigError, load_yaml
 from mcdesign.results import write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,7 +53,7 @@ def run_cli(argv) -> tuple[int, list[str]]:
 
 def _grid_config(tmp: Path, sizes: list[int]) -> Path:
     """``smoke_sat.yaml`` with a ``grid:`` block of ``len(sizes)`` axes of ``sizes[i]`` values."""
-    cfg = yaml.safe_load(SMOKE_SAT.read_text())
+    cfg = load_yaml(SMOKE_SAT)
     paths = ["noise.actuator", "control.lqr_costs.position", "control.lqr_costs.roll_pitch"]
     cfg["grid"] = {p: {"start": 0.1, "stop": 0.2, "num": n} for p, n in zip(paths, sizes)}
     path = tmp / "grid.yaml"
@@ -262,3 +262,23 @@ def test_a_figure_write_that_meets_a_folder_names_the_path(tmp_path):
     with pytest.raises(ConfigError) as e:
         save_figure(plt.figure(), tmp_path / "f")
     assert e.value.field == str(tmp_path / "f.png") and "Is a directory" in e.value.message
+
+
+def test_a_grid_block_sums_the_workload_of_its_groups():
+    """``grid:`` with three values of a traced number: three times the cells and vehicle-steps of the single run,
+    the same steps per vehicle and the same chunk."""
+    from mcdesign.grids import GridStudy
+    from mcdesign.monospinner.study import MonospinnerStudy
+    from mcdesign.registry import model_spec
+    from mcdesign.sweeps import Grid, check_workload
+
+    single = MonospinnerStudy(mcdesign.load_config(SMOKE_MC))
+    one = check_workload(single, Grid(single.axes()))
+    cfg = load_yaml(SMOKE_MC)
+    cfg["grid"] = {"noise.actuator": {"values": [0.1, 0.2, 0.3]}}
+    study = GridStudy(model_spec("monospinner"), mcdesign.load_config(cfg))
+    three = check_workload(study, Grid(study.axes()))
+    assert three["cells"] == 3 * one["cells"] == 27
+    assert three["vehicle_steps"] == 3 * one["vehicle_steps"] == 27 * 6 * 1500
+    assert three["steps"] == one["steps"] == 1500 and three["bytes_per_chunk"] == one["bytes_per_chunk"]
+    assert three["bytes_per_cell"] == one["bytes_per_cell"]
