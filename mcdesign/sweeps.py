@@ -242,7 +242,7 @@ OUTPUT_ENTRIES = {"results.nc": "file", "trajectories.npz": "file", ".lock": "fi
 """What a sweep keeps in its output folder, and of which type."""
 
 OUTPUT_FILE_SUFFIXES = (".png", ".svg", ".json", ".npz", ".nc")
-"""Names that every command writes as files (figures, summaries, arrays): a folder with such a name is in the way."""
+"""Suffixes of what every command writes as files (figures, summaries, arrays): a folder named so is in the way."""
 
 
 def check_output_folder(out: str | Path, field: str = "--out", entries: Mapping[str, str] = OUTPUT_ENTRIES) -> Path:
@@ -420,8 +420,9 @@ LONG_RUN_S = 3600.0
 
 RESULT_OVERHEAD = 8
 """Bytes held while a sweep gathers, labels and writes its results, per byte of per-cell results: the loaded
-checkpoints, the index of cells, the stacked arrays, the Dataset and the netCDF buffers (measured: about 7 for
-1e6 cells of 16 float64 variables, 2026-12-18)."""
+checkpoints, the index of cells, the stacked arrays, the Dataset and the netCDF buffers (measured 2026-12-18 on
+CPU: a sweep of 16 float64 variables peaked at 356 MiB for 1e5 cells and 1051 MiB for 1e6, about 6 bytes held
+per byte of results)."""
 
 MEMORY_FRACTION = 0.8
 """The share of :func:`memory_bytes` one run may plan to use."""
