@@ -146,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--restart", action="store_true", help="discard existing checkpoints in --out")
     s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
     s.add_argument("--force", action="store_true",
-                   help="run beyond the sanity limits on cells, vehicle-steps and steps per vehicle (a deliberately large sweep)")
+                   help="run beyond the sanity limits on cells, vehicle-steps and steps per vehicle (a deliberately "
+                        "large sweep)")
     s.add_argument("--per-vehicle", action="store_true",
                    help="keep each Monte Carlo vehicle's final distance, failure and perturbation draws")
     s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (auto-detects SLURM)")
