@@ -51,8 +51,9 @@ def init_distributed(args) -> None:
     --num-processes N --process-id I`` starts it explicitly. On CPU-only machines the processes use gloo
     collectives for their barriers.
     """
-    if not (args.distributed or args.num_processes):
+    if not (args.distributed or args.num_processes or args.coordinator or args.process_id):
         return
+    check_distributed_args(args)
     import jax
 
     try:
@@ -63,7 +64,29 @@ def init_distributed(args) -> None:
     if args.coordinator:
         kw = {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
               "process_id": args.process_id}
-    jax.distributed.initialize(**kw)
+    try:
+        jax.distributed.initialize(**kw)
+    except (RuntimeError, ValueError) as e:  # jax raises these for a cluster it cannot find or join
+        detail = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ConfigError("--coordinator" if args.coordinator else "--distributed",
+                          f"could not start jax.distributed ({detail})") from None
+
+
+def check_distributed_args(args) -> None:
+    """Refuse ``--coordinator HOST:PORT --num-processes N --process-id I`` that cannot name one process of a
+    cluster: all three together (or none, for auto-detection), a port in 1-65535, ``N >= 1``, ``0 <= I < N``."""
+    if args.coordinator is None:
+        if args.num_processes or args.process_id:
+            raise ConfigError("--coordinator", "--num-processes and --process-id need --coordinator HOST:PORT")
+        return
+    host, colon, port = args.coordinator.rpartition(":")
+    if not colon or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError("--coordinator", f"must be HOST:PORT with a port in 1-65535, got {args.coordinator!r}")
+    if args.num_processes < 1:
+        raise ConfigError("--num-processes", f"must be at least 1 with --coordinator, got {args.num_processes}")
+    if not 0 <= args.process_id < args.num_processes:
+        raise ConfigError("--process-id", f"must be in 0..{args.num_processes - 1} (--num-processes "
+                          f"{args.num_processes}), got {args.process_id}")
 
 
 def cmd_sweep(args) -> int:
@@ -158,7 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="remove the lock of --out left by a sweep that no longer runs (e.g. on another host)")
     s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
     s.add_argument("--force", action="store_true",
-                   help="run beyond the sanity limits on cells and vehicle-steps (a deliberately large sweep)")
+                   help="run beyond the sanity limits on cells, vehicle-steps and steps per vehicle (a deliberately "
+                        "large sweep)")
     s.add_argument("--per-vehicle", action="store_true",
                    help="keep each Monte Carlo vehicle's final distance, failure and perturbation draws")
     s.add_argument("--distributed", action="store_true", help="jax.distributed.initialize() (auto-detects SLURM)")

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import ConfigError
+
 __all__ = ["new_figure", "save_figure", "cell_edges", "axis_positions", "draw_no_hover", "legend_outside", "heatmap",
            "line_plot", "NO_HOVER_LABEL"]
 
@@ -28,12 +30,16 @@ def save_figure(fig, stem: str | Path, *, dpi: int = 110, close: bool = True) ->
     """Write ``stem``.png (at ``dpi``) and ``stem``.svg, cropped to everything drawn (no clipped label or legend);
     close the figure unless ``close=False``."""
     stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
-    for ext in ("png", "svg"):
-        p = stem.with_name(f"{stem.name}.{ext}")
-        fig.savefig(p, dpi=dpi if ext == "png" else None, bbox_inches="tight", pad_inches=0.08)
-        paths.append(p)
+    try:
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        for ext in ("png", "svg"):
+            p = stem.with_name(f"{stem.name}.{ext}")
+            fig.savefig(p, dpi=dpi if ext == "png" else None, bbox_inches="tight", pad_inches=0.08)
+            paths.append(p)
+    except (IsADirectoryError, NotADirectoryError, PermissionError, FileExistsError) as e:
+        raise ConfigError(str(e.filename or stem), f"cannot write the figure there ({e.strerror}); move what is "
+                          f"in the way, or write elsewhere") from None
     if close:
         import matplotlib.pyplot as plt
 

@@ -31,6 +31,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -54,7 +55,7 @@ from .results import (atomic_write_bytes, load_npz, read_attributes, remove_stal
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
            "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "check_workload",
-           "memory_bytes", "LIMITS", "claim_output_folder"]
+           "memory_bytes", "check_memory", "check_limit", "LIMITS", "claim_output_folder"]
 
 Arrays = Mapping[str, np.ndarray]
 
@@ -318,16 +319,38 @@ class OutputLock:
                 f"runs (check: ssh {host} ps -p {pid}), rerun with --break-lock or delete {self.path}")
 
 
-def check_output_folder(out: Path) -> None:
-    """Refuse, before any work, an output path that is a file, cannot be created or is not writable."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError("--out", f"{out} is a file, not a folder")
+OUTPUT_ENTRIES = {"results.nc": "file", "trajectories.npz": "file", ".lock": "file", "checkpoints": "folder"}
+"""What a sweep keeps in its output folder, and of which type."""
+
+OUTPUT_FILE_SUFFIXES = (".png", ".svg", ".json", ".npz", ".nc")
+"""Suffixes of what every command writes as files (figures, summaries, arrays): a folder named so is in the way."""
+
+
+def check_output_folder(out: str | Path, field: str = "--out", entries: Mapping[str, str] = OUTPUT_ENTRIES) -> Path:
+    """The output folder ``out``, created; refused (a :class:`ConfigError` naming ``field``), before any work,
+    when it is empty, too long, a file, cannot be created, is not writable (a probe file is created there, so a
+    read-only mount is found too), or holds one of ``entries`` (name -> ``"file"`` or ``"folder"``) of the
+    other type or a folder named like a file that the commands write (:data:`OUTPUT_FILE_SUFFIXES`)."""
+    if str(out) == "":
+        raise ConfigError(field, "must name a folder, got ''")
+    out = Path(out)
     try:
+        if out.exists() and not out.is_dir():
+            raise ConfigError(field, f"{out} is a file, not a folder")
         out.mkdir(parents=True, exist_ok=True)
+        for name, kind in entries.items():
+            p = out / name
+            if p.exists() and p.is_dir() != (kind == "folder"):
+                raise ConfigError(field, f"{p} is a {'folder' if p.is_dir() else 'file'}, where the output needs "
+                                  f"a {kind}; move it away")
+        in_the_way = sorted(p for p in out.iterdir() if p.suffix in OUTPUT_FILE_SUFFIXES and p.is_dir())
+        if in_the_way:
+            raise ConfigError(field, f"{in_the_way[0]} is a folder, where the output writes a file; move it away")
+        with tempfile.TemporaryFile(dir=out):
+            pass
     except OSError as e:
-        raise ConfigError("--out", f"cannot create {out} ({e.strerror})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise ConfigError("--out", f"{out} is not writable")
+        raise ConfigError(field, f"cannot write into {out} ({e.strerror or type(e).__name__})") from None
+    return out
 
 
 FIGURE_SUFFIXES = (".png", ".svg")
@@ -547,15 +570,24 @@ def _gather(stage, grid, cells, store) -> dict:
 # resources: refuse what cannot run, warn about what runs long
 # ------------------------------------------------------------------------------------------------------------
 
-LIMITS = {"cells": 10_000_000, "vehicle_steps": 10**13}
-"""Sanity limits of one sweep (above them ``force`` is needed): grid cells, and vehicle-steps (simulated
-vehicles x integration steps, summed over the cells)."""
+LIMITS = {"cells": 10_000_000, "vehicle_steps": 10**13, "steps": 10**9}
+"""Sanity limits of one run (above them ``force`` is needed): grid cells, vehicle-steps (simulated vehicles x
+integration steps, summed over the cells), and integration steps of one vehicle (duration x rate x substeps)."""
 
 VEHICLE_STEPS_PER_S = 2e7
 """A rough throughput of the closed-loop engine per device [vehicle-steps/s] (CPU core order), for the ETA."""
 
 LONG_RUN_S = 3600.0
 """Runs estimated longer than this [s] are announced with a warning and their ETA."""
+
+RESULT_OVERHEAD = 8
+"""Bytes held while a sweep gathers, labels and writes its results, per byte of per-cell results: the loaded
+checkpoints, the index of cells, the stacked arrays, the Dataset and the netCDF buffers (measured 2026-12-18 on
+CPU: a sweep of 16 float64 variables peaked at 356 MiB for 1e5 cells and 1051 MiB for 1e6, about 6 bytes held
+per byte of results)."""
+
+MEMORY_FRACTION = 0.8
+"""The share of :func:`memory_bytes` one run may plan to use."""
 
 
 def memory_bytes() -> tuple[int | None, str]:
@@ -577,30 +609,57 @@ def _gib(b: float) -> str:
     return f"{b / 2**30:.3g} GiB"
 
 
-def check_workload(study: Study, grid: Grid, *, force: bool = False) -> dict:
+def check_memory(need: float, field: str, what: str) -> None:
+    """Refuse (a :class:`ConfigError` naming ``field``) a working set of ``need`` bytes, described by ``what``
+    (``"one chunk"``), that is larger than :data:`MEMORY_FRACTION` of :func:`memory_bytes`."""
+    mem, where = memory_bytes()
+    if mem is not None and need > MEMORY_FRACTION * mem:
+        raise ConfigError(field, f"{what} would need about {_gib(need)}, more than the {_gib(mem)} of {where} "
+                          f"allows; change this value to make the run smaller")
+
+
+def check_limit(key: str, n: float, field: str, *, force: bool = False, forceable: bool = True) -> None:
+    """Refuse ``n`` above the sanity limit ``LIMITS[key]`` (a :class:`ConfigError` naming ``field``) unless
+    ``force``; ``forceable``: the command offers ``--force`` (the message says so)."""
+    limit = LIMITS[key]
+    if n > limit and not force:
+        hint = "; check the config, or pass --force (force=True) for a deliberately large run" if forceable else ""
+        raise ConfigError(field, f"{key.replace('_', '-')} {float(n):.3g} exceed the sanity limit "
+                          f"{float(limit):.3g}{hint}")
+
+
+def check_workload(study: Study, grid: Grid, *, force: bool = False, record: int = 0) -> dict:
     """Refuse a sweep that cannot or should not run, before any stage; return its workload.
 
     ``study.workload(grid)`` (optional) gives ``cells``, ``vehicle_steps`` (vehicles x integration steps over
-    every cell), ``bytes_per_chunk`` (the largest working set of one chunk) [B] and ``fields`` (which config
-    field sets each of them). A chunk larger than the memory of :func:`memory_bytes` is a :class:`ConfigError`
-    naming its field; more than :data:`LIMITS` cells or vehicle-steps one unless ``force``; a run estimated
-    longer than :data:`LONG_RUN_S` at :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
+    every cell), ``steps`` (integration steps of one vehicle), ``bytes_per_cell_run`` (the working set of one
+    cell's vehicles) [B], ``bytes_per_chunk`` (the largest working set of one chunk) [B], ``bytes_per_cell``
+    (the per-cell results) [B], ``bytes_per_record`` (one recorded closed loop of ``--record``) [B] and
+    ``fields`` (which config field sets each of them). In this order: more than :data:`LIMITS` steps is a
+    :class:`ConfigError` naming its field unless ``force``; one cell's vehicles, then a chunk, larger than the
+    memory of :func:`memory_bytes` one; more than :data:`LIMITS` cells or vehicle-steps one unless ``force``;
+    gathered results (``bytes_per_cell`` x cells x :data:`RESULT_OVERHEAD`) or ``record`` recorded loops
+    larger than the memory one. A run estimated longer than :data:`LONG_RUN_S` at
+    :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
     """
     w = dict(study.workload(grid)) if callable(getattr(study, "workload", None)) else {}
     w.setdefault("cells", grid.n)
-    fields = {"cells": "grid", "vehicle_steps": "montecarlo", "bytes_per_chunk": "chunk_size",
-              **w.pop("fields", {})}
-    mem, where = memory_bytes()
-    need = w.get("bytes_per_chunk")
-    if need is not None and mem is not None and need > 0.8 * mem:
-        raise ConfigError(fields["bytes_per_chunk"], f"one chunk needs about {_gib(need)}, more than the "
-                          f"{_gib(mem)} of {where} allows; make it smaller")
-    for key, limit in LIMITS.items():
-        n = w.get(key)
-        if n is not None and n > limit and not force:
-            raise ConfigError(fields[key], f"{key.replace('_', '-')} {float(n):.3g} exceed the sanity limit "
-                              f"{float(limit):.3g}; check the config, or pass --force (force=True) for a "
-                              f"deliberately large run")
+    fields = {"cells": "grid", "vehicle_steps": "montecarlo", "steps": "montecarlo", "bytes_per_chunk": "chunk_size",
+              "bytes_per_cell_run": "montecarlo",
+              "bytes_per_cell": "grid", **w.pop("fields", {}), "bytes_per_record": "--record"}
+    if w.get("steps") is not None:  # a horizon out of range first: it also sizes the chunk
+        check_limit("steps", w["steps"], fields["steps"], force=force)
+    if w.get("bytes_per_cell_run") is not None:
+        check_memory(w["bytes_per_cell_run"], fields["bytes_per_cell_run"], "the vehicles of one cell")
+    if w.get("bytes_per_chunk") is not None:
+        check_memory(w["bytes_per_chunk"], fields["bytes_per_chunk"], "one chunk")
+    for key in ("cells", "vehicle_steps"):
+        if w.get(key) is not None:
+            check_limit(key, w[key], fields[key], force=force)
+    check_memory(w["cells"] * w.get("bytes_per_cell", 64) * RESULT_OVERHEAD, fields["bytes_per_cell"],
+                 f"gathering the results of {w['cells']} cells")
+    if record:
+        check_memory(record * w.get("bytes_per_record", 0), "--record", f"recording {record} closed loops")
     if w.get("vehicle_steps"):
         eta = float(w["vehicle_steps"]) / (VEHICLE_STEPS_PER_S * max(1, jax.device_count()))
         w["eta_s"] = eta
@@ -665,21 +724,20 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
-    out = None if out is None else Path(out)
     if out is None:
         return _sweep(study, None, restart, record, progress, timer, force)
     if jax.process_index() == 0:
-        check_output_folder(out)
+        out = check_output_folder(out)
         with OutputLock(out, break_lock=break_lock):
             return _sweep(study, out, restart, record, progress, timer, force)
-    return _sweep(study, out, restart, record, progress, timer, force)
+    return _sweep(study, Path(out), restart, record, progress, timer, force)
 
 
 def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer,
            force: bool = False):
     t0 = time.time()
     grid = Grid(study.axes())
-    check_workload(study, grid, force=force)
+    check_workload(study, grid, force=force, record=record)
     chash = config_hash(study.config)
     if out is not None and jax.process_index() == 0:
         claim_output_folder(out, chash, restart)

@@ -43,7 +43,7 @@ from mcdesign.engine import monte_carlo, rollout, vehicle_keys
 from mcdesign.metrics import settling_time, to_jsonable
 from mcdesign.rotations import (quat_conjugate, quat_from_rpy, quat_multiply, quat_normalize, quat_to_rotmat,
                                 rpy_from_quat)
-from mcdesign.sweeps import Axis, Grid, Stage, config_hash, shard
+from mcdesign.sweeps import Axis, Grid, Stage, check_limit, check_memory, config_hash, shard
 
 from . import plots
 from .controller import AssumptionError, DelayedSampledFeedback, ZeroMomentController, controller_params
@@ -398,10 +398,30 @@ def fig5_metrics(tr: dict, tol_pos: float, tol_att_rad: float) -> list:
 
 
 # ================================================================================================= simulate
+SIMULATE_SAMPLE_BYTES = 4 * 48 * 8
+"""One recorded sample of one closed loop of ``simulate`` [B]: 48 numbers, on the device, in numpy and in the
+metrics' and figures' arrays."""
+
+
+def check_simulate_workload(config: HexarotorConfig) -> None:
+    """Refuse, before any simulation, closed loops whose steps (duration x control rate x substeps) exceed
+    :data:`mcdesign.sweeps.LIMITS`, or whose records (the three phases, and one lane per Fig. 5 start) do not
+    fit in memory."""
+    sim = config.simulation
+    runs = [("simulation.three_phase.phase_duration_s", 3 * sim.three_phase.phase_duration_s, 1),
+            ("simulation.fig5.duration_s", sim.fig5.duration_s, len(sim.fig5.angles_deg) ** 2)]
+    for field, duration_s, lanes in runs:
+        steps = duration_s / config.dt
+        check_limit("steps", steps * sim.substeps, field, forceable=False)
+        check_memory(lanes * (steps / sim.record_every + 1) * SIMULATE_SAMPLE_BYTES, "simulation.record_every",
+                     f"recording {lanes} closed loops of {steps:.3g} steps")
+
+
 def simulate(config: HexarotorConfig, out: Path | None = None) -> dict:
     """Three-phase simulation and Fig. 5 batch, ideal and realistic: a JSON-able summary; with ``out``, the
     figures (PNG + SVG) and ``summary.json`` there."""
     cfg = config
+    check_simulate_workload(cfg)
     out = None if out is None else Path(out)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -493,15 +513,29 @@ class HexarotorStudy:
                 Axis("beta", np.asarray(sw.beta_deg, float),
                      {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "deg"})]
 
+    VEHICLE_BYTES = 8192
+    """Working set of one Monte Carlo vehicle [B]: state, controller memory, RK4 stages and step statistics."""
+    RECORD_SAMPLE_BYTES = 2 * 48 * 8
+    """One recorded sample of one closed loop of ``--record`` [B]: position, attitude, rates, rotor speeds and
+    commands, forces and the desired attitude (48 numbers), on the device and in numpy."""
+
     def workload(self, grid: Grid) -> dict:
         """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``, ``vehicle_steps`` (cells
-        x ``sweep.n_vehicles`` x control steps x RK4 substeps) and ``bytes_per_chunk`` [B] (``sweep.chunk_cells``
-        x vehicles x 8 KiB of state, controller memory, RK4 stages and step statistics per vehicle)."""
+        x ``sweep.n_vehicles`` x control steps x RK4 substeps), ``steps`` per vehicle, ``bytes_per_cell_run`` and
+        ``bytes_per_chunk`` [B] (one cell's or ``sweep.chunk_cells`` cells' vehicles x 8 KiB of state, controller
+        memory, RK4 stages and step statistics per vehicle), ``bytes_per_cell`` (the per-vehicle outcomes) and
+        ``bytes_per_record`` [B]."""
         sw, sc = self.config.sweep, self.scenario
-        return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * sc.n_steps * max(1, sc.substeps),
-                "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * 8192,
-                "fields": {"cells": "sweep.alpha_deg", "vehicle_steps": "sweep.n_vehicles",
-                           "bytes_per_chunk": "sweep.chunk_cells"}}
+        steps = sc.n_steps * max(1, sc.substeps)
+        return {"cells": grid.n, "vehicle_steps": grid.n * sw.n_vehicles * steps, "steps": steps,
+                "bytes_per_cell_run": sw.n_vehicles * self.VEHICLE_BYTES,
+                "bytes_per_chunk": min(sw.chunk_cells, grid.n) * sw.n_vehicles * self.VEHICLE_BYTES,
+                "bytes_per_cell": sw.n_vehicles * 16 * 8 + 256,
+                "bytes_per_record": (sc.n_steps // sc.record_every + 1) * self.RECORD_SAMPLE_BYTES
+                + self.VEHICLE_BYTES,
+                "fields": {"cells": "sweep.alpha_deg", "vehicle_steps": "sweep.n_vehicles", "steps": "sweep.duration_s",
+                           "bytes_per_cell_run": "sweep.n_vehicles", "bytes_per_chunk": "sweep.chunk_cells",
+                           "bytes_per_cell": "sweep.n_vehicles"}}
 
     def stages(self, grid: Grid):
         alphas, betas = grid.values("alpha"), grid.values("beta")

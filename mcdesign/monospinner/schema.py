@@ -18,7 +18,7 @@ import numpy as np
 import pydantic
 from pydantic import Field
 
-from ..config import ConfigError, ConfigModel, described
+from ..config import ConfigError, ConfigModel, Seed, described
 from ..grids import AxisSpec
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
@@ -388,14 +388,23 @@ class DesignConfig(Block):
 
     @pydantic.model_validator(mode="after")
     def _size(self):
-        nx, ny = self.x_values.size, self.y_values.size
+        nx, ny = self.counts_at(self.resolution)
         if nx * ny > 50_000_000:
             raise config_error("resolution", f"grid of {nx} x {ny} cells is too large")
         return self
 
     @staticmethod
-    def _axis(lo: float, hi: float, res: float) -> np.ndarray:
-        return lo + res * np.arange(int(np.floor((hi - lo) / res + 1e-9)) + 1)
+    def _count(lo: float, hi: float, res: float) -> int:
+        return int(np.floor((hi - lo) / res + 1e-9)) + 1
+
+    @classmethod
+    def _axis(cls, lo: float, hi: float, res: float) -> np.ndarray:
+        return lo + res * np.arange(cls._count(lo, hi, res))
+
+    def counts_at(self, resolution: float) -> tuple[int, int]:
+        """``(nx, ny)``: how many grid values the box has along x and y every ``resolution`` [m] (nothing is
+        allocated, so a size can be checked before the grid is made)."""
+        return self._count(self.x[0], self.x[1], resolution), self._count(self.y[0], self.y[1], resolution)
 
     @property
     def x_values(self) -> np.ndarray:
@@ -422,7 +431,7 @@ class SweepConfig(Block):
         "metrics the design study evaluates: saturation (closed form (46)-(54)) and/or montecarlo (Section 5.2.2)",
         "n/a", ["saturation"])
     chunk_size: Annotated[int, Field(ge=1)] = described("grid cells per compiled call", "1", 4096)
-    seed: Annotated[int, Field(ge=0)] = described("seed of the random vehicle keys", "1", 0)
+    seed: Seed = described("seed of the random vehicle keys", "1", 0)
     precision: Precision = described(
         "floating-point precision of the grid stages: float64 or float32",
         "n/a", "float64")
@@ -607,7 +616,7 @@ class OptimizeMonteCarloConfig(Block):
     measure: Literal["log_distance", "soft_failure"] = described(
         "per-vehicle measure: log_distance or soft_failure",
         "n/a", "log_distance")
-    seed: Annotated[int, Field(ge=0)] = described("seed of the common random numbers", "1", 1)
+    seed: Seed = described("seed of the common random numbers", "1", 1)
     soft_failure: SoftFailureConfig = described(
         "the smooth failure indicator of the soft_failure measure",
         "n/a", SoftFailureConfig())
@@ -637,7 +646,7 @@ class EvaluateConfig(Block):
     failure_distance: Positive = described(
         "a vehicle fails when its final distance to the reference exceeds this",
         "m", 5.0)
-    seed: Annotated[int, Field(ge=0)] = described("seed of the re-check's vehicles", "1", 20260)
+    seed: Seed = described("seed of the re-check's vehicles", "1", 20260)
     perturbation: PerturbationConfig | None = described(
         "perturbations of the re-check (default optimize.montecarlo.perturbation)",
         "n/a", None)
@@ -693,7 +702,7 @@ class OptimizeConfig(Block):
     reference: list[Number] | None = described(
         "the baseline design to compare with, one value per variable in the variables' units",
         "m, kg or deg", None)
-    seed: Annotated[int, Field(ge=0)] = described("seed of the random starts", "1", 0)
+    seed: Seed = described("seed of the random starts", "1", 0)
     montecarlo: OptimizeMonteCarloConfig = described(
         "the smooth Monte Carlo objective",
         "n/a", OptimizeMonteCarloConfig())
@@ -756,7 +765,7 @@ class SimulateConfig(Block):
     vehicles: Annotated[int, Field(ge=0, le=10_000)] = described(
         "perturbed vehicles per scenario besides the nominal one",
         "1", 20)
-    seed: Annotated[int, Field(ge=0)] | None = described(
+    seed: Seed | None = described(
         "seed of the perturbed vehicles (default sweep.seed)",
         "1", None)
     settle_tol_m: Positive = described("band around the reference that counts as settled", "m", 0.05)

@@ -23,7 +23,7 @@ import pydantic
 import yaml
 from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, model_validator
 
-from ..config import ConfigError, ConfigModel, described
+from ..config import ConfigError, ConfigModel, Seed, described
 from ..grids import AxisSpec
 from . import controller as td
 
@@ -412,7 +412,7 @@ class QuadrotorConfig(ConfigModel):
     grid: dict[str, AxisSpec] | None = described(
         "grid axes over any config value, by dotted path (mcdesign.grids)",
         "n/a", None)
-    seed: Annotated[int, Field(ge=0)] = described("seed of the random starts and perturbations", "1", 0)
+    seed: Seed = described("seed of the random starts and perturbations", "1", 0)
     integral: bool = described("integral action (14), (20); false drops E_Omega and E_tau_hat", "n/a", True)
     parameters: Parameters = described("vehicle inertia and controller gains", "n/a", Parameters())
     simulation: Simulation = described("integration and judging of every closed loop", "n/a", Simulation())
