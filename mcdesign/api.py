@@ -79,14 +79,16 @@ def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
 
 def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
           resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None,
-          per_vehicle: bool = False, force: bool = False):
+          per_vehicle: bool = False, force: bool = False, command: str | None = None):
     """Evaluate the config's grid study and return its ``xarray.Dataset``.
 
     With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; ``resume=False`` discards them),
     ``OUT/results.nc``, figures, and ``record`` recorded closed loops in ``OUT/trajectories.npz``.
     ``per_vehicle``: keep every Monte Carlo vehicle's outcome and perturbation draws (dims ``(y, x, vehicle)``;
     models that do not offer it raise a :class:`ConfigError` naming ``--per-vehicle``). ``force``: run beyond
-    the sanity limits on cells and vehicle-steps (:data:`mcdesign.sweeps.LIMITS`)."""
+    the sanity limits on cells and vehicle-steps (:data:`mcdesign.sweeps.LIMITS`). ``command``: what the results
+    record as the command that made them (attribute ``command_line``; default: this call, as
+    ``mcdesign.sweep('CONFIG', overrides=[...], ...)`` with the arguments given)."""
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
@@ -95,7 +97,24 @@ def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides
         make = _offered(spec, "study")
         options = _study_options(spec, per_vehicle=per_vehicle)
         study = GridStudy(spec, cfg, **options) if getattr(cfg, "grid", None) else make(cfg, **options)
-    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer, force=force)
+    if command is None:
+        command = _call_text("sweep", config, out=out, overrides=list(overrides), resume=resume, record=record,
+                             per_vehicle=per_vehicle, force=force)
+    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer, force=force,
+                     command=command)
+
+
+_DEFAULTS = {"out": None, "overrides": [], "resume": True, "record": 0, "per_vehicle": False, "force": False}
+
+
+def _call_text(function: str, config: ConfigLike, **arguments) -> str:
+    """An API call as Python text: ``mcdesign.FUNCTION('CONFIG', NAME=VALUE, ...)`` with the arguments that differ
+    from their defaults (a config given as data shows as ``<dict>`` or ``<MonospinnerConfig>``: the results hold
+    it in full as ``config_yaml``)."""
+    source = repr(str(config)) if isinstance(config, (str, os.PathLike)) else f"<{type(config).__name__}>"
+    given = [f"{k}={repr(str(v)) if isinstance(v, os.PathLike) else repr(v)}" for k, v in arguments.items()
+             if v != _DEFAULTS.get(k)]
+    return f"mcdesign.{function}({', '.join([source, *given])})"
 
 
 def _study_options(spec: ModelSpec, **options) -> dict:
@@ -132,10 +151,22 @@ def open_results(path: str | os.PathLike):
     return read_dataset(p)
 
 
+def _dim_of(ds, option: str, name: str | None) -> str | None:
+    """The dim ``name`` of ``ds``, given as a dim or as the dotted ``grid:`` path of one (its coordinate's
+    ``grid_path``); a :class:`ConfigError` naming ``option`` when there is none."""
+    if name is None or name in ds.dims:
+        return name
+    for d in ds.dims:
+        if d in ds.coords and ds[d].attrs.get("grid_path") == name:
+            return str(d)
+    raise ConfigError(option, f"no dim {name!r} in these results (dims: {', '.join(map(str, ds.dims))})")
+
+
 def plot(results: Any, out: str | os.PathLike | None = None, *, x: str | None = None, y: str | None = None,
          facet: str | None = None) -> list[Path]:
     """Redraw the figures of a sweep (a results folder, file or Dataset) into ``out`` (default: the folder).
-    ``x``, ``y``, ``facet`` (dim names) draw the generic N-D heatmaps of :func:`mcdesign.grids.plot_grid`."""
+    ``x``, ``y``, ``facet`` (dim names, or the dotted ``grid:`` paths of them) draw the generic N-D heatmaps of
+    :func:`mcdesign.grids.plot_grid`."""
     if isinstance(results, (str, os.PathLike)):
         ds = open_results(results)
         folder = Path(results) if Path(results).is_dir() else Path(results).parent
@@ -145,8 +176,6 @@ def plot(results: Any, out: str | os.PathLike | None = None, *, x: str | None = 
     if target is None:
         raise ConfigError("out", "plotting a Dataset needs an output folder")
     if x is not None or y is not None or facet is not None or "grid_json" in ds.attrs:
-        for name, d in (("--x", x), ("--y", y), ("--facet", facet)):
-            if d is not None and d not in ds.dims:
-                raise ConfigError(name, f"no dim {d!r} in these results (dims: {', '.join(map(str, ds.dims))})")
+        x, y, facet = (_dim_of(ds, name, d) for name, d in (("--x", x), ("--y", y), ("--facet", facet)))
         return plot_grid(ds, target, x=x, y=y, facet=facet)
     return model_spec(ds.attrs.get("model", "monospinner")).plot(ds, target)

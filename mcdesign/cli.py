@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import os
+import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -65,7 +66,7 @@ def cmd_sweep(args) -> int:
     timer = Timer()
     timer.sections["startup"] = {"wall_s": args.startup_s, "compile_s": 0.0}
     api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer,
-              per_vehicle=args.per_vehicle, force=args.force)
+              per_vehicle=args.per_vehicle, force=args.force, command=args.invocation)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
@@ -175,6 +176,7 @@ def main(argv=None) -> int:
     startup = process_age_s()
     args = build_parser().parse_args(argv)
     args.startup_s = startup
+    args.invocation = "mcdesign " + shlex.join(str(a) for a in (sys.argv[1:] if argv is None else argv))
     configure(logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO)
     try:
         if args.command == "sweep":

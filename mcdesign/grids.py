@@ -9,8 +9,9 @@ once per combination of their values, through the one driver (:func:`mcdesign.sw
       control.rate_hz: {start: 250, stop: 2000, num: 4, log: true}       # Hz
       vehicle.components.points.electronics.position.0: {values: [-0.36, -0.32]}   # list entries by index
 
-The results are N-dimensional: one dim per ``grid`` path (named by the path; its coordinate carries the path as
-``long_name`` and the units), followed by the model's own grid dims (the Monospinner's design ``y``, ``x``).
+The results are N-dimensional: one dim per ``grid`` path (named by :func:`dim_name`, the path with ``_`` for
+``.``: ``noise_actuator``; its coordinate carries the path as ``grid_path`` and ``long_name``, and the units),
+followed by the model's own grid dims (the Monospinner's design ``y``, ``x``).
 
 How the work is organised: each combination of ``grid`` values is a *group*, the model's study of the config
 with those values set (the same config a single run with ``--set PATH=VALUE`` would get). A group's cells are one
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +39,7 @@ from .config import ConfigError, ConfigModel, apply_overrides, validate_config
 from .plots import heatmap, line_plot, save_figure
 from .sweeps import Axis, Grid, Stage
 
-__all__ = ["AxisSpec", "GridStudy", "axis_units", "PREFERRED_VARIABLES"]
+__all__ = ["AxisSpec", "GridStudy", "axis_units", "dim_name", "stepped_values", "decimals", "PREFERRED_VARIABLES"]
 
 #: Variables the generic N-D figures draw when a results file has them (first the Monte Carlo, then the closed form).
 PREFERRED_VARIABLES = ("failure_fraction", "failures", "failure_count", "log10_p_sat")
@@ -47,6 +49,14 @@ _UNITS_BY_SUFFIX = (("_hz", "Hz"), ("_s", "s"), ("_m", "m"), ("_deg", "deg"), ("
 _UNITS_BY_PATH = {"noise.actuator": "N", "noise.measurement": "m, rad, rad/s or N (by entry)", "vehicle.mass": "kg",
                   "vehicle.max_thrust": "N", "vehicle.gravity": "m/s^2", "vehicle.motor_time_constant": "s",
                   "control.rate_hz": "Hz"}
+
+
+def dim_name(path: str) -> str:
+    """The dim (and coordinate) name of a ``grid:`` path in the results: the path with every character other than
+    a letter, digit or ``_`` as ``_`` (``noise.actuator`` -> ``noise_actuator``), a CF-1.10 name (2.3); the path
+    itself is the coordinate's ``grid_path`` attribute."""
+    name = re.sub(r"[^0-9A-Za-z_]", "_", path)
+    return name if name[:1].isalpha() else f"grid_{name}"
 
 
 def axis_units(path: str) -> str:
@@ -105,8 +115,24 @@ class AxisSpec(ConfigModel):
         if self.num is not None:
             f = np.geomspace if self.log else np.linspace
             return f(self.start, self.stop, self.num)
-        n = int(np.floor((self.stop - self.start) / self.step + 1e-9)) + 1
-        return self.start + self.step * np.arange(n)
+        return stepped_values(self.start, self.stop, self.step)
+
+
+def decimals(x: float) -> int:
+    """The number of decimals of ``x`` written in its shortest form: 0.04 -> 2, 0.001 -> 3, 250 -> 0."""
+    text = np.format_float_positional(float(x), trim="-")
+    return len(text.split(".")[1]) if "." in text else 0
+
+
+def stepped_values(start: float, stop: float, step: float) -> np.ndarray:
+    """``start + step k`` for ``k = 0, 1, ...`` up to ``stop`` (included when it falls on the grid, to 1e-9 of a
+    step), each rounded to the decimals of ``start`` and ``step``: the values a user types (``-0.04``, not
+    ``-0.03999999999999998``), so that ``ds.sel(y=-0.04)`` finds them. Without rounding (beyond 15 decimals)
+    the values are the plain products."""
+    n = int(np.floor((stop - start) / step + 1e-9)) + 1
+    values = start + step * np.arange(n)
+    d = max(decimals(start), decimals(step))
+    return np.round(values, d) if d <= 15 else values
 
 
 def _group_label(paths, values) -> str:
@@ -123,6 +149,11 @@ class GridStudy:
         base = config.to_dict()
         base.pop("grid", None)
         self.paths = list(grid)
+        self.dims = [dim_name(p) for p in self.paths]
+        for p, d in zip(self.paths, self.dims):
+            if self.dims.count(d) > 1:
+                clash = [q for q, e in zip(self.paths, self.dims) if e == d]
+                raise ConfigError(f"grid.{p}", f"the paths {' and '.join(clash)} have the same dim name {d}")
         self.values = [grid[p].grid_values() for p in self.paths]
         self.groups = list(itertools.product(*[v.tolist() for v in self.values]))
         if len(self.groups) > 100_000:
@@ -143,10 +174,13 @@ class GridStudy:
                 raise ConfigError("grid", f"the model's own grid changes with {_group_label(self.paths, combo)}; "
                                           "grid values must not change the design block")
         self.n_inner = Grid(self.inner_axes).n
+        for p, d in zip(self.paths, self.dims):
+            if d in [a.name for a in self.inner_axes]:
+                raise ConfigError(f"grid.{p}", f"its dim name {d} is a dim of the model's own grid")
 
     def axes(self):
-        outer = [Axis(p, v, {"long_name": p, "units": axis_units(p), "grid_path": p})
-                 for p, v in zip(self.paths, self.values)]
+        outer = [Axis(d, v, {"long_name": p, "units": axis_units(p), "grid_path": p})
+                 for p, d, v in zip(self.paths, self.dims, self.values)]
         return outer + self.inner_axes
 
     def stages(self, grid: Grid):
@@ -168,22 +202,21 @@ class GridStudy:
             return st.compute(np.asarray(cells) - lo, part(done))
 
         def select(done):
-            local = np.arange(n) if st.select is None else np.asarray(st.select(part(done)), dtype=np.int64)
-            return local + lo
+            return np.asarray(st.select(part(done)), dtype=np.int64) + lo
 
-        return Stage(f"{st.name}.g{g:05d}", f"{st.label} [{label}]", st.chunk_size, compute, select=select,
-                     fill=st.fill, unit=st.unit)
+        return Stage(f"{st.name}.g{g:05d}", f"{st.label} [{label}]", st.chunk_size, compute,
+                     select=None if st.select is None else select, fill=st.fill, unit=st.unit, block=(lo, lo + n))
 
     def to_dataset(self, grid: Grid, results):
         n = self.n_inner
         parts = []
         for g, (study, combo) in enumerate(zip(self.studies, self.groups)):
             ds = study.to_dataset(Grid(study.axes()), {k: v[g * n:(g + 1) * n] for k, v in results.items()})
-            parts.append(ds.expand_dims({p: [v] for p, v in zip(self.paths, combo)}))
+            parts.append(ds.expand_dims({d: [v] for d, v in zip(self.dims, combo)}))
         out = xr.combine_by_coords(parts, combine_attrs="drop_conflicts")
         for a in self.axes()[: len(self.paths)]:
             out[a.name].attrs.update(a.attrs)
-        out = out.transpose(*self.paths, *[a.name for a in self.inner_axes], ...)
+        out = out.transpose(*self.dims, *[a.name for a in self.inner_axes], ...)
         out.attrs["grid_json"] = json.dumps({p: np.asarray(v).tolist() for p, v in zip(self.paths, self.values)})
         return out
 

@@ -78,12 +78,30 @@ def _netcdf_safe(ds: xr.Dataset) -> xr.Dataset:
     return ds
 
 
+def _encoding(ds: xr.Dataset) -> dict:
+    """Per-variable netCDF encoding: data variables zlib-compressed; coordinate variables (1-D, named like their
+    dim) without ``_FillValue`` (CF-1.10 2.5.1); strings as CF character arrays (``char``, CF-1.10 2.2), which
+    every netCDF reader and checker handles, unlike netCDF-4 variable-length strings. Float data variables keep
+    xarray's ``_FillValue = NaN``, which marks missing values (cells a stage did not run)."""
+    encoding = {}
+    for name, v in ds.variables.items():
+        enc = {}
+        if name in ds.data_vars and v.ndim > 0:
+            enc.update(zlib=True, complevel=4)
+        if v.dims == (name,):
+            enc["_FillValue"] = None
+        if v.dtype.kind in "US":
+            enc["dtype"] = "S1"
+        if enc:
+            encoding[name] = enc
+    return encoding
+
+
 def write_dataset(ds: xr.Dataset, path: str | os.PathLike) -> None:
     """Write an ``xarray.Dataset`` atomically as compressed netCDF4 (bools stored as int8, attribute
-    ``dtype = "bool"``); it opens with a plain ``xarray.open_dataset(path)``."""
+    ``dtype = "bool"``; encoding of :func:`_encoding`); it opens with a plain ``xarray.open_dataset(path)``."""
     safe = _netcdf_safe(ds)
-    encoding = {name: {"zlib": True, "complevel": 4} for name, v in safe.data_vars.items() if v.ndim > 0}
-    data = safe.to_netcdf(None, engine=NETCDF_ENGINE, encoding=encoding)
+    data = safe.to_netcdf(None, engine=NETCDF_ENGINE, encoding=_encoding(safe))
     atomic_write_bytes(path, bytes(data))
 
 

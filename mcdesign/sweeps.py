@@ -21,6 +21,7 @@ the per-cell arrays become an ``xarray.Dataset``. :func:`run_sweep` does the res
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import logging
 import os
@@ -35,7 +36,6 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple, Protocol, Sequence, runtime_checkable
 
 import jax
-import jaxlib
 import numpy as np
 import yaml
 from jax.experimental import multihost_utils
@@ -49,8 +49,8 @@ from .timing import Timer
 from .results import atomic_write_bytes, load_npz, remove_stale_temporaries, save_npz, write_dataset
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
-           "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "check_workload",
-           "memory_bytes", "LIMITS"]
+           "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "git_commit", "package_versions",
+           "PROVENANCE_PACKAGES", "check_workload", "memory_bytes", "LIMITS"]
 
 Arrays = Mapping[str, np.ndarray]
 
@@ -96,7 +96,11 @@ class Stage(NamedTuple):
     ``compute(cells, done) -> arrays``: ``cells`` the global indices of one chunk (padded, so always
     ``padded_chunk_size(chunk_size)`` long), ``done`` the complete per-cell results of the earlier stages;
     it returns arrays with the leading axis ``len(cells)``. ``select(done) -> cells`` limits the stage to some
-    cells (default: all); the others get ``fill[name]`` (default by dtype: NaN, -1, False).
+    cells (default: all); the others get ``fill[name]``, by default a missing value: NaN for floats, and NaN for
+    integers too (an integer output of a limited stage, a count, becomes float64, so that ``mean``/``sum`` over
+    the cells skip the cells the stage did not run); bools default to False. ``block = (lo, hi)`` makes the
+    stage one of several that share the grid (a ``grid:`` sweep's groups): it runs only cells ``lo <= i < hi``
+    (``select`` picks among them), and its outputs outside the block belong to the other stages.
     """
 
     name: str
@@ -106,6 +110,7 @@ class Stage(NamedTuple):
     select: Callable[[Arrays], np.ndarray] | None = None
     fill: Mapping[str, Any] = {}
     unit: str = "cell"
+    block: tuple[int, int] | None = None
 
 
 @runtime_checkable
@@ -315,12 +320,18 @@ class CheckpointStore:
         return recs
 
 
+def _filled_dtype(a: np.ndarray, fill) -> np.dtype:
+    """The dtype of a limited stage's output ``a`` over every cell: its own, but float64 for an integer output
+    filled with a missing value (NaN)."""
+    if np.issubdtype(a.dtype, np.integer) and isinstance(fill, float) and np.isnan(fill):
+        return np.dtype(np.float64)
+    return a.dtype
+
+
 def _default_fill(a: np.ndarray):
-    if a.dtype == bool:
-        return False
-    if np.issubdtype(a.dtype, np.integer):
-        return -1
-    return np.nan
+    """The value of a limited stage's output ``a`` in the cells it does not run: False for bools, else NaN (a
+    missing value)."""
+    return False if a.dtype == bool else np.nan
 
 
 def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, progress: bool,
@@ -329,8 +340,17 @@ def _run_stage(stage: Stage, grid: Grid, done: Arrays, store: CheckpointStore, p
         return _compute_stage(stage, grid, done, store, progress, timer)
 
 
+def _stage_cells(stage: Stage, n: int, done: Arrays) -> np.ndarray:
+    """The global indices of the cells ``stage`` runs (of ``n``): its ``select`` or, without one, every cell of
+    its block."""
+    if stage.select is not None:
+        return np.asarray(stage.select(done), dtype=np.int64)
+    lo, hi = stage.block or (0, n)
+    return np.arange(lo, hi, dtype=np.int64)
+
+
 def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
-    cells = np.arange(grid.n) if stage.select is None else np.asarray(stage.select(done), dtype=np.int64)
+    cells = _stage_cells(stage, grid.n, done)
     if cells.size == 0:
         return {}
     chunk = padded_chunk_size(max(1, min(stage.chunk_size, cells.size)))
@@ -371,11 +391,14 @@ def _gather(stage, grid, cells, store) -> dict:
     out = {}
     for k in (k for k in first_rec if not k.startswith("_")):
         got = np.stack([have[int(c)][0][k][have[int(c)][1]] for c in cells])
-        if stage.select is None:
+        if cells.size == grid.n and stage.select is None:
             out[k] = got
             continue
-        fill = stage.fill.get(k, _default_fill(got))
-        full = np.full((grid.n,) + got.shape[1:], fill, dtype=got.dtype)
+        if stage.select is None:  # a block's stage: the other cells are the other blocks', overwritten by them
+            full = np.zeros((grid.n,) + got.shape[1:], dtype=got.dtype)
+        else:
+            fill = stage.fill.get(k, _default_fill(got))
+            full = np.full((grid.n,) + got.shape[1:], fill, dtype=_filled_dtype(got, fill))
         full[cells] = got
         out[k] = full
     return out
@@ -455,39 +478,66 @@ def check_workload(study: Study, grid: Grid, *, force: bool = False) -> dict:
 
 def _merge(results: dict, stage: Stage, new: dict) -> None:
     """Add a stage's per-cell arrays to ``results``; a stage limited to some cells (``select``) only overwrites
-    those cells of an output that an earlier stage of the same name pattern already made."""
+    those cells of an output that an earlier stage of the same name pattern already made; so does a stage of a
+    block (``block``)."""
     cells = None
     for k, v in new.items():
-        if stage.select is not None and k in results and results[k].shape == v.shape:
+        if (stage.select is not None or stage.block is not None) and k in results and results[k].shape == v.shape:
             if cells is None:
-                cells = np.asarray(stage.select(results), dtype=np.int64)
+                cells = _stage_cells(stage, v.shape[0], results)
             results[k][cells] = v[cells]
         else:
             results[k] = v
 
 
-def _git_commit() -> str:
-    here = Path(__file__).resolve().parent
+PROVENANCE_PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "xarray", "h5netcdf", "h5py", "pydantic", "optax")
+"""The distributions whose versions every results file records (attributes ``NAME_version``)."""
+
+
+def git_commit(path: str | os.PathLike | None = None) -> str:
+    """The commit (``git rev-parse HEAD``) of the git checkout in which git tracks the folder ``path`` (default:
+    this package's folder); ``"unknown"`` where it does not: an installed package (``pip install .``), a folder
+    git ignores (a virtual environment inside a checkout) or does not know, or no git."""
+    here = Path(__file__).resolve().parent if path is None else Path(path)
     try:
+        tracked = subprocess.run(["git", "ls-files", "--error-unmatch", "--", "."], cwd=here, capture_output=True,
+                                 text=True, timeout=5)
+        if tracked.returncode != 0:
+            return "unknown"
         r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
-        return ""
-    return r.stdout.strip() if r.returncode == 0 else ""
+        return "unknown"
+    return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
 
 
-def provenance() -> dict:
-    """Attributes that say how a result was made: versions, platform, devices, command line, UTC time."""
+def package_versions() -> dict[str, str]:
+    """``{"NAME_version": version}`` of each of :data:`PROVENANCE_PACKAGES` as installed (``"unknown"`` when it
+    is not)."""
+    out = {}
+    for name in PROVENANCE_PACKAGES:
+        try:
+            out[f"{name}_version"] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[f"{name}_version"] = "unknown"
+    return out
+
+
+def provenance(command: str | None = None) -> dict:
+    """Attributes that say how a result was made: versions (:func:`package_versions`), git commit
+    (:func:`git_commit`), platform, devices, the command that made it (``command``; default: the process's
+    ``sys.argv``), UTC time, and the CF ``history`` line (time and command)."""
     devs = jax.devices()
-    return {"mcdesign_version": __version__, "git_commit": _git_commit(), "jax_version": jax.__version__,
-            "jaxlib_version": jaxlib.__version__, "numpy_version": np.__version__,
+    command = " ".join(sys.argv) if command is None else command
+    date = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return {"mcdesign_version": __version__, "git_commit": git_commit(), **package_versions(),
             "python_version": platform.python_version(), "platform": platform.platform(),
             "jax_backend": jax.default_backend(), "device_kind": devs[0].device_kind, "device_count": len(devs),
-            "process_count": jax.process_count(), "command_line": " ".join(sys.argv),
-            "date_created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+            "process_count": jax.process_count(), "command_line": command, "date_created": date,
+            "history": f"{date} {command}"}
 
 
 def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = False, record: int = 0,
-              progress: bool = True, timer: Timer | None = None, force: bool = False):
+              progress: bool = True, timer: Timer | None = None, force: bool = False, command: str | None = None):
     """Evaluate every cell of ``study`` and return its ``xarray.Dataset``.
 
     With ``out``: the folder is checked and locked first (one sweep per folder), checkpoints go to
@@ -496,24 +546,24 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     next to them. Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
     it) go to the attribute ``timing_json`` (``timer`` may hold sections timed before, e.g. config loading).
     Before any stage, :func:`check_workload` refuses a chunk that cannot fit in memory and, unless ``force``,
-    runs beyond :data:`LIMITS`.
+    runs beyond :data:`LIMITS`. ``command``: what made the run, for the provenance (:func:`provenance`).
     """
     timer = Timer() if timer is None else timer
     if record < 0:
         raise ConfigError("--record", f"must be a non-negative number of trajectories, got {record}")
     out = None if out is None else Path(out)
     if out is None:
-        return _sweep(study, None, restart, record, progress, timer, force)
+        return _sweep(study, None, restart, record, progress, timer, force, command)
     if jax.process_index() == 0:
         check_output_folder(out)
         remove_stale_temporaries(out)
         with OutputLock(out):
-            return _sweep(study, out, restart, record, progress, timer, force)
-    return _sweep(study, out, restart, record, progress, timer, force)
+            return _sweep(study, out, restart, record, progress, timer, force, command)
+    return _sweep(study, out, restart, record, progress, timer, force, command)
 
 
 def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer,
-           force: bool = False):
+           force: bool = False, command: str | None = None):
     t0 = time.time()
     grid = Grid(study.axes())
     check_workload(study, grid, force=force)
@@ -527,7 +577,7 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
         ds = study.to_dataset(grid, results)
         cfg = study.config.to_dict() if hasattr(study.config, "to_dict") else study.config
         ds.attrs.update({"Conventions": CONVENTIONS, "model": study.model, "seed": int(study.seed),
-                         "config_yaml": yaml.safe_dump(cfg, sort_keys=False), **provenance()})
+                         "config_yaml": yaml.safe_dump(cfg, sort_keys=False), **provenance(command)})
     if out is not None and jax.process_index() == 0:
         with timer.section("plot"):
             for p in study.plot(ds, out):

@@ -42,7 +42,7 @@ def test_api_sweep_equals_the_cli_results_file(tmp_path):
     assert set(ds.variables) == set(cli.variables)
     for name in ds.variables:
         np.testing.assert_array_equal(ds[name].values, cli[name].values, err_msg=name)
-    per_run = ("elapsed_s", "date_created", "command_line", "timing_json")
+    per_run = ("elapsed_s", "date_created", "command_line", "history", "timing_json")
     assert {k: v for k, v in ds.attrs.items() if k not in per_run} == \
         {k: v for k, v in cli.attrs.items() if k not in per_run}
     assert yaml.safe_load(cli.attrs["config_yaml"])["control"]["lqr_costs"]["position"] == 2.0

@@ -20,12 +20,17 @@ from mcdesign.cf import CONVENTIONS, missing_attributes
 from mcdesign.cli import main
 from mcdesign.config import ConfigError
 from mcdesign.monospinner.hover import HOVER_REASONS
-from tests.conftest import REPO
+from mcdesign.sweeps import PROVENANCE_PACKAGES, git_commit
+from tests.conftest import REPO, cf_check
 
 SMOKE_MC = REPO / "tests" / "configs" / "smoke_mc.yaml"
 CHEAP = ["montecarlo.vehicles=4", "montecarlo.duration_s=0.3"]
-PROVENANCE = ("mcdesign_version", "git_commit", "jax_version", "jaxlib_version", "numpy_version", "platform",
-              "device_kind", "device_count", "command_line", "date_created", "seed", "config_yaml")
+PROVENANCE = ("mcdesign_version", "git_commit", "jax_version", "jaxlib_version", "numpy_version", "scipy_version",
+              "xarray_version", "h5netcdf_version", "platform", "device_kind", "device_count", "command_line",
+              "date_created", "history", "seed", "config_yaml")
+# A 2 x 3 grid of which the x = -0.2 m column has no hover solution (Fig. 6), so no Monte Carlo
+PARTIAL = CHEAP + ["design.x=[-0.36,-0.2]", "design.y=[-0.08,0.0]", "design.resolution=0.08"]
+COUNTS = ("failures", "nonfinite", "inertia_draws_nonphysical")
 
 
 def run_cli(argv):
@@ -59,6 +64,90 @@ def per_vehicle_run(tmp_path_factory):
     return out, stale
 
 
+@pytest.fixture(scope="module")
+def partial_run(tmp_path_factory):
+    """A tiny Monte Carlo sweep through the API (2 x 3 cells, 4 vehicles, 0.3 s) in which some cells get no
+    Monte Carlo: ``(folder, Dataset returned)``."""
+    out = tmp_path_factory.mktemp("partial") / "out"
+    return out, mcdesign.sweep(SMOKE_MC, out=out, overrides=PARTIAL, progress=False)
+
+
+def test_counts_are_missing_where_no_monte_carlo_ran(partial_run):
+    """xarray's mean and sum of the counts over the cells equal the mean and sum over the cells with a Monte
+    Carlo (those with a hover solution and a controllable linear model, from the per-cell flags), on the
+    Dataset the API returns and on the file as xarray and :func:`mcdesign.open_results` open it."""
+    out, returned = partial_run
+    with xr.open_dataset(out / "results.nc") as opened:
+        for ds in (returned, opened.load(), mcdesign.open_results(out)):
+            ran = ds["hover_ok"].values.astype(bool) & ds["controllable"].values.astype(bool)
+            assert ran.any() and (~ran).any(), ran
+            for name in COUNTS:
+                v = ds[name].values
+                assert np.all(np.isnan(v[~ran])), name
+                k = v[ran]
+                assert np.all((k >= 0) & (k == np.round(k)) & (k <= 4)), (name, k)
+                assert float(ds[name].mean()) == pytest.approx(k.sum() / ran.sum(), rel=1e-15), name
+                assert float(ds[name].sum()) == k.sum(), name
+            assert ds["failures"].attrs["units"] == "1"
+            np.testing.assert_array_equal(ds["failure_fraction"].values[ran] * 4, ds["failures"].values[ran])
+    assert returned["failures"].dtype == np.float64
+
+
+def test_results_files_pass_the_compliance_checker(per_vehicle_run, partial_run):
+    """``compliance-checker --test=cf:1.10`` (its Python API): no error and no check that crashes, on a file
+    with per-vehicle dims and on one with missing counts."""
+    for path in (per_vehicle_run[0] / "results.nc", partial_run[0] / "results.nc"):
+        errors, crashed = cf_check(path)
+        assert errors == [] and not crashed, (path, errors, list(crashed))
+
+
+def test_default_grid_coordinates_are_the_decimal_values():
+    """The design grid holds the values a user types: ``ds.sel(x=-0.32, y=-0.04)`` selects on the default grid's
+    coordinates, every value is its 2-decimal text read back, and none moved by more than rounding."""
+    d = mcdesign.load_config(REPO / "configs" / "default.yaml").design
+    ds = xr.Dataset(coords={"x": d.x_values, "y": d.y_values})
+    cell = ds.sel(x=-0.32, y=-0.04)
+    assert float(cell["x"]) == -0.32 and float(cell["y"]) == -0.04
+    for v, lo in ((d.x_values, d.x[0]), (d.y_values, d.y[0])):
+        assert [float(f"{a:.2f}") for a in v] == v.tolist()
+        plain = lo + d.resolution * np.arange(v.size)
+        np.testing.assert_allclose(v, plain, rtol=0, atol=1e-15)
+    assert d.x_values.size == 10 and d.y_values.size == 11
+
+
+def test_provenance_records_the_commit_the_versions_and_the_command(per_vehicle_run, partial_run, tmp_path):
+    """The commit is git's own answer in this checkout and "unknown" outside one (or where git does not track the
+    folder, as for a package installed into a virtual environment inside a checkout); the package versions
+    are the installed ones; the CLI records its command line, the API the function and its arguments."""
+    import subprocess
+
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    assert git_commit(REPO / "mcdesign") == head and len(head) == 40
+    assert git_commit(tmp_path) == "unknown"
+    subprocess.run(["git", "init", "-q", str(tmp_path / "repo")], check=True)
+    (tmp_path / "repo" / "venv").mkdir()
+    assert git_commit(tmp_path / "repo" / "venv") == "unknown"
+    import h5netcdf
+    import scipy
+
+    cli = xr.open_dataset(per_vehicle_run[0] / "results.nc")
+    api = partial_run[1]
+    try:
+        for ds in (cli, api):
+            assert ds.attrs["git_commit"] == git_commit()
+            for name, module in (("numpy", np), ("scipy", scipy), ("xarray", xr), ("h5netcdf", h5netcdf)):
+                assert ds.attrs[f"{name}_version"] == module.__version__, name
+            assert all(f"{p}_version" in ds.attrs for p in PROVENANCE_PACKAGES)
+            assert ds.attrs["history"] == f"{ds.attrs['date_created']} {ds.attrs['command_line']}"
+        assert cli.attrs["command_line"].startswith(f"mcdesign -q sweep {SMOKE_MC} --out ")
+        assert cli.attrs["command_line"].endswith("--per-vehicle --set montecarlo.vehicles=4 --set "
+                                                  "montecarlo.duration_s=0.3")
+        assert api.attrs["command_line"] == (f"mcdesign.sweep({str(SMOKE_MC)!r}, out={str(partial_run[0])!r}, "
+                                             f"overrides={PARTIAL!r})")
+    finally:
+        cli.close()
+
+
 def test_results_file_passes_the_cf_check(per_vehicle_run):
     out, _ = per_vehicle_run
     ds = xr.open_dataset(out / "results.nc")  # no engine, no arguments
@@ -83,7 +172,7 @@ def test_results_file_passes_the_cf_check(per_vehicle_run):
 def test_per_vehicle_failures_add_up(per_vehicle_run):
     out, _ = per_vehicle_run
     with xr.open_dataset(out / "results.nc") as ds:
-        ran = ds["failures"].values >= 0
+        ran = np.isfinite(ds["failures"].values)
         assert ran.sum() >= 5
         for name in ("final_distance", "failed", "vehicle_mass"):
             assert ds[name].dims == ("y", "x", "vehicle"), name

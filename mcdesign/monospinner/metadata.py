@@ -11,9 +11,15 @@ from .hover import HOVER_REASONS
 __all__ = ["RENAMES", "VARIABLES", "COORDINATES", "attrs_of"]
 
 # per-cell stage outputs whose name in the results says more
-RENAMES = {"omega_BE_B": "omega_bar_BE_B", "std_u": "std_u_closed_form", "u_std": "std_u_montecarlo"}
+# (``omega_bar_norm``: CF names must differ in more than case, and ``Omega_bar`` is the propeller speed)
+RENAMES = {"omega_BE_B": "omega_bar_BE_B", "omega_bar": "omega_bar_norm", "std_u": "std_u_closed_form",
+           "u_std": "std_u_montecarlo"}
 
 _HOVER_CODES = {0: "hover solution found", **{k: v for k, v in HOVER_REASONS.items() if k != 0}}
+
+
+_NO_MC = ("a missing value (NaN, the _FillValue) where no Monte Carlo ran (no hover solution or no controllable "
+          "linear model): mean and sum over cells count the simulated cells only")
 
 
 def _q(long_name: str, units: str) -> dict:
@@ -26,7 +32,7 @@ VARIABLES = {
     "hover_code": flag_attrs("hover solution status, (11)-(12)", _HOVER_CODES),
     "hover_ok": bool_attrs("a hover solution (11)-(12) exists", "no hover solution", "hover solution"),
     "f_bar": _q("hover thrust f_bar_P, (11)-(12)", "N"),
-    "omega_bar": _q("hover body rate magnitude |omega_bar_BE^B|, (11)-(12)", "rad/s"),
+    "omega_bar_norm": _q("hover body rate magnitude |omega_bar_BE^B|, (11)-(12)", "rad/s"),
     "Omega_bar": _q("hover propeller speed relative to the body Omega_bar, (11)-(12)", "rad/s"),
     "thrust_fraction": _q("hover thrust over the largest motor thrust, f_bar_P / f_max", "1"),
     "mass": _q("vehicle mass m", "kg"),
@@ -48,16 +54,17 @@ VARIABLES = {
                                    "controllability (35)-(39)", {32: "float32", 64: "float64"}),
     # nonlinear Monte Carlo test, Section 5.2.2
     "failures": {**_q("number of failed vehicles of the cell (final distance above the failure distance, "
-                      "Section 5.2.2)", "1"), "comment": "-1 where no Monte Carlo ran"},
+                      "Section 5.2.2)", "1"), "comment": _NO_MC},
     "median_final_distance": _q("median distance from the reference at the end of the run, Section 5.2.2", "m"),
     "saturated_fraction": _q("fraction of control steps with a clipped thrust command, mean over vehicles", "1"),
     "std_u_montecarlo": _q("standard deviation of the thrust input u_true in the Monte Carlo test, Section 5.2.2",
                            "N"),
-    "nonfinite": _q("number of vehicles whose state became non-finite", "1"),
+    "nonfinite": {**_q("number of vehicles whose state became non-finite", "1"), "comment": _NO_MC},
     "inertia_draws_nonphysical": {**_q("number of vehicles of the cell whose perturbed inertia I_B is not physical "
                                        "(not positive definite or breaking the triangle inequality of the "
                                        "principal moments), simulated as drawn, Section 5.2.2", "1"),
-                                  "comment": "nonzero only for montecarlo.perturbation.inertia_model: entries"},
+                                  "comment": "nonzero only for montecarlo.perturbation.inertia_model: entries; "
+                                             + _NO_MC},
     "mc_controller_ok": bool_attrs("the Monte Carlo found the nominal LQG controller (49)-(50)",
                                    "no controller", "controller"),
     "failure_fraction": _q("fraction of failed vehicles of the cell, Section 5.2.2", "1"),

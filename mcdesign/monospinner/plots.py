@@ -132,7 +132,7 @@ def failure_map(ds, ax=None):
     nveh = int(mc.get("vehicles", int(np.nanmax(ds["failures"].values)) if ds["failures"].size else 1))
     hover = np.asarray(ds["hover_ok"].values, bool)
     f = np.asarray(ds["failures"].values)
-    skipped = hover & (f < 0)
+    skipped = hover & ~(f >= 0)  # no count (a missing value)
     z = np.where(hover & (f >= 0), f.astype(float), np.nan)
     levels = np.arange(-0.5, nveh + 1.0, max(1, int(np.ceil((nveh + 1) / 64))))  # integer bins
     cmap = matplotlib.colormaps["magma_r"]

@@ -19,7 +19,7 @@ import pydantic
 from pydantic import Field
 
 from ..config import ConfigError, ConfigModel
-from ..grids import AxisSpec
+from ..grids import AxisSpec, stepped_values
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
 
@@ -354,11 +354,12 @@ class DesignConfig(Block):
 
     @staticmethod
     def _axis(lo: float, hi: float, res: float) -> np.ndarray:
-        return lo + res * np.arange(int(np.floor((hi - lo) / res + 1e-9)) + 1)
+        return stepped_values(lo, hi, res)
 
     @property
     def x_values(self) -> np.ndarray:
-        """Grid coordinates along x [m]: ``x[0] + resolution * k`` up to ``x[1]``."""
+        """Grid coordinates along x [m]: ``x[0] + resolution * k`` up to ``x[1]``, rounded to the decimals of
+        ``x[0]`` and ``resolution`` (:func:`mcdesign.grids.stepped_values`)."""
         return self._axis(self.x[0], self.x[1], self.resolution)
 
     @property

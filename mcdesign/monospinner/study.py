@@ -312,7 +312,7 @@ class MonospinnerStudy:
 
     def _failure_fraction(self, grid: Grid, failures: np.ndarray) -> dict:
         """``failure_fraction = failures / vehicles`` of each cell and its 95 % Clopper-Pearson interval
-        (:func:`mcdesign.binomial.clopper_pearson`); NaN where no Monte Carlo ran (``failures < 0``)."""
+        (:func:`mcdesign.binomial.clopper_pearson`); NaN where no Monte Carlo ran (``failures`` NaN)."""
         n = self.mc_cfg.vehicles
         k = grid.reshape(failures).astype(float)
         lower, upper = clopper_pearson(k, n, 0.95)

@@ -22,7 +22,7 @@ from tests.conftest import REPO
 DATA = Path(__file__).parent / "data"
 
 # names in the stored files -> names in the results now
-RENAMED = {"std_u": "std_u_closed_form", "u_std": "std_u_montecarlo"}
+RENAMED = {"std_u": "std_u_closed_form", "u_std": "std_u_montecarlo", "omega_bar": "omega_bar_norm"}
 
 
 def _compare(new, old, names):
