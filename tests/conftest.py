@@ -197,10 +197,14 @@ def run_sweep(cfg: dict, out=None, **kw):
 def cf_check(path) -> tuple[list[str], dict]:
     """The CF-1.10 check of the IOOS ``compliance-checker`` (an external tool) on the netCDF file ``path``:
     ``(errors, exceptions)``, the messages of its high-priority (error) results and the checks that raised."""
+    import warnings
+
     from compliance_checker.runner import CheckSuite
 
     suite = CheckSuite()
-    suite.load_all_available_checkers()
+    with warnings.catch_warnings():  # loading every checker announces the deprecated IOOS SOS ones
+        warnings.simplefilter("ignore", DeprecationWarning)
+        suite.load_all_available_checkers()
     groups, exceptions = suite.run_all(suite.load_dataset(str(path)), ["cf:1.10"], skip_checks=[])["cf:1.10"]
     report = suite.build_structure("cf:1.10", groups, str(path))
     return [f"{r.name}: {m}" for r in report["high_priorities"] for m in r.msgs], exceptions
