@@ -21,6 +21,7 @@ from mcdesign.hexarotor import study as hx
 from mcdesign.hexarotor.schema import geometry, tilted_direction, vehicle_analysis
 from mcdesign.results import read_dataset
 from mcdesign.sweeps import run_sweep
+from tests.conftest import cf_check
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 DATA = Path(__file__).resolve().parent / "data"
@@ -252,6 +253,8 @@ def test_sweep_small_and_resume_identical(tmp_path):
                                                                                                "vehicle"]
     for name, v in ds.variables.items():
         assert v.attrs.get("units") and v.attrs.get("long_name"), name
+    errors, crashed = cf_check(path)  # compliance-checker --test=cf:1.10
+    assert errors == [] and not crashed, (errors, list(crashed))
     # parallel axes (alpha = beta = 0): the tilted hover direction is no zero-moment direction -> all fail
     assert not bool(ds["assumption1"].sel(alpha=0, beta=0)) and int(ds["failure_count"].sel(alpha=0, beta=0)) == n
     # the paper's tilt: hover feasible, rotor rates inside the limits at steady state, nobody lost

@@ -26,7 +26,7 @@ from mcdesign.quadrotor.schema import InitialError, QuadrotorConfig
 from mcdesign.results import read_dataset
 from mcdesign.rotations import uniform_rotation
 from mcdesign.sweeps import run_sweep
-from tests.conftest import RUNTIME_BOUND
+from tests.conftest import RUNTIME_BOUND, cf_check
 
 HERE = Path(__file__).resolve().parent
 CONFIGS = HERE.parents[1] / "configs"
@@ -228,6 +228,8 @@ def test_sweep_writes_the_grid_and_resume_gives_identical_results(tiny_sweep):
     assert ff[:, 0].min() > ff[:, 1].max()  # delta_phi (p90 ~0.45 s in the full sweep) does not
     assert float(ds["excess_tau_tilde_xy"].max()) < 1e-12
     assert (out / "quadrotor_sweep.png").exists() and (out / "quadrotor_sweep.svg").exists()
+    errors, crashed = cf_check(out / "results.nc")  # compliance-checker --test=cf:1.10
+    assert errors == [] and not crashed, (errors, list(crashed))
     # resume: one chunk kept (must be reused as is), one lost (must be recomputed identically)
     ckpts = sorted((out / "checkpoints").glob("montecarlo_*.npz"))
     assert len(ckpts) == 2  # 4 cells in chunks of 2
