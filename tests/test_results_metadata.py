@@ -20,7 +20,7 @@ from mcdesign.cf import CONVENTIONS, missing_attributes
 from mcdesign.cli import main
 from mcdesign.config import ConfigError
 from mcdesign.monospinner.hover import HOVER_REASONS
-from mcdesign.sweeps import PROVENANCE_PACKAGES, git_commit
+from mcdesign.sweeps import PROVENANCE_PACKAGES, Axis, Stage, git_commit, run_sweep
 from tests.conftest import REPO, cf_check
 
 SMOKE_MC = REPO / "tests" / "configs" / "smoke_mc.yaml"
@@ -238,3 +238,42 @@ def test_plot_without_results_and_with_a_corrupt_file(tmp_path):
     assert rc == 2
     line = _one_line(err)
     assert line.startswith("mcdesign: error:") and str(bad) in line
+
+
+class _CountingStudy:
+    """A study of plain numpy stages over 6 cells (no JAX program): ``parity`` on every cell, a ``count``
+    (integer) on the even cells only, and ``code`` (integer) from two stages of blocks [0, 4) and [4, 6)."""
+
+    model, config, seed = "toy", {"toy": 1}, 0
+
+    def axes(self):
+        return [Axis("i", np.arange(6), {"long_name": "cell", "units": "1"})]
+
+    def stages(self, grid):
+        ints = lambda cells, k: (np.asarray(cells) * k).astype(np.int32)  # noqa: E731
+        return [Stage("parity", "parity", 4, lambda cells, done: {"even": np.asarray(cells) % 2 == 0}),
+                Stage("count", "count", 4, lambda cells, done: {"count": ints(cells, 10), "seen": cells >= 0},
+                      select=lambda done: np.flatnonzero(done["even"])),
+                Stage("code_a", "code", 4, lambda cells, done: {"code": ints(cells, 1)}, block=(0, 4)),
+                Stage("code_b", "code", 4, lambda cells, done: {"code": ints(cells, -1)}, block=(4, 6))]
+
+    def to_dataset(self, grid, results):
+        return xr.Dataset({k: ("i", v) for k, v in results.items()}, coords=grid.coords())
+
+    def trajectories(self, n, results):
+        return None
+
+    def plot(self, ds, out):
+        return []
+
+
+def test_cells_a_stage_skips_are_missing_values():
+    """The driver's fill: an integer output of a stage limited to some cells is float64 with NaN in the others
+    (so xarray's mean and sum skip them), a bool one False; stages of blocks keep their dtype and fill the grid
+    together."""
+    ds = run_sweep(_CountingStudy(), progress=False)
+    assert ds["count"].dtype == np.float64
+    np.testing.assert_array_equal(ds["count"].values, [0, np.nan, 20, np.nan, 40, np.nan])
+    assert float(ds["count"].mean()) == 20.0 and float(ds["count"].sum()) == 60.0
+    assert ds["seen"].values.tolist() == [True, False, True, False, True, False]
+    assert ds["code"].dtype == np.int32 and ds["code"].values.tolist() == [0, 1, 2, 3, -4, -5]
