@@ -44,7 +44,7 @@ __all__ = ["AxisSpec", "GridStudy", "axis_units", "dim_name", "stepped_values", 
 #: Variables the generic N-D figures draw when a results file has them (first the Monte Carlo, then the closed form).
 PREFERRED_VARIABLES = ("failure_fraction", "failures", "failure_count", "log10_p_sat")
 
-_UNITS_BY_SUFFIX = (("_hz", "Hz"), ("_s", "s"), ("_m", "m"), ("_deg", "deg"), ("_rad", "rad"), ("_n", "N"),
+_UNITS_BY_SUFFIX = (("_hz", "Hz"), ("_s", "s"), ("_m", "m"), ("_deg", "degree"), ("_rad", "rad"), ("_n", "N"),
                     ("_kg", "kg"), ("_rel", "1"), ("vehicles", "1"), ("seed", "1"))
 _UNITS_BY_PATH = {"noise.actuator": "N", "noise.measurement": "m, rad, rad/s or N (by entry)", "vehicle.mass": "kg",
                   "vehicle.max_thrust": "N", "vehicle.gravity": "m/s^2", "vehicle.motor_time_constant": "s",
@@ -67,7 +67,7 @@ def axis_units(path: str) -> str:
     if "position" in parts:
         return "m"
     if parts[0] == "montecarlo" and "perturbation" in parts:
-        return "deg" if parts[-1].endswith("_deg") else "1"
+        return "degree" if parts[-1].endswith("_deg") else "1"
     if "lqr_costs" in parts:
         return "1"
     for suffix, unit in _UNITS_BY_SUFFIX:

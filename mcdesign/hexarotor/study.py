@@ -489,9 +489,9 @@ class HexarotorStudy:
         sw = self.config.sweep
         return [Axis("alpha", np.asarray(sw.alpha_deg, float),
                      {"long_name": "rotor tilt |alpha_i| about the arm (signs alternate as in vehicle.alpha_deg)",
-                      "units": "deg"}),
+                      "units": "degree"}),
                 Axis("beta", np.asarray(sw.beta_deg, float),
-                     {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "deg"})]
+                     {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "degree"})]
 
     def workload(self, grid: Grid) -> dict:
         """The size of this sweep for :func:`mcdesign.sweeps.check_workload`: ``cells``, ``vehicle_steps`` (cells

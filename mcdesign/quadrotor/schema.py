@@ -58,9 +58,9 @@ SWEEP_PARAMS: dict[str, SweepParam] = {
     "k": SweepParam("k", 1.0, "1", "constant k of the input transformation (10)"),
     "tau_xy": SweepParam("tau_xy", 1.0, "N m", "roll/pitch torque bound tau_xy (12)"),
     "tau_z": SweepParam("tau_z", 1.0, "N m", "yaw torque bound tau_z (12)"),
-    "phi_l_deg": SweepParam("phi_l", math.pi / 180, "deg", "lower region boundary phi_l (1)"),
-    "phi_u_deg": SweepParam("phi_u", math.pi / 180, "deg", "upper region boundary phi_u (1)"),
-    "delta_phi_deg": SweepParam("dphi", math.pi / 180, "deg", "interpolation width Delta phi (32)"),
+    "phi_l_deg": SweepParam("phi_l", math.pi / 180, "degree", "lower region boundary phi_l (1)"),
+    "phi_u_deg": SweepParam("phi_u", math.pi / 180, "degree", "upper region boundary phi_u (1)"),
+    "delta_phi_deg": SweepParam("dphi", math.pi / 180, "degree", "interpolation width Delta phi (32)"),
 }
 
 # a gains-pytree key as the config names it (for the errors of check_constraints)
