@@ -120,7 +120,7 @@ def assert_identical(a: xr.Dataset, b: xr.Dataset):
                                   vb.view(np.uint64 if vb.dtype.itemsize == 8 else np.uint32)), name
         else:
             assert np.array_equal(va, vb), name
-    strip = lambda d: {k: v for k, v in d.items() if k not in ("elapsed_s", "date_created", "command_line", "timing_json")}  # noqa: E731
+    strip = lambda d: {k: v for k, v in d.items() if k not in ("elapsed_s", "date_created", "command_line", "history", "timing_json")}  # noqa: E731
     assert strip(a.attrs) == strip(b.attrs)
 
 
