@@ -1,5 +1,7 @@
 """The results file is read by the scientific Python ecosystem: CF-1.10 attributes on every variable and
-coordinate, provenance, a plain ``xarray.open_dataset``; the Clopper-Pearson interval of the failure fraction;
+coordinate, checked by the IOOS compliance-checker; cells without a Monte Carlo as missing values, so that
+xarray's reductions are right; decimal grid coordinates; provenance (commit, package versions, the command or
+API call), a plain ``xarray.open_dataset``; the Clopper-Pearson interval of the failure fraction;
 per-vehicle outcomes (``--per-vehicle``); file permissions and stale temporaries; one-line errors for missing
 and corrupt results."""
 

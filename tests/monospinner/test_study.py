@@ -154,7 +154,7 @@ def test_results_file_is_self_describing(coarse):
         np.testing.assert_allclose(ds["x"].values, -0.44 + RES * np.arange(19), rtol=0, atol=1e-12)
         np.testing.assert_allclose(ds["y"].values, -0.24 + RES * np.arange(21), rtol=0, atol=1e-12)
         assert ds["x"].attrs["units"] == "m" and ds["y"].attrs["units"] == "m"
-        for v in ("hover_ok", "f_bar", "omega_bar", "log10_p_sat", "log10_p_below_zero", "std_u_closed_form",
+        for v in ("hover_ok", "f_bar", "omega_bar_norm", "log10_p_sat", "log10_p_below_zero", "std_u_closed_form",
                   "spectral_radius", "controllable"):
             assert v in ds and ds[v].dims == ("y", "x"), v
         assert ds["f_bar"].attrs["units"] == "N" and ds["std_u_closed_form"].attrs["units"] == "N"
