@@ -17,6 +17,7 @@ import argparse
 import json
 import logging
 import os
+import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -97,7 +98,7 @@ def cmd_sweep(args) -> int:
     # interpreter start, imports and the JAX backend start
     timer.sections["startup"] = {"wall_s": process_age_s(), "compile_s": 0.0}
     api.sweep(args.config, out=args.out, overrides=args.set, resume=not args.restart, record=args.record, timer=timer,
-              per_vehicle=args.per_vehicle, force=args.force, break_lock=args.break_lock)
+              per_vehicle=args.per_vehicle, force=args.force, break_lock=args.break_lock, command=args.invocation)
     print(f"results: {Path(args.out) / 'results.nc'}")
     return 0
 
@@ -253,6 +254,7 @@ def main(argv=None) -> int:
 
 def _main(argv) -> int:
     args = build_parser().parse_args(argv)  # --version and --help exit here, before JAX is imported
+    args.invocation = "mcdesign " + shlex.join(str(a) for a in (sys.argv[1:] if argv is None else argv))
     from .config import ConfigError, OutputError, ResultsError
     from .logs import configure
 

@@ -509,9 +509,9 @@ class HexarotorStudy:
         sw = self.config.sweep
         return [Axis("alpha", np.asarray(sw.alpha_deg, float),
                      {"long_name": "rotor tilt |alpha_i| about the arm (signs alternate as in vehicle.alpha_deg)",
-                      "units": "deg"}),
+                      "units": "degree"}),
                 Axis("beta", np.asarray(sw.beta_deg, float),
-                     {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "deg"})]
+                     {"long_name": "rotor tilt beta_i about the tangential axis (all rotors)", "units": "degree"})]
 
     VEHICLE_BYTES = 8192
     """Working set of one Monte Carlo vehicle [B]: state, controller memory, RK4 stages and step statistics."""

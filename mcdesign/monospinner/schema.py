@@ -19,7 +19,7 @@ import pydantic
 from pydantic import Field
 
 from ..config import ConfigError, ConfigModel, Seed, described
-from ..grids import AxisSpec
+from ..grids import AxisSpec, stepped_values
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
 
@@ -399,7 +399,7 @@ class DesignConfig(Block):
 
     @classmethod
     def _axis(cls, lo: float, hi: float, res: float) -> np.ndarray:
-        return lo + res * np.arange(cls._count(lo, hi, res))
+        return stepped_values(lo, hi, res)
 
     def counts_at(self, resolution: float) -> tuple[int, int]:
         """``(nx, ny)``: how many grid values the box has along x and y every ``resolution`` [m] (nothing is
@@ -408,7 +408,8 @@ class DesignConfig(Block):
 
     @property
     def x_values(self) -> np.ndarray:
-        """Grid coordinates along x [m]: ``x[0] + resolution * k`` up to ``x[1]``."""
+        """Grid coordinates along x [m]: ``x[0] + resolution * k`` up to ``x[1]``, rounded to the decimals of
+        ``x[0]`` and ``resolution`` (:func:`mcdesign.grids.stepped_values`)."""
         return self._axis(self.x[0], self.x[1], self.resolution)
 
     @property
