@@ -57,6 +57,8 @@ def init_distributed(args) -> None:
     check_distributed_args(args)
     import jax
 
+    from .config import ConfigError
+
     try:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     except (AttributeError, KeyError, ValueError):  # a JAX without the option keeps its default
@@ -76,6 +78,8 @@ def init_distributed(args) -> None:
 def check_distributed_args(args) -> None:
     """Refuse ``--coordinator HOST:PORT --num-processes N --process-id I`` that cannot name one process of a
     cluster: all three together (or none, for auto-detection), a port in 1-65535, ``N >= 1``, ``0 <= I < N``."""
+    from .config import ConfigError
+
     if args.coordinator is None:
         if args.num_processes or args.process_id:
             raise ConfigError("--coordinator", "--num-processes and --process-id need --coordinator HOST:PORT")

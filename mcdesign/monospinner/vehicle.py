@@ -84,7 +84,7 @@ class Components:
     """
 
     points: Float[Array, "P 3"]
-    point_masses: Float[Array, "P"]
+    point_masses: Float[Array, " P"]
     rod_density: Float[Array, ""]
     thrust_direction: Float[Array, "3"]
     rods: tuple = dataclasses.field(metadata=dict(static=True), default=())
