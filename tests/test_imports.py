@@ -12,8 +12,8 @@ import pytest
 import mcdesign
 
 ROOT = Path(mcdesign.__file__).resolve().parent
-OPTIONAL = ("matplotlib", "mujoco", "jax.experimental.pallas")
-DEFERRED = ("mcdesign.cli", "mcdesign.jax_settings")
+OPTIONAL = ("matplotlib", "mujoco", "jax.experimental.pallas", "ipywidgets")
+DEFERRED = ("mcdesign.cli", "mcdesign.jax_settings", "mcdesign.logs")
 
 
 def _modules() -> dict[str, Path]:
@@ -90,8 +90,9 @@ def test_no_private_names_across_modules():
 
 
 def test_imports_inside_functions_are_optional_dependencies_only():
-    """Except in DEFERRED: the CLI, whose ``--version`` and ``--help`` must not load JAX, and the JAX settings,
-    which import the JAX-using cache module once JAX is imported."""
+    """Except in DEFERRED: the CLI, whose ``--version`` and ``--help`` must not load JAX, the JAX settings,
+    which import the JAX-using cache module once JAX is imported, and the progress bars, which choose tqdm's text or
+    notebook bar when the first bar is made (importing tqdm's notebook support warns where ipywidgets is absent)."""
     bad = [f"{m}: {base} {n or ''}" for m, p in MODULES.items() for _, n, inside, base in _imports(m, p)
            if inside and m not in DEFERRED and not (base.startswith(OPTIONAL) or f"{base}.{n}".startswith(OPTIONAL))]
     assert not bad, bad
