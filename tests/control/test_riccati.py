@@ -16,6 +16,8 @@ import jax.numpy as jnp
 
 from mcdesign.control import care, dare, dlyap
 
+from .conditioning import EPS64, care_condition, dare_condition, eigenvalue_conditions, stein_condition
+
 NP, MP = 24, 6  # padded shapes
 N_RANDOM = 210
 
@@ -243,20 +245,42 @@ def _errors(kind, systems, dtype):
     return errs, conv, np.array([r[4] for r in res]), res
 
 
+#: c of the tolerance ``c * kappa * eps`` (conditioning.py): the first-order bound holds with c ~ 1 for one
+#: backward-stable solve; c = 30 covers both the solver's and the reference's rounding and the power-iteration
+#: estimate of ||Omega^-1|| from below. A wrong solution (a wrong sign, a missing term, an unconverged iteration)
+#: is off by 1e-3 and more, far above every c * kappa * eps of these sets (at most 1e-8; capped there).
+RICCATI_C = 30.0
+RICCATI_TOL_CAP = 1e-8
+
+
 @pytest.mark.parametrize("kind", ["d", "c"])
 def test_riccati_vs_scipy_float64(riccati_sets, kind):
+    """Each X within ``c * kappa * eps`` of scipy's refined solution, kappa the condition of the equation at
+    that system's solution (:mod:`tests.control.conditioning`), so the bound follows the problem's
+    conditioning and not the rounding of one CPU's instruction set."""
     rand, ill = riccati_sets[kind]
-    errs, conv, resid, res = _errors(kind, rand + ill, jnp.float64)
+    systems = rand + ill
+    errs, conv, resid, res = _errors(kind, systems, jnp.float64)
+    cond = care_condition if kind == "c" else dare_condition
+    refs = _reference(kind, systems)
+    kappa = np.array([cond(*s[:4], Xr) for s, Xr in zip(systems, refs)])
+    tol = np.minimum(RICCATI_C * kappa * EPS64, RICCATI_TOL_CAP)
+    ratio = errs / (kappa * EPS64)
     name = "dare" if kind == "d" else "care"
     print(f"\n{name} float64: {len(rand)} random (n=2..24) + {len(ill)} ill-conditioned: max rel err "
           f"{np.nanmax(errs):.1e} (random {np.nanmax(errs[:len(rand)]):.1e}, ill {np.nanmax(errs[len(rand):]):.1e}), "
+          f"kappa {kappa.min():.1e}..{kappa.max():.1e}, max err / (kappa eps) {np.nanmax(ratio):.2f}, "
           f"max rel residual {resid.max():.1e}, iterations used <= {max(r[5] for r in res)}")
     assert conv.all(), np.nonzero(~conv)
-    assert np.all(errs <= 1e-9), (np.nanmax(errs), int(np.nanargmax(errs)))
-    # closed-loop eigenvalues are stable and consistent with the gain
+    worst = int(np.nanargmax(errs / tol))
+    assert np.all(errs <= tol), (worst, errs[worst], kappa[worst], tol[worst])
+    # closed-loop eigenvalues are stable and consistent with the gain: eig(A - B G) by LAPACK here and the
+    # solver's own, each backward stable, differ by about cond_i * ||A - B G|| * eps (eigenvalue condition)
     for (A, B, *_), (X, L, G, *_r) in zip(rand[:20] + ill, res[:20] + res[len(rand):]):
-        ev = np.linalg.eigvals(A - B @ G)  # the padded L also holds the padding's eigenvalues
-        assert np.all(np.min(np.abs(ev[:, None] - L[None, :]), axis=1) <= 1e-8 * (1 + np.abs(ev)))
+        Acl = A - B @ G
+        ev, ev_cond = eigenvalue_conditions(Acl)  # the padded L also holds the padding's eigenvalues
+        ev_tol = np.minimum(RICCATI_C * ev_cond * np.linalg.norm(Acl) * EPS64, RICCATI_TOL_CAP * (1 + np.abs(ev)))
+        assert np.all(np.min(np.abs(ev[:, None] - L[None, :]), axis=1) <= ev_tol)
         assert (np.abs(L) < 1).all() if kind == "d" else (L.real < 0).all()
 
 
@@ -331,7 +355,13 @@ def test_dlyap_vs_scipy(dtype):
           f"rel err median {np.nanmedian(errs):.1e}, max {np.nanmax(errs):.1e}")
     if dtype == jnp.float64:
         assert conv.all()
-        assert errs.max() <= 1e-9, (errs.max(), int(np.argmax(errs)))
+        # c * kappa * eps with kappa the Stein equation's condition at each system (as for the Riccati test)
+        kappa = np.array([stein_condition(A, Q, _dlyap_reference(A, Q)) for A, Q in systems])
+        tol = np.minimum(RICCATI_C * kappa * EPS64, RICCATI_TOL_CAP)
+        print(f"dlyap kappa {kappa.min():.1e}..{kappa.max():.1e}, max err / (kappa eps) "
+              f"{np.max(errs / (kappa * EPS64)):.2f}")
+        worst = int(np.argmax(errs / tol))
+        assert np.all(errs <= tol), (worst, errs[worst], kappa[worst], tol[worst])
     else:
         assert conv.mean() >= 0.9
         assert np.median(errs[conv]) < 1e-4
