@@ -31,7 +31,7 @@ from ..cache import exported_program
 from ..config import ConfigError
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from ..engine import monte_carlo, vehicle_keys
-from ..rotations import inv3, quat_to_rotmat, uniform_rotation
+from ..rotations import inv3, quat_to_rotmat
 from .saturation import MEASURED, DiscreteController, discrete_controller
 from .analysis import design
 from .fused import fused_monte_carlo
@@ -99,12 +99,13 @@ class MonospinnerPerturbation:
       is not positive definite has a body axis with negative or zero inertia and typically diverges, which
       counts as a failure. :func:`inertia_nonphysical` flags both; the Monte Carlo stage counts them per cell
       (``inertia_draws_nonphysical``);
-    * ``rotated``: the principal moments as in ``principal`` (capped), with uniformly random principal axes
-      (:func:`mcdesign.rotations.uniform_rotation`, Haar measure on SO(3)): physical, but the products of
-      inertia can be as large as the moments allow.
+    * ``rotated``: an axis error of exactly ``inertia_axes_deg`` degrees: ``I_B' = R I_B R^T`` with ``R`` the
+      rotation by the angle ``inertia_axes_deg`` about an axis drawn uniformly on the sphere (Rodrigues), so the
+      principal moments stay the nominal ones and the principal frame is turned by exactly that angle; 0 gives
+      the nominal I_B bit for bit. ``inertia`` is not used (the config requires 0).
 
     ``mass``, ``drag``: ``1 + U(-a, a)`` factors (drag per axis). Keys: ``split(key, 5)`` gives the inertia
-    draw (k1), mass (k2), drag (k3), the rotation angle or the uniform rotation (k4), the rotation axis (k5).
+    draw (k1), mass (k2), drag (k3), the rotation angle of ``principal`` (k4), the rotation axis (k5).
     """
 
     inertia: float = 0.03
@@ -127,19 +128,22 @@ class MonospinnerPerturbation:
             return v._replace(inertia_B=inertia, mass=mass, drag_B=drag)
         if self.inertia_model not in ("principal", "rotated"):
             raise ValueError(f"inertia_model must be principal, entries or rotated, got {self.inertia_model!r}")
+        axis = jax.random.normal(k5, (3,), dt)
+        axis = axis / jnp.linalg.norm(axis)
+        K = jnp.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        ang = jnp.deg2rad(jnp.asarray(self.inertia_axes_deg, dt))
+        if self.inertia_model == "principal":  # a turn by U(0, inertia_axes_deg)
+            ang = ang * jax.random.uniform(k4, (), dt)
+        # exactly the identity at angle 0 (sin 0 = 1 - cos 0 = 0)
+        Rr = jnp.eye(3, dtype=dt) + jnp.sin(ang) * K + (1 - jnp.cos(ang)) * K @ K
+        if self.inertia_model == "rotated":
+            inertia = Rr @ v.inertia_B @ Rr.T
+            return v._replace(inertia_B=0.5 * (inertia + inertia.T), mass=mass, drag_B=drag)
         lam, Q = jnp.linalg.eigh(v.inertia_B)
         lam = lam * u(k1, (3,), self.inertia)
         lam = jnp.sort(lam)
         lam = lam.at[2].set(jnp.minimum(lam[2], lam[0] + lam[1]))
-        if self.inertia_model == "rotated":
-            Q = uniform_rotation(k4).astype(dt) @ Q
-        else:  # a turn by U(0, inertia_axes_deg): exactly the identity when inertia_axes_deg is 0
-            axis = jax.random.normal(k5, (3,), dt)
-            axis = axis / jnp.linalg.norm(axis)
-            ang = jnp.deg2rad(jnp.asarray(self.inertia_axes_deg, dt)) * jax.random.uniform(k4, (), dt)
-            K = jnp.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-            Rr = jnp.eye(3, dtype=dt) + jnp.sin(ang) * K + (1 - jnp.cos(ang)) * K @ K
-            Q = Rr @ Q
+        Q = Rr @ Q
         inertia = (Q * lam) @ Q.T
         inertia = 0.5 * (inertia + inertia.T)
         return v._replace(inertia_B=inertia, mass=mass, drag_B=drag)

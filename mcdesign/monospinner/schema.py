@@ -391,7 +391,9 @@ class SweepConfig(Block):
 class PerturbationConfig(Block):
     """Relative half-ranges of the uniform perturbations and the inertia model ``inertia_model``: ``principal``
     (principal moments, capped; the default), ``entries`` (each entry of I_B, simulated as drawn, nonphysical
-    draws counted) or ``rotated`` (principal moments with uniformly random axes); see
+    draws counted) or ``rotated`` (the nominal principal moments, the axes turned by exactly
+    ``inertia_axes_deg`` [deg] about a uniformly random axis; ``inertia`` must be 0); ``inertia_axes_deg`` [deg]
+    turns the axes of ``principal`` by ``U(0, inertia_axes_deg)``; see
     :class:`mcdesign.monospinner.loop.MonospinnerPerturbation` and ``docs/sensitivity.md``."""
 
     inertia: Annotated[float, Field(ge=0, le=0.5)] = 0.03
@@ -401,10 +403,13 @@ class PerturbationConfig(Block):
     inertia_model: Literal["principal", "entries", "rotated"] = "principal"
 
     @pydantic.model_validator(mode="after")
-    def _axes_only_principal(self):
-        if self.inertia_axes_deg > 0 and self.inertia_model != "principal":
-            raise config_error("inertia_axes_deg", f"turns the principal axes of the principal model; "
-                               f"inertia_model: {self.inertia_model} sets the axes itself (use 0)")
+    def _sizes_of_the_model(self):
+        if self.inertia_axes_deg > 0 and self.inertia_model == "entries":
+            raise config_error("inertia_axes_deg", "turns the principal axes of the principal and rotated models; "
+                               "inertia_model: entries perturbs the entries themselves (use 0)")
+        if self.inertia > 0 and self.inertia_model == "rotated":
+            raise config_error("inertia", "inertia_model: rotated keeps the nominal principal moments and turns "
+                               "the axes by inertia_axes_deg (use inertia: 0, or inertia_model: principal)")
         return self
 
     def as_dict(self) -> dict:

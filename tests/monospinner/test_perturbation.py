@@ -1,9 +1,11 @@
 """The inertia perturbation models of :class:`mcdesign.monospinner.loop.MonospinnerPerturbation`: the entrywise
 model against an independent numpy construction from the same uniform draws, its nonphysical count against a
-numpy check, the rotated model's physical draws, and the count in the sweep results."""
+numpy check, the rotated model's axis error (its principal frame turned by exactly its size, the nominal at
+0) by an independent numpy eigen-decomposition, and the count in the sweep results."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -71,23 +73,79 @@ def test_nonphysical_count_equals_a_numpy_check_of_the_same_draws(entries):
     assert 0 < got < N  # at a = 0.3 the draws of this vehicle are mixed
 
 
-def test_principal_and_rotated_draws_are_physical_with_the_principal_moments_of_the_principal_model(paper_loop):
+def _frame_angle_deg(I0, I1):
+    """The rotation angle [deg] between the principal frames of two inertia matrices with distinct moments, by
+    an independent numpy eigen-decomposition: the smallest angle of ``Q1 D Q0^T`` over the sign flips D of the
+    eigenvectors that give a proper rotation (the true turn, when it is below 90 deg)."""
+    _, Q0 = np.linalg.eigh(I0)
+    _, Q1 = np.linalg.eigh(I1)
+    best = 180.0
+    for signs in np.ndindex(2, 2, 2):
+        R = Q1 @ np.diag(1.0 - 2.0 * np.array(signs)) @ Q0.T
+        if np.linalg.det(R) > 0:
+            best = min(best, np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    return best
+
+
+def _draws(pp, kps, model, deg, inertia=0.0):
+    """The perturbed inertias of one model, its sizes traced (as the sweep passes them)."""
+    base = MonospinnerPerturbation(inertia_model=model)
+
+    def one(d, a, k):
+        return dataclasses.replace(base, inertia_axes_deg=d, inertia=a).apply(pp.vehicle, k).inertia_B
+
+    return np.asarray(jax.jit(jax.vmap(one, (None, None, 0)))(jnp.float64(deg), jnp.float64(inertia), kps))
+
+
+@pytest.fixture(scope="module")
+def draw_keys():
+    keys = vehicle_keys(5, jnp.arange(1), N)[0]
+    return jax.vmap(lambda k: jax.random.split(k)[0])(keys)
+
+
+def test_rotated_at_zero_degrees_is_the_nominal_inertia(paper_loop, draw_keys):
+    _, _, pp, _ = paper_loop
+    I0 = np.asarray(pp.vehicle.inertia_B)
+    got = _draws(pp, draw_keys, "rotated", 0.0)
+    assert np.array_equal(got, np.broadcast_to(I0, got.shape))  # bit for bit
+
+
+@pytest.mark.parametrize("deg", [1.0, 5.0, 30.0, 60.0])
+def test_rotated_turns_the_principal_frame_by_exactly_its_size(paper_loop, draw_keys, deg):
+    _, _, pp, _ = paper_loop
+    I0 = np.asarray(pp.vehicle.inertia_B)
+    lam0 = np.linalg.eigvalsh(I0)
+    got = _draws(pp, draw_keys, "rotated", deg)
+    # the principal moments are the nominal ones; their gaps are >= 25 % of the largest, so the eigenvectors
+    # are good to ~1e-15 rad and the angle to far below 1e-6 deg
+    np.testing.assert_allclose(np.linalg.eigvalsh(got), np.broadcast_to(lam0, (N, 3)), rtol=1e-12)
+    angles = np.array([_frame_angle_deg(I0, I) for I in got])
+    np.testing.assert_allclose(angles, deg, atol=1e-6)
+    # the axis is random: the drawn inertias differ
+    assert np.ptp(got[:, 0, 2]) > 0 and np.ptp(got[:, 1, 2]) > 0
+
+
+def test_principal_axes_turn_by_at_most_inertia_axes_deg(paper_loop, draw_keys):
+    _, _, pp, _ = paper_loop
+    I0 = np.asarray(pp.vehicle.inertia_B)
+    angles = np.array([_frame_angle_deg(I0, I) for I in _draws(pp, draw_keys, "principal", 10.0)])
+    assert angles.max() <= 10.0 + 1e-6 and angles.min() < 5.0 < angles.max()  # U(0, 10 deg)
+
+
+def test_principal_and_rotated_draws_are_physical(paper_loop):
     _, _, pp, _ = paper_loop
     keys = vehicle_keys(5, jnp.arange(1), N)[0]
-    kps = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
-    out = {}
-    for model in ("principal", "rotated"):
-        plant = MonospinnerPlant(perturbation=MonospinnerPerturbation(inertia=0.3, inertia_model=model))
-        assert int(nonphysical_count(plant, pp, keys)) == 0
-        out[model] = np.asarray(jax.vmap(lambda k: plant.perturb(pp, k).vehicle.inertia_B)(kps))
-    np.testing.assert_allclose(np.linalg.eigvalsh(out["rotated"]), np.linalg.eigvalsh(out["principal"]), rtol=1e-10)
-    # rotated axes: the products of inertia are of the size of the moments, not of the nominal's
-    assert np.abs(out["rotated"][:, 0, 2]).mean() > 3 * np.abs(out["principal"][:, 0, 2]).mean()
+    for model, a, deg in (("principal", 0.3, 0.0), ("rotated", 0.0, 45.0)):
+        pert = MonospinnerPerturbation(inertia=a, inertia_axes_deg=deg, inertia_model=model)
+        assert int(nonphysical_count(MonospinnerPlant(perturbation=pert), pp, keys)) == 0
 
 
-def test_axes_angle_is_only_for_the_principal_model():
+def test_each_inertia_model_takes_its_own_sizes():
     with pytest.raises((ConfigError, pydantic.ValidationError), match="inertia_axes_deg"):
         PerturbationConfig(inertia_model="entries", inertia_axes_deg=5.0)
+    with pytest.raises((ConfigError, pydantic.ValidationError), match="inertia"):
+        PerturbationConfig(inertia_model="rotated", inertia_axes_deg=5.0)  # the default inertia: 0.03
+    assert PerturbationConfig(inertia_model="rotated", inertia=0.0, inertia_axes_deg=5.0).inertia_axes_deg == 5.0
     assert PerturbationConfig().as_dict()["inertia_model"] == "principal"
 
 
