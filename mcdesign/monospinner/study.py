@@ -16,6 +16,7 @@ index (:func:`mcdesign.engine.vehicle_keys`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 from pathlib import Path
@@ -40,6 +41,12 @@ from .schema import DesignConfig, MonospinnerConfig
 from .vehicle import vehicle_with_point
 
 __all__ = ["MonospinnerStudy", "design_cells_fn", "evaluate_design_cells", "neighbours"]
+
+
+def float64_mode():
+    """A context in which float64 arrays are float64: JAX's x64 mode, entered where the process runs without it
+    (``MCDESIGN_X64=0``); nothing to do otherwise."""
+    return contextlib.nullcontext() if jax.config.jax_enable_x64 else jax.enable_x64(True)
 
 
 def neighbours(shape: tuple[int, int]) -> np.ndarray:
@@ -181,7 +188,11 @@ class MonospinnerStudy:
         if self.per_vehicle and self.mc_cfg is None:
             raise ConfigError("--per-vehicle", "keeps the vehicles of the Monte Carlo: it needs the montecarlo "
                               "metric (sweep.metrics)")
-        self.dtype = jnp.float32 if scfg.precision == "float32" else jnp.float64
+        #: The precision the grid stages run in: ``sweep.precision``, except that float64 needs JAX's x64 mode;
+        #: without it (``MCDESIGN_X64=0``) they run in float32 with the per-cell float64 fallback of
+        #: :meth:`_precision_fallback`, and the results say float32.
+        self.precision = scfg.precision if jax.config.jax_enable_x64 else "float32"
+        self.dtype = jnp.float32 if self.precision == "float32" else jnp.float64
         self._record = None
 
     DESIGN_CELL_BYTES = 256 * 1024
@@ -239,9 +250,13 @@ class MonospinnerStudy:
             return self._precision_fallback(r, f64, xy_all[cells], g)
 
         # float32 designs whose Riccati, Lyapunov or controllability test did not converge are evaluated
-        # again in float64 (needs jax_enable_x64; without it float64 is float32 and there is nothing to gain)
-        f64 = design_cells_fn(setup, dcfg.vary, dcfg.z, jnp.float64, setup.noise if "saturation" in scfg.metrics
-                              else None) if dtype != jnp.float64 and jax.config.jax_enable_x64 else None
+        # again in float64 (built and run in x64 mode, which a process without it enters for these cells)
+        f64 = None
+        if dtype != jnp.float64:
+            with float64_mode():  # the components' arrays again, from the config's float64 numbers
+                f64 = design_cells_fn(setup, dcfg.vary, dcfg.z, jnp.float64,
+                                      setup.noise if "saturation" in scfg.metrics else None,
+                                      components=self.config.vehicle.components.components())
         stages.append(Stage("design", "design + saturation", chunk, compute2))
         if self.mc_cfg is not None:
             simulate = mjx.montecarlo_simulator(setup, self.mc_cfg, dtype) if self.backend == "mjx" else None
@@ -265,8 +280,9 @@ class MonospinnerStudy:
             good = r["controllable"] & r["lqr_ok"] & r.get("saturation_ok", np.ones_like(r["lqr_ok"]))
             bad = r["hover_ok"] & ~good
             if bad.any():
-                r64 = jax.tree.map(np.asarray, f64(*shard((jnp.asarray(xy, jnp.float64),
-                                                            jnp.asarray(guesses, jnp.float64)))))
+                with float64_mode():
+                    r64 = jax.tree.map(np.asarray, f64(*shard((jnp.asarray(xy, jnp.float64),
+                                                                jnp.asarray(guesses, jnp.float64)))))
                 for k, v in r.items():
                     mask = bad.reshape(bad.shape + (1,) * (v.ndim - 1))
                     r[k] = np.where(mask, r64[k].astype(v.dtype), v)
@@ -297,7 +313,7 @@ class MonospinnerStudy:
         ds.attrs.update({
             "title": "mcdesign sweep over the " + dcfg.vary + " position",
             "metrics": ",".join(scfg.metrics),
-            "precision": scfg.precision,
+            "precision": self.precision,
             "control_rate_hz": setup.control["rate_hz"],
             "noise_measurement_std": json.dumps(np.asarray(setup.noise["measurement"]).tolist()) if setup.noise else "",
             "noise_actuator_std": float(setup.noise["actuator"]) if setup.noise else float("nan"),
@@ -306,7 +322,10 @@ class MonospinnerStudy:
             "hover_codes": json.dumps({str(k): v for k, v in HOVER_REASONS.items()}),
         })
         if self.mc_cfg is not None:
-            ds.attrs["montecarlo"] = json.dumps(self.mc_cfg.settings(), default=str)
+            settings = self.mc_cfg.settings()
+            if not jax.config.jax_enable_x64:  # float64 is float32 without x64 mode
+                settings["precision"] = "float32"
+            ds.attrs["montecarlo"] = json.dumps(settings, default=str)
             ds.attrs["montecarlo_implementation"] = self.mc_implementation
         return ds
 
