@@ -1,6 +1,10 @@
 """lqr / dlqr / dlqe / kalman_filter_gain against python-control, and discretize_zoh against scipy.
 
-One jitted function computes every gain for a padded batch of systems (one compile for the file).
+One jitted function computes every gain for a padded batch of systems (one compile for the file). Riccati
+solutions and gains are compared within ``c * kappa * eps`` (:mod:`tests.control.conditioning`), kappa the
+condition of each system's Riccati equation at its solution, so the bound follows the problem and not one
+CPU's rounding. A gain K = M^-1 B^T X (...) inherits X's relative error times ``||M^-1|| ||B|| ||X|| (...) /
+||K||``, the norm of the map from dX to dK relative to K.
 """
 
 import numpy as np
@@ -14,6 +18,8 @@ import jax
 import jax.numpy as jnp
 
 from mcdesign.control import discretize_zoh, dlqe, dlqr, kalman_filter_gain, lqr
+
+from .conditioning import EPS64, care_condition, dare_condition
 
 N, M, P, W = 8, 3, 3, 3  # padded state / input / output / process-noise sizes
 BATCH = 40
@@ -78,8 +84,41 @@ def gains():
     return systems, out
 
 
-def _close(a, b, rtol=1e-9):
-    assert np.linalg.norm(a - b) <= rtol * max(np.linalg.norm(b), 1e-300), (np.linalg.norm(a - b) / np.linalg.norm(b))
+#: c of ``c * kappa * eps``: both solvers' rounding and the estimate of ||Omega^-1|| from below (as in
+#: test_riccati.py). A wrong gain is off by 1e-3 and more; the bound is capped at 1e-7, far below that.
+C_TOL, TOL_CAP = 30.0, 1e-7
+
+
+def _close(a, b, rtol):
+    assert np.linalg.norm(a - b) <= rtol * max(np.linalg.norm(b), 1e-300), (np.linalg.norm(a - b) / np.linalg.norm(b), rtol)
+
+
+def _tol(kappa, gain_factor=1.0):
+    return min(C_TOL * kappa * max(gain_factor, 1.0) * EPS64, TOL_CAP)
+
+
+def _n(X):
+    return np.linalg.norm(X)
+
+
+def lqr_tols(A, B, Q, R, N, K, S):
+    """(tolerance of S, tolerance of K) of the continuous LQR: X = S solves the CARE, K = R^-1 (B^T S + N^T)."""
+    kappa = care_condition(A, B, Q, R, S, N)
+    return _tol(kappa), _tol(kappa, _n(np.linalg.inv(R)) * _n(B) * _n(S) / _n(K))
+
+
+def dlqr_tols(A, B, Q, R, N, K, S):
+    """Discrete LQR: K = (R + B^T S B)^-1 (B^T S A + N^T)."""
+    kappa = dare_condition(A, B, Q, R, S, N)
+    Mi = np.linalg.inv(R + B.T @ S @ B)
+    return _tol(kappa), _tol(kappa, _n(Mi) * _n(B) * _n(S) * (_n(A) + _n(B) * _n(K)) / _n(K))
+
+
+def dlqe_tols(A, G, C, QN, RN, L, P):
+    """Predictor Kalman gain: P solves the dual DARE (A^T, C^T, G QN G^T, RN), L = A P C^T (C P C^T + RN)^-1."""
+    kappa = dare_condition(A.T, C.T, G @ QN @ G.T, RN, P)
+    Mi = np.linalg.inv(C @ P @ C.T + RN)
+    return _tol(kappa), _tol(kappa, _n(A) * _n(P) * _n(C) * _n(Mi) * (1 + _n(C) * _n(P) * _n(C) * _n(Mi)) / _n(L))
 
 
 def _eig_close(E, Eref):
@@ -94,12 +133,14 @@ def test_lqr_dlqr_match_python_control(gains):
     for i, s in enumerate(systems):
         n, m = s["B"].shape
         K, S, E = control.lqr(s["Ac"], s["B"], s["Q"], s["R"], s["N"])
-        _close(out["K_c"][i, :m, :n], K)
-        _close(out["S_c"][i, :n, :n], S)
+        tol_s, tol_k = lqr_tols(s["Ac"], s["B"], s["Q"], s["R"], s["N"], K, S)
+        _close(out["K_c"][i, :m, :n], K, tol_k)
+        _close(out["S_c"][i, :n, :n], S, tol_s)
         _eig_close(out["E_c"][i], E)
         K, S, E = control.dlqr(s["Ad"], s["B"], s["Q"], s["R"], s["N"])
-        _close(out["K_d"][i, :m, :n], K)
-        _close(out["S_d"][i, :n, :n], S)
+        tol_s, tol_k = dlqr_tols(s["Ad"], s["B"], s["Q"], s["R"], s["N"], K, S)
+        _close(out["K_d"][i, :m, :n], K, tol_k)
+        _close(out["S_d"][i, :n, :n], S, tol_s)
         _eig_close(out["E_d"][i], E)
 
 
@@ -108,8 +149,9 @@ def test_dlqe_matches_python_control(gains):
     for i, s in enumerate(systems):
         n, p = s["C"].shape[1], s["C"].shape[0]
         L, Pr, E = control.dlqe(s["Ad"], s["G"], s["C"], s["QN"], s["RN"])
-        _close(out["L"][i, :n, :p], L)
-        _close(out["P"][i, :n, :n], Pr)
+        tol_p, tol_l = dlqe_tols(s["Ad"], s["G"], s["C"], s["QN"], s["RN"], L, Pr)
+        _close(out["L"][i, :n, :p], L, tol_l)
+        _close(out["P"][i, :n, :n], Pr, tol_p)
         _eig_close(out["E_e"][i], E)
 
 
@@ -121,13 +163,14 @@ def test_kalman_filter_gain_form(gains):
         A, C, G, QN, RN = s["Ad"], s["C"], s["G"], s["QN"], s["RN"]
         n, p = C.shape[1], C.shape[0]
         L, Pr, E = control.dlqe(A, G, C, QN, RN)
+        tol_p, tol_l = dlqe_tols(A, G, C, QN, RN, L, Pr)
         Kf = out["Kf"][i, :n, :p]
-        _close(Kf, Pr @ C.T @ np.linalg.inv(C @ Pr @ C.T + RN))
-        _close(A @ Kf, L)
+        _close(Kf, Pr @ C.T @ np.linalg.inv(C @ Pr @ C.T + RN), tol_l)
+        _close(A @ Kf, L, tol_l)
         _eig_close(out["E_f"][i], np.linalg.eigvals((np.eye(n) - Kf @ C) @ A))
         _eig_close(out["E_f"][i], E)
         Ppost = (np.eye(n) - Kf @ C) @ Pr
-        _close(A @ Ppost @ A.T + G @ QN @ G.T, Pr)
+        _close(A @ Ppost @ A.T + G @ QN @ G.T, Pr, tol_p)
 
 
 def test_monospinner_lqr_and_zoh():
@@ -146,10 +189,12 @@ def test_monospinner_lqr_and_zoh():
     (Kc, Sc, Ec), (Kd, Sd, Ed) = f(A, B, Ad, Bd)
     Kc_ref, Sc_ref, _ = control.lqr(A, B, Q, R)
     Kd_ref, Sd_ref, _ = control.dlqr(ref[0], ref[1], Q, R)
-    _close(np.asarray(Kc), Kc_ref)
-    _close(np.asarray(Sc), Sc_ref)
-    _close(np.asarray(Kd), Kd_ref, 1e-8)
-    _close(np.asarray(Sd), Sd_ref, 1e-8)
+    tol_s, tol_k = lqr_tols(A, B, Q, R, np.zeros((7, 1)), Kc_ref, Sc_ref)
+    _close(np.asarray(Kc), Kc_ref, tol_k)
+    _close(np.asarray(Sc), Sc_ref, tol_s)
+    tol_s, tol_k = dlqr_tols(ref[0], ref[1], Q, R, np.zeros((7, 1)), Kd_ref, Sd_ref)
+    _close(np.asarray(Kd), Kd_ref, tol_k)
+    _close(np.asarray(Sd), Sd_ref, tol_s)
     assert (np.asarray(Ec).real < 0).all() and (np.abs(np.asarray(Ed)) < 1).all()
 
 
