@@ -21,6 +21,8 @@ from mcdesign.control import discretize_zoh, dlqe, dlqr, kalman_filter_gain, lqr
 
 from .conditioning import EPS64, care_condition, dare_condition
 
+pytestmark = pytest.mark.numerics
+
 N, M, P, W = 8, 3, 3, 3  # padded state / input / output / process-noise sizes
 BATCH = 40
 

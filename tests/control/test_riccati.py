@@ -18,6 +18,8 @@ from mcdesign.control import care, dare, dlyap
 
 from .conditioning import EPS64, care_condition, dare_condition, eigenvalue_conditions, stein_condition
 
+pytestmark = pytest.mark.numerics
+
 NP, MP = 24, 6  # padded shapes
 N_RANDOM = 210
 

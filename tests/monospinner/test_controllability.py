@@ -22,6 +22,8 @@ from mcdesign.monospinner.controllability import U_s, controllability_matrix, pb
 from mcdesign.monospinner.linear import reduce_yaw
 from tests.conftest import hover_chain, make_vehicle
 
+pytestmark = pytest.mark.numerics
+
 M, G, KAPPA = 0.208, 9.81, 0.0165
 
 

@@ -14,6 +14,8 @@ import scipy.optimize
 
 from mcdesign.monospinner.hover import HOVER_REASONS, equilibrium, hover_residual, solve_hover
 
+pytestmark = pytest.mark.numerics
+
 # ----------------------------------------------------------------------------------------------------------
 # An independent statement of (11)-(12) in numpy
 # ----------------------------------------------------------------------------------------------------------

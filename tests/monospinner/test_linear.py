@@ -12,6 +12,8 @@ import pytest
 
 from mcdesign.monospinner.linear import REDUCED, YAW, lqr_weights, motor_augment, reduce_yaw
 
+pytestmark = pytest.mark.numerics
+
 
 def skew(a):
     return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])

@@ -39,6 +39,8 @@ from tests.conftest import load_setup
 from mcdesign.monospinner.vehicle import vehicle_with_point
 from tests.conftest import PAPER_CONFIG, REPO
 
+pytestmark = pytest.mark.numerics
+
 FIG6_CONFIG = REPO / "configs" / "fig6_saturation.yaml"
 LN10 = np.log(10.0)
 MEASURED = [0, 1, 2, 6, 7, 8, 9, 10, 11]  # (48): every state of (58) but the velocity
