@@ -1,9 +1,9 @@
-# docs/sensitivity.md: failure fraction against the inertia perturbation size a for the three inertia models, on the paper's chosen design (electronics at design.chosen of
+# docs/sensitivity.md: failure fraction against the inertia perturbation size a for the principal and entrywise inertia models (the rotated model's axis error: configs/sensitivity_axes.yaml), on the paper's chosen design (electronics at design.chosen of
 # configs/fig7_montecarlo.yaml, a 1-cell design block). GPU-sized: 4000 vehicles x 10 s per cell
-# (15 cells, 6e8 vehicle-steps).
+# (10 cells, 4e8 vehicle-steps).
 model: monospinner
 grid:
-  montecarlo.perturbation.inertia_model: {values: [principal, entries, rotated]}
+  montecarlo.perturbation.inertia_model: {values: [principal, entries]}
   montecarlo.perturbation.inertia: {values: [0.0, 0.03, 0.1, 0.2, 0.3]}
 vehicle:
   components:

@@ -1,9 +1,9 @@
-# docs/sensitivity.md: Fig. 7-style failure maps under each inertia model (montecarlo.perturbation.inertia_model),
-# over the electronics position box of configs/fig7_montecarlo.yaml. CPU-sized: 0.06 m grid, 12 vehicles x 10 s per cell (3 x 49 cells).
+# docs/sensitivity.md: Fig. 7-style failure maps under the principal and entrywise inertia models (montecarlo.perturbation.inertia_model),
+# over the electronics position box of configs/fig7_montecarlo.yaml. CPU-sized: 0.06 m grid, 12 vehicles x 10 s per cell (2 x 49 cells).
 # GPU-sized: configs/sensitivity_maps_full.yaml.
 model: monospinner
 grid:
-  montecarlo.perturbation.inertia_model: {values: [principal, entries, rotated]}
+  montecarlo.perturbation.inertia_model: {values: [principal, entries]}
 vehicle:
   components:
     points:

@@ -1,9 +1,9 @@
-# docs/sensitivity.md: Fig. 7-style failure maps under each inertia model (montecarlo.perturbation.inertia_model),
+# docs/sensitivity.md: Fig. 7-style failure maps under the principal and entrywise inertia models (montecarlo.perturbation.inertia_model),
 # over the electronics position box of configs/fig7_montecarlo.yaml. The paper's 0.02 m grid, 200 vehicles x 10 s per cell
-# (3 x 399 cells, 2.4e9 vehicle-steps: a GPU job).
+# (2 x 399 cells, 1.6e9 vehicle-steps: a GPU job).
 model: monospinner
 grid:
-  montecarlo.perturbation.inertia_model: {values: [principal, entries, rotated]}
+  montecarlo.perturbation.inertia_model: {values: [principal, entries]}
 vehicle:
   components:
     points:
