@@ -18,8 +18,6 @@ from mcdesign.control import care, dare, dlyap
 
 from .conditioning import EPS64, care_condition, dare_condition, eigenvalue_conditions, stein_condition
 
-pytestmark = pytest.mark.numerics
-
 NP, MP = 24, 6  # padded shapes
 N_RANDOM = 210
 
@@ -255,6 +253,7 @@ RICCATI_C = 30.0
 RICCATI_TOL_CAP = 1e-8
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("kind", ["d", "c"])
 def test_riccati_vs_scipy_float64(riccati_sets, kind):
     """Each X within ``c * kappa * eps`` of scipy's refined solution, kappa the condition of the equation at
@@ -342,7 +341,8 @@ def _dlyap_reference(A, Q):
     return X + sl.solve_discrete_lyapunov(A, A @ X @ A.T - X + Q)
 
 
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("dtype", [pytest.param(jnp.float64, id="float64", marks=pytest.mark.numerics),
+                                   pytest.param(jnp.float32, id="float32")])
 def test_dlyap_vs_scipy(dtype):
     rng = np.random.default_rng(5)
     systems = _random_dlyap(rng, N_RANDOM)

@@ -71,8 +71,10 @@ def test_rotation_to_direction_maps_e_z_exactly_near_both_poles():
         vs.append(np.array([math.sin(eps) * 0.6, math.sin(eps) * 0.8, math.cos(eps)]))
     for v in vs:
         R = np.asarray(rotation_to_direction(jnp.asarray(v)))
-        np.testing.assert_allclose(R @ [0, 0, 1.0], v, atol=2e-16)
-        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-15)
+        # a unit vector and an orthogonal matrix to a few roundings of their O(1) entries (4 resp. 16 eps: any
+        # instruction set's rounding and FMA contraction; a wrong formula is off by 1e-8 and more near the poles)
+        np.testing.assert_allclose(R @ [0, 0, 1.0], v, atol=4 * np.finfo(float).eps)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=16 * np.finfo(float).eps)
     assert np.array_equal(np.asarray(rotation_to_direction(jnp.array([0.0, 0.0, -1.0]))), np.diag([1.0, -1.0, -1.0]))
 
 
