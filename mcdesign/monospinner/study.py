@@ -206,7 +206,7 @@ class MonospinnerStudy:
         = cells x vehicles x duration_s x rate_hz x substeps (every cell counted, as hover is unknown before
         the run); ``bytes_per_chunk`` [B], the larger of a design chunk (``sweep.chunk_size`` cells) and a Monte
         Carlo chunk (``montecarlo.chunk_cells`` x ``vehicles``); ``fields``: the config fields behind them."""
-        itemsize = 4 if self.sweep_cfg.precision == "float32" else 8
+        itemsize = 4 if self.precision == "float32" else 8
         design_bytes = min(self.sweep_cfg.chunk_size, grid.n) * self.DESIGN_CELL_BYTES * itemsize // 8
         out = {"cells": grid.n, "bytes_per_chunk": design_bytes,
                "fields": {"cells": "design.resolution", "bytes_per_chunk": "sweep.chunk_size",
