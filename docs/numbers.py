@@ -65,6 +65,7 @@ RUNS: dict[str, Run] = {
     "default": _sweep("default"),
     "paper_sweep": _sweep("monospinner_paper", "--set", "montecarlo.vehicles=200"),
     "sensitivity_inertia": _sweep("sensitivity_inertia", "--per-vehicle"),
+    "sensitivity_axes": _sweep("sensitivity_axes", "--per-vehicle"),
     "sensitivity_maps": _sweep("sensitivity_maps"),
     "sensitivity_rate": _sweep("sensitivity_rate", "--per-vehicle", "--set", "montecarlo.vehicles=1000"),
     "sensitivity_actuator": _sweep("sensitivity_actuator", "--per-vehicle", "--set", "montecarlo.vehicles=1000"),
@@ -73,13 +74,24 @@ RUNS: dict[str, Run] = {
     "reevaluate_4d_principal": _reevaluate("4d", "principal"),
     "reevaluate_4d_entries": _reevaluate("4d", "entries"),
     "reevaluate_2d_principal": _reevaluate("2d", "principal"),
+    "quadrotor_sweep": _sweep("quadrotor_sweep"),
+    "quadrotor_simulate": Run(("simulate", "configs/quadrotor_simulate.yaml", "--out", "{out}")),
+    "hexarotor_tilt": _sweep("hexarotor_tilt"),
+    "hexarotor_simulate": Run(("simulate", "configs/hexarotor_simulate.yaml", "--out", "{out}")),
     "fig6_paper": _sweep("fig6_saturation", where="gpu"),
     "fig7_paper": _sweep("fig7_montecarlo", where="gpu"),
 }
 
 
-def run_one(name: str, runs: Path, env: dict | None = None) -> tuple[str, int, float]:
-    """Run ``RUNS[name]`` into ``runs/name`` (a fresh folder); returns (name, exit code, wall seconds)."""
+#: Rough relative lengths of the runs (the longest start first).
+LENGTH = {"optimize_4d": 10, "optimize_2d": 6, "sensitivity_inertia": 6, "reevaluate_4d_principal": 5,
+          "reevaluate_4d_entries": 5, "reevaluate_2d_principal": 5, "hexarotor_tilt": 5, "sensitivity_rate": 5,
+          "sensitivity_actuator": 5, "sensitivity_axes": 4, "hexarotor_simulate": 3, "paper_sweep": 3}
+
+
+def run_one(name: str, runs: Path, env: dict | None = None, timeout: float | None = None) -> tuple[str, int, float]:
+    """Run ``RUNS[name]`` into ``runs/name`` (a fresh folder), stopped after ``timeout`` seconds (exit code -9);
+    returns (name, exit code, wall seconds)."""
     run = RUNS[name]
     out = runs / name
     shutil.rmtree(out, ignore_errors=True)
@@ -94,7 +106,10 @@ def run_one(name: str, runs: Path, env: dict | None = None) -> tuple[str, int, f
         try:
             command = [sys.executable, *argv] if argv[0].endswith(".py") else \
                 [sys.executable, "-m", "mcdesign", "-q", *argv]
-            rc = subprocess.call(command, cwd=ROOT, env=env, stdout=stdout, stderr=log)
+            try:
+                rc = subprocess.call(command, cwd=ROOT, env=env, stdout=stdout, stderr=log, timeout=timeout)
+            except subprocess.TimeoutExpired:
+                rc = -9
         finally:
             if run.stdout:
                 stdout.close()
@@ -103,7 +118,7 @@ def run_one(name: str, runs: Path, env: dict | None = None) -> tuple[str, int, f
     return name, rc, wall
 
 
-def cmd_run(names: list[str], runs: Path, jobs: int) -> int:
+def cmd_run(names: list[str], runs: Path, jobs: int, timeout: float | None = None) -> int:
     picked = [n for n, r in RUNS.items()
               if (not names and r.where == "cpu") or "all" in names or n in names or r.where in names]
     unknown = [n for n in names if n not in RUNS and n not in ("all", "cpu", "gpu")]
@@ -112,13 +127,13 @@ def cmd_run(names: list[str], runs: Path, jobs: int) -> int:
         return 2
     # GPU runs one at a time (one device); CPU runs beside them.
     gpu = [n for n in picked if RUNS[n].where == "gpu"]
-    cpu = [n for n in picked if RUNS[n].where == "cpu"]
+    cpu = sorted((n for n in picked if RUNS[n].where == "cpu"), key=lambda n: -LENGTH.get(n, 1))
     failed = 0
     with ThreadPoolExecutor(max(1, jobs)) as pool:
-        futures = [pool.submit(run_one, n, runs) for n in cpu]
+        futures = [pool.submit(run_one, n, runs, None, timeout) for n in cpu]
 
         def gpu_serial():
-            return [run_one(n, runs) for n in gpu]
+            return [run_one(n, runs, None, timeout) for n in gpu]
         gpu_future = pool.submit(gpu_serial) if gpu else None
         results = [f.result() for f in futures] + (gpu_future.result() if gpu_future else [])
     for name, rc, wall in results:
@@ -419,12 +434,13 @@ def main(argv=None) -> int:
     r.add_argument("names", nargs="*")
     r.add_argument("--jobs", type=int, default=2)
     r.add_argument("--runs", type=Path, default=RUNS_DIR)
+    r.add_argument("--timeout", type=float, default=None, help="seconds after which a run is stopped")
     c = sub.add_parser("collect")
     c.add_argument("--runs", type=Path, default=RUNS_DIR)
     sub.add_parser("check")
     args = p.parse_args(argv)
     if args.command == "run":
-        return cmd_run(args.names, args.runs, args.jobs)
+        return cmd_run(args.names, args.runs, args.jobs, args.timeout)
     if args.command == "collect":
         numbers = collect(args.runs, write=True)
         NUMBERS.write_text(json.dumps(numbers, indent=1) + "\n")

@@ -72,21 +72,35 @@ def _raise(signum, frame) -> None:
     raise Interrupted(signum)
 
 
+def _quiet_unraisable(previous):
+    """An ``sys.unraisablehook`` that drops :class:`Interrupted` raised where Python cannot propagate it (a
+    garbage-collector callback, a ``__del__``): the signal is remembered and :func:`check` raises it again, so
+    its "Exception ignored in ..." report would only be noise; anything else goes to ``previous``."""
+    def hook(unraisable):
+        if not isinstance(unraisable.exc_value, Interrupted):
+            previous(unraisable)
+    return hook
+
+
 @contextlib.contextmanager
 def raising_on_signals():
     """Within the block, each of :data:`SIGNALS` raises :class:`Interrupted` in the main thread (and is
-    remembered for :func:`check`); the previous handlers are restored at its end. Outside the main thread
+    remembered for :func:`check`; where Python cannot propagate it, it is not reported as an ignored exception);
+    the previous handlers are restored at its end. Outside the main thread
     (where Python cannot install handlers) the block changes nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     _received.clear()
     previous = {s: signal.signal(s, _raise) for s in SIGNALS}
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_unraisable(previous_hook)
     try:
         yield
     finally:
         for s, h in previous.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)
+        sys.unraisablehook = previous_hook
         _received.clear()
 
 

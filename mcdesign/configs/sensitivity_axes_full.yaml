@@ -27,7 +27,7 @@ vehicle:
     rod_density: 0.06
     propeller_at: motor
     thrust_direction: [0.0, 0.0, 1.0]
-  thrust_coefficient: 6e-06
+  thrust_coefficient: 6.0e-06
   torque_to_thrust: 0.016471
   propeller_inertia: 8.8208e-06
   motor_time_constant: 0.075

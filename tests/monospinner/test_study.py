@@ -384,8 +384,9 @@ def _bad_vary(cfg):
 
 
 def _bad_explicit_vehicle(cfg):
+    """An explicit vehicle is swept as its one design: a design block on it is the error."""
     cfg["vehicle"] = load_yaml(PAPER_CONFIG)["vehicle"]
-    return "vehicle"
+    return "design"
 
 
 @pytest.mark.parametrize("breaker", [_bad_empty_grid, _bad_design_key, _bad_missing_noise, _bad_vary,
