@@ -13,13 +13,14 @@ else
 fi
 OUT=${OUT:-/tmp/all_out}; mkdir -p "$OUT"
 cores=$(nproc)
+pin() { if command -v taskset >/dev/null && [ "$cores" -gt 8 ]; then taskset -c "$1" "${@:2}"; else "${@:2}"; fi; }
 RUNS=/tmp/docs_runs; mkdir -p "$RUNS"
 lscpu | grep -E "Model name|^CPU\(s\)" > "$OUT/cpu.txt" 2>&1
 ( export JAX_PLATFORMS=cpu
-  taskset -c 4-$((cores - 1)) python3 docs/numbers.py run --runs "$RUNS" --jobs "${DOC_JOBS:-6}" \
+  pin 4-$((cores - 1)) python3 docs/numbers.py run --runs "$RUNS" --jobs "${DOC_JOBS:-6}" \
     --timeout "${DOC_TIMEOUT:-500}" > "$OUT/docs_runs.log" 2>&1 ) &
 docs=$!
-OUT="$OUT" taskset -c 0-3 bash benchmarks/run_gpu_e2e.sh 2>&1 | tail -40
+OUT="$OUT" pin 0-3 bash benchmarks/run_gpu_e2e.sh 2>&1 | tail -40
 wait $docs
 cat "$OUT/docs_runs.log"
 for pair in fig6_paper:fig6_warm fig7_paper:fig7_auto_warm; do
