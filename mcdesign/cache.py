@@ -31,8 +31,7 @@ from jax import export
 from .results import atomic_write_bytes
 
 try:  # not public API: without them JAX's cache runs unverified and only TRACE_FLAGS enter the program key
-    from jax._src import compilation_cache as jax_compilation_cache
-    from jax._src import config as jax_config_states
+    from jax._src import compilation_cache as jax_compilation_cache, config as jax_config_states
 except ImportError:  # pragma: no cover - another JAX layout
     jax_compilation_cache = jax_config_states = None
 

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import yaml
 
-from .version import __version__
 from . import interrupts
+from .version import __version__
 
 __all__ = ["main", "build_parser"]
 

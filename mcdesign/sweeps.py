@@ -44,14 +44,13 @@ import yaml
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .version import __version__
-from .cf import CONVENTIONS
 from . import interrupts
+from .cf import CONVENTIONS
 from .config import ConfigError, OutputError
 from .logs import Progress, logger
+from .results import atomic_write_bytes, load_npz, read_attributes, remove_stale_temporaries, save_npz, write_dataset
 from .timing import Timer
-from .results import (atomic_write_bytes, load_npz, read_attributes, remove_stale_temporaries, save_npz,
-                      write_dataset)
+from .version import __version__
 
 __all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
            "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "git_commit", "package_versions",

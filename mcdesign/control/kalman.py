@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from mcdesign.control.riccati import float_dtype, dare
+from mcdesign.control.riccati import dare, float_dtype
 
 __all__ = ["dlqe", "kalman_filter_gain"]
 

@@ -12,9 +12,16 @@
 
 from mcdesign.models import ModelSpec
 
-from .controller import (AssumptionError, DelayedSampledFeedback, ZeroMomentAnalysis, ZeroMomentController,
-                         analyze, controller_params, ideal_closed_loop_rhs)
-from .plant import HZ, MultirotorPlant, MultirotorPerturbation, allocation_matrices, nominal_params, star_geometry
+from .controller import (
+                         AssumptionError,
+                         DelayedSampledFeedback,
+                         ZeroMomentAnalysis,
+                         ZeroMomentController,
+                         analyze,
+                         controller_params,
+                         ideal_closed_loop_rhs,
+)
+from .plant import HZ, MultirotorPerturbation, MultirotorPlant, allocation_matrices, nominal_params, star_geometry
 from .plots import plot_fig5, plot_sweep, plot_three_phase
 from .schema import NAME, HexarotorConfig, defaults, tilted_direction, vehicle_analysis
 from .study import HexarotorStudy, HexScenario, run_fig5, run_three_phase, simulate

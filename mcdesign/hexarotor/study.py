@@ -41,13 +41,27 @@ import xarray as xr
 from mcdesign.config import ConfigError
 from mcdesign.engine import monte_carlo, rollout, vehicle_keys
 from mcdesign.metrics import settling_time, to_jsonable
-from mcdesign.rotations import (quat_conjugate, quat_from_rpy, quat_multiply, quat_normalize, quat_to_rotmat,
-                                rpy_from_quat)
+from mcdesign.rotations import (
+    quat_conjugate,
+    quat_from_rpy,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rotmat,
+    rpy_from_quat,
+)
 from mcdesign.sweeps import Axis, Grid, Stage, check_limit, check_memory, config_hash, shard
 
 from . import plots
 from .controller import AssumptionError, DelayedSampledFeedback, ZeroMomentController, controller_params
-from .plant import HZ, MultirotorPlant, MultirotorPerturbation, allocation_matrices, nominal_params, quat_angle, rotor_rates_hz
+from .plant import (
+    HZ,
+    MultirotorPerturbation,
+    MultirotorPlant,
+    allocation_matrices,
+    nominal_params,
+    quat_angle,
+    rotor_rates_hz,
+)
 from .schema import NAME, HexarotorConfig, tilted_direction, vehicle_analysis
 
 __all__ = ["HexScenario", "HexarotorStudy", "simulate", "loop_objects", "vehicle_plant_params",

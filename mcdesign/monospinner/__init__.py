@@ -13,12 +13,28 @@ from .analysis import NominalDesign, design, report
 from .analyze import Setup, analyze_config, format_report
 from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .hover import equilibrium, solve_hover
-from .loop import LQGController, MonospinnerPlant, MonospinnerScenario, MonospinnerPerturbation, build, nominal_closed_loop
+from .loop import (
+                     LQGController,
+                     MonospinnerPerturbation,
+                     MonospinnerPlant,
+                     MonospinnerScenario,
+                     build,
+                     nominal_closed_loop,
+)
 from .optimize import Compiled, Problem, make_problem
 from .optimize_report import run_optimize
 from .plots import plot_results
-from .schema import (ComponentsConfig, ControlConfig, DesignConfig, MonospinnerConfig, MonteCarloConfig,
-                     NoiseConfig, OptimizeConfig, SweepConfig, VehicleConfig)
+from .schema import (
+                     ComponentsConfig,
+                     ControlConfig,
+                     DesignConfig,
+                     MonospinnerConfig,
+                     MonteCarloConfig,
+                     NoiseConfig,
+                     OptimizeConfig,
+                     SweepConfig,
+                     VehicleConfig,
+)
 from .simulate import simulate as simulate_scenarios
 from .study import MonospinnerStudy
 from .vehicle import Components, VehicleParams, vehicle_from_components, vehicle_with_point

@@ -28,8 +28,15 @@ import dataclasses
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..rotations import (euler_rates_matrix, euler_ypr_to_rotmat, quat_derivative, quat_normalize,
-                        quat_to_rotmat, rot_z, rotmat_to_quat)
+from ..rotations import (
+    euler_rates_matrix,
+    euler_ypr_to_rotmat,
+    quat_derivative,
+    quat_normalize,
+    quat_to_rotmat,
+    rot_z,
+    rotmat_to_quat,
+)
 from .vehicle import VehicleParams
 
 __all__ = ["ModelOptions", "drag_torque", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",

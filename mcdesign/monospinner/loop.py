@@ -29,15 +29,15 @@ from jax.sharding import Mesh, PartitionSpec
 
 from ..cache import exported_program
 from ..config import SEED_MAX, ConfigError
-from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from ..engine import monte_carlo, vehicle_keys
 from ..rotations import inv3, quat_to_rotmat
-from .saturation import MEASURED, DiscreteController, discrete_controller
-from .analysis import design
-from .fused import FusedRun, fused_advance, fused_result, fused_start
-from .vehicle import VehicleParams, vehicle_with_point
 from ..sweeps import Stage, shard
+from .analysis import design
+from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
+from .fused import FusedRun, fused_advance, fused_result, fused_start
+from .saturation import MEASURED, DiscreteController, discrete_controller
 from .schema import ControlConfig, DesignConfig, MonteCarloConfig
+from .vehicle import VehicleParams, vehicle_with_point
 
 __all__ = ["choose_implementation", "PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
            "MonospinnerPerturbation", "inertia_nonphysical", "nonphysical_count", "nominal_closed_loop", "build", "summarize", "vehicle_outcomes", "perturbation_draws", "cell_montecarlo",

@@ -70,9 +70,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import ConfigError
-from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
 from ..engine import monte_carlo
 from ..rotations import quat_derivative, quat_to_rotmat, rotmat_to_quat
+from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
 from .loop import LQGController, build, summarize
 from .schema import MonteCarloConfig
 from .vehicle import Components, VehicleParams
