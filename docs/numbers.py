@@ -9,6 +9,8 @@ Three steps:
 ``python docs/numbers.py collect [--runs DIR]``
     reads those runs (no JAX), writes ``docs/numbers.json`` (every quoted number as the text the docs show) and
     copies the figures the docs show into ``docs/img``.
+``python docs/numbers.py fill``
+    rewrites every marked number of the docs from ``docs/numbers.json``.
 ``python docs/numbers.py check``
     compares every quoted number in README.md and docs/*.md with ``docs/numbers.json`` (what
     ``tests/test_docs_numbers.py`` does in CI).
@@ -163,6 +165,12 @@ def _json(folder: Path, name: str) -> dict:
     return json.loads((folder / name).read_text())
 
 
+def _vehicles(ds) -> int:
+    """The Monte Carlo vehicles per cell of a sweep (its resolved config, ``config_yaml``)."""
+    import yaml
+    return int(yaml.safe_load(ds.attrs["config_yaml"])["montecarlo"]["vehicles"])
+
+
 def _dim(ds, path: str) -> str:
     """The dimension of a ``grid:`` axis over the config path ``path`` (its name, CF-safe or dotted)."""
     for d in ds.dims:
@@ -228,7 +236,7 @@ def _default(folder: Path) -> dict[str, str]:
     f = _counts(ds["failures"])
     cx, cy = ds.attrs["chosen_x"], ds.attrs["chosen_y"]
     chosen = _counts(ds["failures"].sel(x=cx, y=cy, method="nearest"))
-    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    n = _vehicles(ds)
     out = {"failures_total": f"{int(np.nansum(f))}", "failures_mean": f"{np.nanmean(f):.2f}",
            "mc_cells": f"{int(np.isfinite(f).sum())}", "chosen_failures": f"{int(chosen)}"}
     if n:
@@ -251,7 +259,7 @@ def _one_cell(da):
 @extractor("paper_sweep")
 def _paper_sweep(folder: Path) -> dict[str, str]:
     ds = _results(folder)
-    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    n = _vehicles(ds)
     f = int(_counts(_one_cell(ds["failures"])).item())
     return {"failures": f"{f}", "vehicles": f"{n}", "interval": _ci(f, n),
             "p_sat": _g(10 ** float(_one_cell(ds["log10_p_sat"]).item()))}
@@ -260,7 +268,7 @@ def _paper_sweep(folder: Path) -> dict[str, str]:
 @extractor("sensitivity_inertia")
 def _sensitivity_inertia(folder: Path) -> dict[str, str]:
     ds = _results(folder)
-    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    n = _vehicles(ds)
     dm, da = _dim(ds, "montecarlo.perturbation.inertia_model"), _dim(ds, "montecarlo.perturbation.inertia")
     out = {"vehicles": f"{n}"}
     fails = {}
@@ -279,15 +287,29 @@ def _sensitivity_inertia(folder: Path) -> dict[str, str]:
     return out
 
 
+@extractor("sensitivity_axes")
+def _sensitivity_axes(folder: Path) -> dict[str, str]:
+    ds = _results(folder)
+    out = _paired(ds, "montecarlo.perturbation.inertia_axes_deg")
+    n = int(out["vehicles"])
+    d = _dim(ds, "montecarlo.perturbation.inertia_axes_deg")
+    values = [float(v) for v in ds[d].values]
+    first, second = out[_key(values[0])], out[_key(values[1])]
+    out["fisher_first_two"] = _fisher(int(second), int(first), n)
+    return out
+
+
 @extractor("sensitivity_maps")
 def _sensitivity_maps(folder: Path) -> dict[str, str]:
     import numpy as np
     ds = _results(folder)
-    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    n = _vehicles(ds)
     dm = _dim(ds, "montecarlo.perturbation.inertia_model")
     out = {"vehicles": f"{n}"}
     for m in ds[dm].values:
         f = _counts(ds["failures"].sel({dm: m}))
+        near = _counts(ds["failures"].sel({dm: m}).sel(x=-0.32, y=-0.06))
+        out[f"{m}.near_chosen"] = f"{int(near)}"
         out[f"{m}.failures_total"] = f"{int(np.nansum(f))}"
         out[f"{m}.mc_cells"] = f"{int(np.isfinite(f).sum())}"
         out[f"{m}.vehicles_total"] = f"{int(np.isfinite(f).sum()) * n}"
@@ -298,7 +320,7 @@ def _paired(ds, path: str) -> dict[str, str]:
     """Failures per grid point of a 1-cell design, with the per-vehicle pairing: the vehicles that fail at every
     point, at some point, and Fisher's test of the two extreme points."""
     import numpy as np
-    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    n = _vehicles(ds)
     d = _dim(ds, path)
     out = {"vehicles": f"{n}"}
     failed = np.asarray(_one_cell(ds["failed"]).transpose(d, "vehicle").values, dtype=bool)
@@ -382,7 +404,7 @@ def _fig6_paper(ds) -> dict[str, str]:
 @_summarized
 def _fig7_paper(ds) -> dict[str, str]:
     import numpy as np
-    n = int(json.loads(ds.attrs["montecarlo"])["vehicles"])
+    n = _vehicles(ds)
     f = _counts(ds["failures"])
     ok = np.isfinite(f)
     cx, cy = ds.attrs["chosen_x"], ds.attrs["chosen_y"]
@@ -392,8 +414,8 @@ def _fig7_paper(ds) -> dict[str, str]:
 
 
 def collect(runs: Path = RUNS_DIR, write: bool = False) -> dict[str, str]:
-    """Every quoted number, from the run folders under ``runs`` (missing runs are skipped); ``write`` keeps the
-    summaries of the runs whose results files are not committed."""
+    """Every quoted number (a key that the docs mark), from the run folders under ``runs`` (missing runs are
+    skipped); ``write`` keeps the summaries of the runs whose results files are not committed."""
     numbers: dict[str, str] = {}
     for name, fn in EXTRACTORS.items():
         folder = runs / name
@@ -401,7 +423,8 @@ def collect(runs: Path = RUNS_DIR, write: bool = False) -> dict[str, str]:
             found = fn(folder, write) if getattr(fn, "summarized", False) else fn(folder)
             for key, text in found.items():
                 numbers[f"{name}.{key}"] = text
-    return dict(sorted(numbers.items()))
+    quoted = {key for _, key, _ in quotes()}
+    return dict(sorted((k, v) for k, v in numbers.items() if k in quoted))
 
 
 def quotes(paths=QUOTING) -> list[tuple[Path, str, str]]:
@@ -438,6 +461,7 @@ def main(argv=None) -> int:
     c = sub.add_parser("collect")
     c.add_argument("--runs", type=Path, default=RUNS_DIR)
     sub.add_parser("check")
+    sub.add_parser("fill", help="rewrite every marked number of the docs from docs/numbers.json")
     args = p.parse_args(argv)
     if args.command == "run":
         return cmd_run(args.names, args.runs, args.jobs, args.timeout)
@@ -445,6 +469,15 @@ def main(argv=None) -> int:
         numbers = collect(args.runs, write=True)
         NUMBERS.write_text(json.dumps(numbers, indent=1) + "\n")
         print(f"{len(numbers)} numbers -> {NUMBERS.relative_to(ROOT)}")
+        return 0
+    if args.command == "fill":
+        numbers = json.loads(NUMBERS.read_text())
+        for path in QUOTING:
+            text = path.read_text()
+            new = MARK.sub(lambda m: f"<!--n:{m.group(1)}-->{numbers.get(m.group(1), m.group(2))}<!--/n-->", text)
+            if new != text:
+                path.write_text(new)
+                print(f"filled {path.relative_to(ROOT)}")
         return 0
     problems = check(json.loads(NUMBERS.read_text()))
     for line in problems:
