@@ -44,10 +44,11 @@ TINY = {
                                      "sweep.chunk_cells=2", "sweep.horizon=1.0", "sweep.percentiles=[50, 90]"],
     # the sizes of tests/quadrotor/test_study.py's simulate config (its compiled programs)
     ("quadrotor_fritsch", "simulate"): ["simulation.horizon=3.0", "montecarlo.n=8", "montecarlo.horizon=1.0"],
-    ("hexarotor_michieletto", "sweep"): ["sweep.alpha_deg=[0, 30]", "sweep.beta_deg=[0, 10]", "sweep.n_vehicles=2",
-                                         "sweep.chunk_cells=2", "sweep.duration_s=0.5", "sweep.steady_window_s=[0.25, 0.5]"],
-    ("hexarotor_michieletto", "simulate"): ["simulation.three_phase.phase_duration_s=0.5",
-                                            "simulation.fig5.duration_s=0.5"],
+    # the sizes of configs/hexarotor_tilt_small.yaml, which tests/hexarotor/test_study.py sweeps (its programs)
+    ("hexarotor_michieletto", "sweep"): ["sweep.alpha_deg=[0, 30]", "sweep.beta_deg=[0, 10]", "sweep.n_vehicles=3",
+                                         "sweep.chunk_cells=2", "sweep.duration_s=6", "sweep.steady_window_s=[5, 6]"],
+    # the shipped sizes, which tests/hexarotor/test_study.py simulates (its compiled rollouts)
+    ("hexarotor_michieletto", "simulate"): [],
 }
 
 
