@@ -1,7 +1,7 @@
-"""The numbers README.md and docs/ quote are the numbers of the committed runs (``docs/numbers.py``).
+"""The numbers README.md and docs/ quote are the numbers of the committed runs (``docs/regenerate.py``).
 
 Every quoted number is marked ``<!--n:KEY-->TEXT<!--/n-->`` in the Markdown source; ``docs/numbers.json`` holds the
-text of every key as ``docs/numbers.py collect`` computed it from the runs under ``docs/runs``. Editing a quoted
+text of every key as ``docs/regenerate.py collect`` computed it from the runs under ``docs/runs``. Editing a quoted
 number, or a run, without regenerating the other fails here.
 """
 
@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _numbers_module():
-    spec = importlib.util.spec_from_file_location("docs_numbers", ROOT / "docs" / "numbers.py")
+    spec = importlib.util.spec_from_file_location("docs_numbers", ROOT / "docs" / "regenerate.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

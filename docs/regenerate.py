@@ -2,16 +2,16 @@
 
 Three steps:
 
-``python docs/numbers.py run [NAME ...] [--jobs N] [--runs DIR]``
+``python docs/regenerate.py run [NAME ...] [--jobs N] [--runs DIR]``
     runs the shipped configs through the CLI, each into ``DIR/NAME`` (default ``docs/runs``): the results files,
     JSON reports and figures that the docs describe. ``NAME`` picks runs (default: every run of :data:`RUNS`
     marked ``cpu``; ``gpu`` names the GPU-sized ones, ``all`` both). Runs go in parallel, ``--jobs`` at a time.
-``python docs/numbers.py collect [--runs DIR]``
+``python docs/regenerate.py collect [--runs DIR]``
     reads those runs (no JAX), writes ``docs/numbers.json`` (every quoted number as the text the docs show) and
     copies the figures the docs show into ``docs/img``.
-``python docs/numbers.py fill``
+``python docs/regenerate.py fill``
     rewrites every marked number of the docs from ``docs/numbers.json``.
-``python docs/numbers.py check``
+``python docs/regenerate.py check``
     compares every quoted number in README.md and docs/*.md with ``docs/numbers.json`` (what
     ``tests/test_docs_numbers.py`` does in CI).
 
@@ -413,6 +413,30 @@ def _fig7_paper(ds) -> dict[str, str]:
             "all_fail_cells": f"{int((f[ok] == n).sum())}"}
 
 
+#: The figures of the docs (``docs/img/NAME``) and the run file each is (``collect`` copies them).
+FIGURES = {
+    "fig6_saturation_paper_resolution.png": "fig6_paper/fig6_saturation.png",
+    "fig7_montecarlo_paper_resolution.png": "fig7_paper/fig7_montecarlo.png",
+    "sensitivity_inertia.png": "sensitivity_inertia/grid_failure_fraction.png",
+    "sensitivity_axes.png": "sensitivity_axes/grid_failure_fraction.png",
+    "sensitivity_maps.png": "sensitivity_maps/grid_failures.png",
+    "sensitivity_rate.png": "sensitivity_rate/grid_failure_fraction.png",
+    "sensitivity_actuator.png": "sensitivity_actuator/grid_failure_fraction.png",
+    "quadrotor_sweep.png": "quadrotor_sweep/quadrotor_sweep.png",
+    "hexarotor_tilt_heatmaps.png": "hexarotor_tilt/hexarotor_tilt_heatmaps.png",
+}
+
+
+def copy_figures(runs: Path = RUNS_DIR) -> list[str]:
+    """Copy the docs' figures (:data:`FIGURES`) from the runs under ``runs`` into ``docs/img``."""
+    copied = []
+    for name, source in FIGURES.items():
+        if (runs / source).is_file():
+            shutil.copyfile(runs / source, DOCS / "img" / name)
+            copied.append(name)
+    return copied
+
+
 def collect(runs: Path = RUNS_DIR, write: bool = False) -> dict[str, str]:
     """Every quoted number (a key that the docs mark), from the run folders under ``runs`` (missing runs are
     skipped); ``write`` keeps the summaries of the runs whose results files are not committed."""
@@ -451,7 +475,7 @@ def check(numbers: dict[str, str], paths=QUOTING) -> list[str]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="docs/numbers.py", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="docs/regenerate.py", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run")
     r.add_argument("names", nargs="*")
@@ -468,7 +492,7 @@ def main(argv=None) -> int:
     if args.command == "collect":
         numbers = collect(args.runs, write=True)
         NUMBERS.write_text(json.dumps(numbers, indent=1) + "\n")
-        print(f"{len(numbers)} numbers -> {NUMBERS.relative_to(ROOT)}")
+        print(f"{len(numbers)} numbers -> {NUMBERS.relative_to(ROOT)}; figures: {', '.join(copy_figures(args.runs))}")
         return 0
     if args.command == "fill":
         numbers = json.loads(NUMBERS.read_text())
