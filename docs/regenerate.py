@@ -465,7 +465,7 @@ def check(numbers: dict[str, str], paths=QUOTING) -> list[str]:
     problems, used = [], set()
     for path, key, text in quotes(paths):
         used.add(key)
-        rel = path.relative_to(ROOT)
+        rel = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
         if key not in numbers:
             problems.append(f"{rel}: quotes unknown number {key!r}")
         elif text != numbers[key]:
