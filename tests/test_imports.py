@@ -171,3 +171,14 @@ def test_jax_runs_in_float64_whoever_imports_it_first(tmp_path):
                  "mcdesign.sweeps.run_sweep.__name__)",
                  env)
     assert out.splitlines() == [f"float64 {tmp_path / 'mcdesign' / 'jax'}", "mcdesign.api mcdesign.config run_sweep"]
+
+
+MODEL_PACKAGES = ("mcdesign.monospinner", "mcdesign.quadrotor", "mcdesign.hexarotor")
+
+
+def test_the_core_never_imports_a_model_package():
+    """Data flows from the core to the models and never back: only the registry names the models."""
+    core = [m for m in MODULES if not m.startswith(MODEL_PACKAGES) and m != "mcdesign.registry"]
+    bad = [f"{m} imports {t}" for m in core for t, _, _, base in _imports(m, MODULES[m])
+           if t.startswith(MODEL_PACKAGES) or base.startswith(MODEL_PACKAGES)]
+    assert len(core) > 15 and not bad, bad
