@@ -178,6 +178,17 @@ def paper_json() -> dict:
     return json.loads(lines[0])
 
 
+def run_cli(argv) -> tuple[int, str, str]:
+    """``mcdesign ARGV`` through ``mcdesign.cli.main`` in-process (compiled programs shared with the tests):
+    ``(exit code, stdout, stderr)``."""
+    from mcdesign.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in argv])
+    return rc, out.getvalue(), err.getvalue()
+
+
 def parse_montecarlo(block: dict, field: str = "montecarlo"):
     """The typed ``montecarlo:`` block of a mapping (what :func:`mcdesign.monospinner.loop.build` takes)."""
     from mcdesign.monospinner.schema import MonteCarloConfig

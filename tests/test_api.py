@@ -15,16 +15,9 @@ import mcdesign
 from mcdesign.cli import main
 from mcdesign.registry import MODELS
 from mcdesign.results import read_dataset
-from tests.conftest import REPO
+from tests.conftest import REPO, run_cli
 
 SMOKE = REPO / "tests" / "configs" / "smoke_sat.yaml"
-
-
-def run_cli(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _one_error_line(err: str) -> str:

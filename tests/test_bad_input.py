@@ -11,8 +11,6 @@ type). The table in docs/faults.md lists the same rows. The memory a workload is
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 from pathlib import Path
 
@@ -23,9 +21,9 @@ import yaml
 
 import mcdesign
 import mcdesign.sweeps
-from mcdesign.cli import main
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.results import write_dataset
+from tests.conftest import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "mcdesign" / "configs"
@@ -43,12 +41,10 @@ def sixteen_gib(monkeypatch):
     monkeypatch.setattr(mcdesign.sweeps, "memory_bytes", lambda: (MACHINE_BYTES, "RAM"))
 
 
-def run_cli(argv) -> tuple[int, list[str]]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    lines = [ln for ln in err.getvalue().splitlines() if ln.strip() and "Failed to import" not in ln]
-    return rc, lines
+def run_cli_lines(argv) -> tuple[int, list[str]]:
+    """The exit code and the non-empty stderr lines of ``mcdesign ARGV`` (in-process)."""
+    rc, _, err = run_cli(argv)
+    return rc, [ln for ln in err.splitlines() if ln.strip() and "Failed to import" not in ln]
 
 
 def _grid_config(tmp: Path, sizes: list[int]) -> Path:
@@ -220,7 +216,7 @@ CLI_CASES = [
 
 @pytest.mark.parametrize("build, rc, text", [c[1:] for c in CLI_CASES], ids=[c[0] for c in CLI_CASES])
 def test_cli_refuses_with_one_line(tmp_path, build, rc, text):
-    got, lines = run_cli(build(tmp_path))
+    got, lines = run_cli_lines(build(tmp_path))
     assert got == rc, lines
     assert len(lines) == 1 and lines[0].startswith("mcdesign: ") and text in lines[0], lines
     assert "internal error" not in lines[0]

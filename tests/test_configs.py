@@ -9,8 +9,6 @@ model and command, so that configs of the same model share shapes and therefore 
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
@@ -18,10 +16,10 @@ import numpy as np
 import pytest
 import yaml
 
-from mcdesign.cli import main
 from mcdesign.config import load_yaml, validate_config
 from mcdesign.registry import model_of
 from mcdesign.results import read_dataset
+from tests.conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO / "configs").glob("*.yaml"))
@@ -80,13 +78,6 @@ def overrides(cfg: dict, command: str) -> list[str]:
     if "design" in cfg:
         sets += TINY[(model, "design")]
     return sets
-
-
-def run_cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _written(folder: Path, pattern: str) -> list[Path]:

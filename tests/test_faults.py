@@ -8,9 +8,7 @@ and exit code 2 before any computation. ``docs/faults.md`` tabulates the cases.
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 import os
 import shutil
@@ -27,13 +25,13 @@ import pytest
 import yaml
 
 import mcdesign
-from mcdesign.cli import main
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.monospinner.study import MonospinnerStudy
 from mcdesign.results import load_npz, read_dataset, save_npz
 from tests.conftest import FOUR_DEVICES_XLA_FLAGS
 from mcdesign.sweeps import Grid, OutputLock, check_workload, config_hash
 from mcdesign.logs import configure
+from tests.conftest import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
@@ -49,13 +47,6 @@ def _config(**sweep) -> dict:
     return cfg
 
 
-def run_cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
-
-
 def _lines(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if ln.strip()]
 
@@ -64,6 +55,22 @@ def _cli_proc(args, env_extra=None) -> subprocess.Popen:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", **(env_extra or {})}
     return subprocess.Popen([sys.executable, "-m", "mcdesign", *map(str, args)], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT)
+
+
+def _wait_until_handled(pid: int, signum: int, timeout: float = 30.0) -> None:
+    """Wait until process ``pid`` catches ``signum`` (its bit in /proc/PID/status ``SigCgt``). Python installs no
+    SIGTERM handler of its own, so for SIGTERM this is the moment ``mcdesign`` starts to import: a signal sent
+    before it reaches the interpreter's own startup, which no program can handle, not the command's."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            return
+        caught = next((int(ln.split()[1], 16) for ln in status.splitlines() if ln.startswith("SigCgt:")), 0)
+        if caught >> (int(signum) - 1) & 1:
+            return
+        time.sleep(0.01)
 
 
 def assert_same(a, b, exact: bool = True):
@@ -158,11 +165,13 @@ def test_sigterm_in_a_stage_releases_the_lock_and_resumes_identically(ref, tmp_p
 @pytest.mark.parametrize("signum,delay", [(signal.SIGINT, 0.3), (signal.SIGINT, 1.0), (signal.SIGINT, 2.0),
                                           (signal.SIGTERM, 0.6)], ids=["INT-0.3s", "INT-1s", "INT-2s", "TERM-0.6s"])
 def test_signal_during_startup_is_one_line(ref, tmp_path, signum, delay):
-    """A signal while the command imports and loads its config: one line, exit 128 + signal, and no results
-    (never a traceback, never a run that goes on)."""
+    """A signal while the command imports and loads its config (``delay`` after the command's own startup
+    handlers are in place): one line, exit 128 + signal, and no results (never a traceback, never a run that goes
+    on)."""
     path, _, _ = ref
     out = tmp_path / "run"
     p = _cli_proc(["sweep", path, "--out", out])
+    _wait_until_handled(p.pid, signal.SIGTERM)  # the interpreter has reached mcdesign's first line
     time.sleep(delay)
     p.send_signal(signum)
     text = p.communicate(timeout=300)[0].decode()

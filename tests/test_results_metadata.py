@@ -7,8 +7,6 @@ and corrupt results."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import sys
@@ -19,11 +17,10 @@ import xarray as xr
 
 import mcdesign
 from mcdesign.cf import CONVENTIONS, missing_attributes
-from mcdesign.cli import main
 from mcdesign.config import ConfigError
 from mcdesign.monospinner.hover import HOVER_REASONS
 from mcdesign.sweeps import PROVENANCE_PACKAGES, Axis, Stage, git_commit, run_sweep
-from tests.conftest import REPO, cf_check
+from tests.conftest import REPO, cf_check, run_cli
 
 SMOKE_MC = REPO / "tests" / "configs" / "smoke_mc.yaml"
 CHEAP = ["montecarlo.vehicles=4", "montecarlo.duration_s=0.3"]
@@ -33,13 +30,6 @@ PROVENANCE = ("mcdesign_version", "git_commit", "jax_version", "jaxlib_version",
 # A 2 x 3 grid of which the x = -0.2 m column has no hover solution (Fig. 6), so no Monte Carlo
 PARTIAL = CHEAP + ["design.x=[-0.36,-0.2]", "design.y=[-0.08,0.0]", "design.resolution=0.08"]
 COUNTS = ("failures", "nonfinite", "inertia_draws_nonphysical")
-
-
-def run_cli(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _one_line(err: str) -> str:

@@ -11,9 +11,7 @@ a second identical process would compile anyway.
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 import shutil
 
@@ -26,11 +24,10 @@ from scipy import ndimage
 
 import mcdesign
 from mcdesign.monospinner import study as sweep
-from mcdesign.cli import main
 from mcdesign.config import load_yaml
 from mcdesign.results import load_npz, read_dataset, save_npz
 from mcdesign.sweeps import CheckpointStore, config_hash
-from tests.conftest import PAPER_CONFIG, REPO
+from tests.conftest import PAPER_CONFIG, REPO, run_cli
 from tests.monospinner.test_saturation import scipy_reference
 
 FIG6_CONFIG = REPO / "configs" / "fig6_saturation.yaml"
@@ -98,13 +95,6 @@ def coarse_cfg() -> dict:
 def write_cfg(cfg: dict, path):
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path
-
-
-def run_cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
 
 
 def assert_identical(a: xr.Dataset, b: xr.Dataset):
