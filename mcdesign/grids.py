@@ -40,7 +40,7 @@ from .config import ConfigError, ConfigModel, apply_overrides, described, valida
 from .plots import heatmap, line_plot, save_figure
 from .sweeps import Axis, Grid, Stage
 
-__all__ = ["AxisSpec", "GridStudy", "axis_units", "dim_name", "stepped_values", "decimals", "PREFERRED_VARIABLES"]
+__all__ = ["AxisSpec", "GridStudy", "axis_units", "dim_name", "stepped_count", "stepped_values", "decimals", "PREFERRED_VARIABLES"]
 
 MAX_GROUPS = 100_000
 """The most combinations of ``grid`` values one sweep takes (each is a validated config and a study)."""
@@ -128,13 +128,18 @@ def decimals(x: float) -> int:
     return len(text.split(".")[1]) if "." in text else 0
 
 
+def stepped_count(start: float, stop: float, step: float) -> int:
+    """How many values ``start + step k`` (``k = 0, 1, ...``) lie up to ``stop``, which counts when it falls on the
+    grid to 1e-9 of a step; nothing is allocated, so a size can be checked before the values are made."""
+    return int(np.floor((stop - start) / step + 1e-9)) + 1
+
+
 def stepped_values(start: float, stop: float, step: float) -> np.ndarray:
     """``start + step k`` for ``k = 0, 1, ...`` up to ``stop`` (included when it falls on the grid, to 1e-9 of a
     step), each rounded to the decimals of ``start`` and ``step``: the values a user types (``-0.04``, not
     ``-0.03999999999999998``), so that ``ds.sel(y=-0.04)`` finds them. Without rounding (beyond 15 decimals)
     the values are the plain products."""
-    n = int(np.floor((stop - start) / step + 1e-9)) + 1
-    values = start + step * np.arange(n)
+    values = start + step * np.arange(stepped_count(start, stop, step))
     d = max(decimals(start), decimals(step))
     return np.round(values, d) if d <= 15 else values
 

@@ -19,7 +19,7 @@ import pydantic
 from pydantic import Field
 
 from ..config import ConfigError, ConfigModel, Seed, described
-from ..grids import AxisSpec, stepped_values
+from ..grids import AxisSpec, stepped_count, stepped_values
 from .dynamics import ModelOptions
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
 
@@ -394,17 +394,13 @@ class DesignConfig(Block):
         return self
 
     @staticmethod
-    def _count(lo: float, hi: float, res: float) -> int:
-        return int(np.floor((hi - lo) / res + 1e-9)) + 1
-
-    @classmethod
-    def _axis(cls, lo: float, hi: float, res: float) -> np.ndarray:
+    def _axis(lo: float, hi: float, res: float) -> np.ndarray:
         return stepped_values(lo, hi, res)
 
     def counts_at(self, resolution: float) -> tuple[int, int]:
         """``(nx, ny)``: how many grid values the box has along x and y every ``resolution`` [m] (nothing is
         allocated, so a size can be checked before the grid is made)."""
-        return self._count(self.x[0], self.x[1], resolution), self._count(self.y[0], self.y[1], resolution)
+        return stepped_count(self.x[0], self.x[1], resolution), stepped_count(self.y[0], self.y[1], resolution)
 
     @property
     def x_values(self) -> np.ndarray:
