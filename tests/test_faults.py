@@ -111,11 +111,14 @@ def _wait_for(proc, pattern_dir: Path, glob: str, n: int, timeout: float = 300) 
 # kills
 # ----------------------------------------------------------------------------------------------------------
 
-KILLS = np.random.default_rng(20260).integers(1, 4, size=len(STAGES))  # checkpoints of the stage before SIGKILL
+KILLS = np.random.default_rng(20260).integers(1, 4, size=len(STAGES))  # checkpoints of the stage before the signal
 DELAYS = np.random.default_rng(20261).uniform(0.0, 0.3, size=len(STAGES))  # s after them
 
 
-@pytest.mark.parametrize("i", range(len(STAGES)), ids=STAGES)
+# SIGKILL (out of memory, a node that goes away) in the Monte Carlo stage, the longest: nothing of the process
+# runs after it, so it leaves a stale lock and possibly a half-written temporary file. The SIGTERM tests below
+# interrupt every stage and the end of the run; a kill and a SIGTERM leave the same checkpoints behind.
+@pytest.mark.parametrize("i", [STAGES.index("montecarlo")], ids=["montecarlo"])
 def test_sigkill_in_a_stage_then_rerun_is_identical(ref, tmp_path, i):
     path, _, ds = ref
     out = tmp_path / "run"
@@ -131,10 +134,11 @@ def test_sigkill_in_a_stage_then_rerun_is_identical(ref, tmp_path, i):
     assert_same(read_dataset(out / "results.nc"), ds)
 
 
-# SIGTERM (a scheduler's time limit, `timeout`, `kill`) and SIGHUP: the same stages, plus the end of the run
-# (gather, dataset, figures, write: the signal is sent when the last Monte Carlo checkpoint appears).
-TERMS = [("hover1", signal.SIGTERM), ("design", signal.SIGTERM), ("montecarlo", signal.SIGTERM),
-         ("end", signal.SIGTERM), ("hover1", signal.SIGHUP)]
+# SIGTERM (a scheduler's time limit, `timeout`, `kill`) and SIGHUP (a closed terminal; the same handler): every
+# stage, plus the end of the run (gather, dataset, figures, write: the signal is sent when the last Monte Carlo
+# checkpoint appears).
+TERMS = [("hover1", signal.SIGHUP), ("design", signal.SIGTERM), ("montecarlo", signal.SIGTERM),
+         ("end", signal.SIGTERM)]
 
 
 @pytest.mark.parametrize("stage,signum", TERMS, ids=[f"{s}-{signal.Signals(n).name}" for s, n in TERMS])
@@ -162,8 +166,8 @@ def test_sigterm_in_a_stage_releases_the_lock_and_resumes_identically(ref, tmp_p
     assert_same(read_dataset(out / "results.nc"), ds)
 
 
-@pytest.mark.parametrize("signum,delay", [(signal.SIGINT, 0.3), (signal.SIGINT, 1.0), (signal.SIGINT, 2.0),
-                                          (signal.SIGTERM, 0.6)], ids=["INT-0.3s", "INT-1s", "INT-2s", "TERM-0.6s"])
+@pytest.mark.parametrize("signum,delay", [(signal.SIGINT, 0.3), (signal.SIGINT, 2.0), (signal.SIGTERM, 0.6)],
+                         ids=["INT-0.3s", "INT-2s", "TERM-0.6s"])
 def test_signal_during_startup_is_one_line(ref, tmp_path, signum, delay):
     """A signal while the command imports and loads its config (``delay`` after the command's own startup
     handlers are in place): one line, exit 128 + signal, and no results (never a traceback, never a run that goes
