@@ -24,6 +24,7 @@ persistent compilation cache is on (:mod:`mcdesign.cache`; ``MCDESIGN_CACHE=0`` 
 import importlib as _importlib
 import importlib.util as _importlib_util
 import os as _os
+from typing import TYPE_CHECKING as _TYPE_CHECKING, Any as _Any
 
 from . import interrupts as _interrupts
 
@@ -45,13 +46,27 @@ _apply_on_jax_import()
 __all__ = ["__version__", "load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot",
            "example_config", "example_configs", "ConfigError"]
 
+if _TYPE_CHECKING:  # the signatures type checkers see; at run time the names load in __getattr__
+    from .api import (
+        analyze,
+        example_config,
+        example_configs,
+        load_config,
+        open_results,
+        optimize,
+        plot,
+        simulate,
+        sweep,
+    )
+    from .config import ConfigError
+
 #: The public names and the submodule each is loaded from on first use.
 _HOMES = {**{name: "api" for name in ("load_config", "analyze", "sweep", "simulate", "optimize", "open_results",
                                       "plot", "example_config", "example_configs")},
           "ConfigError": "config"}
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> _Any:
     """The public API names (loaded from their module on first use), and submodules not yet imported."""
     if name in _HOMES:
         value = getattr(_importlib.import_module(f".{_HOMES[name]}", __name__), name)
@@ -62,5 +77,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def __dir__():
+def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))

@@ -10,20 +10,27 @@ from __future__ import annotations
 import os
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 
 from .config import ConfigError, ConfigModel, ResultsError, apply_overrides, load_yaml, validate_config
 from .grids import GridStudy, plot_grid
 from .models import ModelSpec
-from .registry import MODELS, model_of, model_spec
+from .registry import MODELS, model_of, model_spec, spec_of
 from .results import read_dataset
 from .sweeps import check_output_folder, run_sweep
 from .timing import Timer
 
+if TYPE_CHECKING:
+    import xarray as xr
+
 __all__ = ["load_config", "analyze", "sweep", "simulate", "optimize", "open_results", "plot", "example_config",
            "example_configs"]
 
-ConfigLike = str | os.PathLike | Mapping | ConfigModel
+PathLike = str | os.PathLike[str]
+"""A file or folder name: a string or a :class:`pathlib.Path`."""
+
+ConfigLike = PathLike | Mapping[str, Any] | ConfigModel
+"""A config: the path of a YAML file, its content as a mapping, or a config returned by :func:`load_config`."""
 
 
 def example_configs() -> list[str]:
@@ -60,10 +67,10 @@ def load_config(source: ConfigLike, overrides: Iterable[str] = ()) -> ConfigMode
 
 def _resolve(config: ConfigLike, overrides: Iterable[str]) -> tuple[ModelSpec, ConfigModel]:
     cfg = load_config(config, overrides)
-    return model_spec(cfg.model), cfg
+    return spec_of(cfg), cfg
 
 
-def _offered(spec: ModelSpec, command: str):
+def _offered(spec: ModelSpec, command: str) -> Callable[..., Any]:
     fn = getattr(spec, command)
     if fn is None:
         offered = [c for c in ("analyze", "sweep", "simulate", "optimize")
@@ -72,7 +79,7 @@ def _offered(spec: ModelSpec, command: str):
     return fn
 
 
-def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
+def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict[str, Any]:
     """One design's report (Monospinner: hover (11)-(12), equilibrium (27), A_c/B_c (43), eigenvalues,
     controllability (35)-(39), LQR gain (44) and, with a ``noise`` block, the saturation probability
     (46)-(54)), as JSON-able data."""
@@ -80,9 +87,10 @@ def analyze(config: ConfigLike, overrides: Iterable[str] = ()) -> dict:
     return _offered(spec, "analyze")(cfg)
 
 
-def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = (),
+def sweep(config: ConfigLike, *, out: PathLike | None = None, overrides: Iterable[str] = (),
           resume: bool = True, record: int = 0, progress: bool = True, timer: Timer | None = None,
-          per_vehicle: bool = False, force: bool = False, break_lock: bool = False, command: str | None = None):
+          per_vehicle: bool = False, force: bool = False, break_lock: bool = False,
+          command: str | None = None) -> xr.Dataset:
     """Evaluate the config's grid study and return its ``xarray.Dataset``.
 
     With ``out``: checkpoints in ``OUT/checkpoints`` (a rerun continues; a folder holding another config's
@@ -104,14 +112,14 @@ def sweep(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides
     if command is None:
         command = _call_text("sweep", config, out=out, overrides=list(overrides), resume=resume, record=record,
                              per_vehicle=per_vehicle, force=force, break_lock=break_lock)
-    return run_sweep(study, out, restart=not resume, record=record, progress=progress, timer=timer, force=force,
+    return run_sweep(study, None if out is None else os.fspath(out), restart=not resume, record=record, progress=progress, timer=timer, force=force,
                      break_lock=break_lock, command=command)
 
 
-_DEFAULTS = {"out": None, "overrides": [], "resume": True, "record": 0, "per_vehicle": False, "force": False, "break_lock": False}
+_DEFAULTS: dict[str, Any] = {"out": None, "overrides": [], "resume": True, "record": 0, "per_vehicle": False, "force": False, "break_lock": False}
 
 
-def _call_text(function: str, config: ConfigLike, **arguments) -> str:
+def _call_text(function: str, config: ConfigLike, **arguments: Any) -> str:
     """An API call as Python text: ``mcdesign.FUNCTION('CONFIG', NAME=VALUE, ...)`` with the arguments that differ
     from their defaults (a config given as data shows as ``<dict>`` or ``<MonospinnerConfig>``: the results hold
     it in full as ``config_yaml``)."""
@@ -121,10 +129,10 @@ def _call_text(function: str, config: ConfigLike, **arguments) -> str:
     return f"mcdesign.{function}({', '.join([source, *given])})"
 
 
-def _study_options(spec: ModelSpec, **options) -> dict:
+def _study_options(spec: ModelSpec, **options: bool) -> dict[str, bool]:
     """The options set (true) among ``options``, checked against what the model's study takes
     (``ModelSpec.study_options``)."""
-    chosen = {k: v for k, v in options.items() if v}
+    chosen: dict[str, bool] = {k: v for k, v in options.items() if v}
     for k in chosen:
         if k not in spec.study_options:
             flag = "--" + k.replace("_", "-")
@@ -132,22 +140,22 @@ def _study_options(spec: ModelSpec, **options) -> dict:
     return chosen
 
 
-def simulate(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
+def simulate(config: ConfigLike, *, out: PathLike | None = None, overrides: Iterable[str] = ()) -> dict[str, Any]:
     """The model's closed-loop scenarios (Monospinner: the Fig. 8 reference step and the Fig. 9 hand launch);
     returns a JSON-able summary; time-history figures go to ``out`` when given."""
     spec, cfg = _resolve(config, overrides)
     run = _offered(spec, "simulate")
-    return run(cfg, None if out is None else check_output_folder(out, entries={}))
+    return run(cfg, None if out is None else check_output_folder(os.fspath(out), entries={}))
 
 
-def optimize(config: ConfigLike, *, out: str | os.PathLike | None = None, overrides: Iterable[str] = ()) -> dict:
+def optimize(config: ConfigLike, *, out: PathLike | None = None, overrides: Iterable[str] = ()) -> dict[str, Any]:
     """Gradient-based design optimization (optax) of the config's ``optimize:`` variables; returns the summary."""
     spec, cfg = _resolve(config, overrides)
     run = _offered(spec, "optimize")
-    return run(cfg, None if out is None else check_output_folder(out, entries={}))
+    return run(cfg, None if out is None else check_output_folder(os.fspath(out), entries={}))
 
 
-def open_results(path: str | os.PathLike):
+def open_results(path: PathLike) -> xr.Dataset:
     """A sweep's results (``DIR`` or ``DIR/results.nc``) as an ``xarray.Dataset``."""
     p = Path(path)
     if p.is_dir():
@@ -157,7 +165,7 @@ def open_results(path: str | os.PathLike):
     return read_dataset(p)
 
 
-def _dim_of(ds, option: str, name: str | None) -> str | None:
+def _dim_of(ds: xr.Dataset, option: str, name: str | None) -> str | None:
     """The dim ``name`` of ``ds``, given as a dim or as the dotted ``grid:`` path of one (its coordinate's
     ``grid_path``); a :class:`ConfigError` naming ``option`` when there is none."""
     if name is None or name in ds.dims:
@@ -168,7 +176,7 @@ def _dim_of(ds, option: str, name: str | None) -> str | None:
     raise ConfigError(option, f"no dim {name!r} in these results (dims: {', '.join(map(str, ds.dims))})")
 
 
-def plot(results: Any, out: str | os.PathLike | None = None, *, x: str | None = None, y: str | None = None,
+def plot(results: PathLike | xr.Dataset, out: PathLike | None = None, *, x: str | None = None, y: str | None = None,
          facet: str | None = None) -> list[Path]:
     """Redraw the figures of a sweep (a results folder, file or Dataset) into ``out`` (default: the folder).
     ``x``, ``y``, ``facet`` (dim names, or the dotted ``grid:`` paths of them) draw the generic N-D heatmaps of
@@ -200,7 +208,7 @@ def plot(results: Any, out: str | os.PathLike | None = None, *, x: str | None = 
     return made
 
 
-def _check_results(ds, source: str) -> None:
+def _check_results(ds: xr.Dataset, source: str) -> None:
     """Refuse (a :class:`ResultsError` naming ``source``) a Dataset that is not a sweep's results: the
     ``model`` (a known one) and ``config_yaml`` attributes that every sweep writes, and at least one variable."""
     for attr in ("model", "config_yaml"):

@@ -23,6 +23,7 @@ import json
 import logging
 import os
 from pathlib import Path
+from types import ModuleType
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +31,8 @@ from jax import export
 
 from .results import atomic_write_bytes
 
+jax_compilation_cache: ModuleType | None
+jax_config_states: ModuleType | None
 try:  # not public API: without them JAX's cache runs unverified and only TRACE_FLAGS enter the program key
     from jax._src import compilation_cache as jax_compilation_cache, config as jax_config_states
 except ImportError:  # pragma: no cover - another JAX layout
@@ -74,7 +77,7 @@ def enable_compilation_cache() -> Path | None:
     if os.environ.get("MCDESIGN_CACHE", "1") == "0":
         return None
     install_verified_compilation_cache()
-    current = jax.config.jax_compilation_cache_dir
+    current = _configured_cache_dir()
     if current:
         return Path(current)
     path = cache_directory()
@@ -89,6 +92,11 @@ def enable_compilation_cache() -> Path | None:
 
 
 # --- JAX's persistent compilation cache ------------------------------------------------------------------------
+
+def _configured_cache_dir() -> str | None:
+    """JAX's ``jax_compilation_cache_dir`` setting (a dynamic attribute of ``jax.config``, hence ``getattr``)."""
+    return getattr(jax.config, "jax_compilation_cache_dir")
+
 
 def _compilation_cache_module():
     """JAX's compilation-cache module (``jax._src.compilation_cache``), or None where this JAX has none of the
@@ -207,7 +215,7 @@ def install_verified_compilation_cache() -> bool:
                 return cache, where
             return VerifiedCompilationCache(cache), where
 
-        get_file_cache.mcdesign_verified = True
+        setattr(get_file_cache, "mcdesign_verified", True)
         compilation_cache.get_file_cache = get_file_cache
     current = compilation_cache._cache
     if current is not None and not isinstance(current, VerifiedCompilationCache):
@@ -251,9 +259,10 @@ def trace_flags() -> tuple[tuple[str, str], ...]:
     ...)."""
     flags: dict[str, str] = {}
     try:
-        flags.update((name, _stable_repr(value)) for name, value in
-                     zip(jax_config_states.trace_context_names(), jax_config_states.trace_context())
-                     if name != "axis_env_state")
+        if jax_config_states is not None:
+            flags.update((name, _stable_repr(value)) for name, value in
+                         zip(jax_config_states.trace_context_names(), jax_config_states.trace_context())
+                         if name != "axis_env_state")
     except Exception as e:  # noqa: BLE001 - another JAX version: the listed flags still count
         logger.debug("JAX's trace context unavailable (%s)", e)
     values = jax.config.values
@@ -266,7 +275,7 @@ def trace_flags() -> tuple[tuple[str, str], ...]:
 def programs_directory() -> Path | None:
     """The folder of the lowered programs: ``programs`` beside mcdesign's ``jax`` compilation cache, or
     ``mcdesign-programs`` inside a cache folder chosen through JAX; None when the cache is off."""
-    current = jax.config.jax_compilation_cache_dir
+    current = _configured_cache_dir()
     if os.environ.get("MCDESIGN_CACHE", "1") == "0" or not current:
         return None
     return Path(current).parent / "programs" if Path(current).name == "jax" else Path(current) / "mcdesign-programs"

@@ -33,10 +33,10 @@ __all__ = ["main", "build_parser"]
 def cmd_analyze(args) -> int:
     from . import api
     from .metrics import to_jsonable
-    from .registry import model_spec
+    from .registry import spec_of
 
     cfg = api.load_config(args.config, args.set)
-    spec = model_spec(cfg.model)
+    spec = spec_of(cfg)
     out = api.analyze(cfg)
     if args.json:
         print(json.dumps(to_jsonable(out)))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import os
 import re
 import types
 import typing
@@ -18,14 +19,13 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated, Any, Mapping, TypeVar
 
-import numpy as np
 import pydantic
 import yaml
-from pydantic_core import PydanticUndefined
+from pydantic_core import ErrorDetails, PydanticUndefined
 
 __all__ = ["ConfigError", "ResultsError", "OutputError", "ConfigModel", "Seed", "SEED_MAX", "load_yaml",
            "parse_scalar", "apply_overrides", "validate_config", "field_name", "keys_at", "unknown_key_message",
-           "check_keys", "get_number", "get_array", "get_int", "get_bool", "described"]
+           "described"]
 
 
 class ConfigError(ValueError):
@@ -61,7 +61,9 @@ _Loader.add_implicit_resolver(
 )
 
 
-def load_yaml(path: str | Path) -> dict:
+def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The mapping at the top of the YAML file ``path`` (``1e-5`` read as a float); a missing file, invalid YAML
+    or another top level is a :class:`ConfigError` naming the file."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(str(path), "config file not found")
@@ -72,86 +74,6 @@ def load_yaml(path: str | Path) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(str(path), "top level must be a mapping")
     return data
-
-
-def check_keys(block: Any, field: str, allowed, required=()) -> dict:
-    """``block`` must be a mapping with keys from ``allowed`` including all of ``required``."""
-    if not isinstance(block, dict):
-        raise ConfigError(field, f"must be a mapping, got {type(block).__name__}")
-    for key in block:
-        if key not in allowed:
-            raise ConfigError(f"{field}.{key}" if field else str(key), unknown_key_message(key, allowed))
-    for key in required:
-        if key not in block:
-            raise ConfigError(f"{field}.{key}" if field else key, "missing required key")
-    return block
-
-
-def _lookup(block: dict, key: str, field: str, default):
-    """``(dotted name, value)``: the configured value, else ``default``; a missing key without default is an error."""
-    name = f"{field}.{key}" if field else key
-    if key not in block:
-        if default is None:
-            raise ConfigError(name, "missing required key")
-        return name, default
-    return name, block[key]
-
-
-def get_number(block: dict, key: str, field: str, *, default=None, positive=False, nonnegative=False,
-               minimum=None, maximum=None) -> float:
-    name, v = _lookup(block, key, field, default)
-    if key not in block:
-        return float(v)
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(name, f"must be a number, got {v!r}")
-    v = float(v)
-    if not np.isfinite(v):
-        raise ConfigError(name, f"must be finite, got {v}")
-    if positive and v <= 0:
-        raise ConfigError(name, f"must be positive, got {v}")
-    if nonnegative and v < 0:
-        raise ConfigError(name, f"must be non-negative, got {v}")
-    if minimum is not None and v < minimum:
-        raise ConfigError(name, f"must be >= {minimum}, got {v}")
-    if maximum is not None and v > maximum:
-        raise ConfigError(name, f"must be <= {maximum}, got {v}")
-    return v
-
-
-def get_int(block: dict, key: str, field: str, *, default=None, minimum=None) -> int:
-    name, v = _lookup(block, key, field, default)
-    if key not in block:
-        return int(v)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(name, f"must be an integer, got {v!r}")
-    if minimum is not None and v < minimum:
-        raise ConfigError(name, f"must be >= {minimum}, got {v}")
-    return v
-
-
-def get_bool(block: dict, key: str, field: str, *, default: bool) -> bool:
-    name = f"{field}.{key}" if field else key
-    v = block.get(key, default)
-    if not isinstance(v, bool):
-        raise ConfigError(name, f"must be true or false, got {v!r}")
-    return v
-
-
-def get_array(block: dict, key: str, field: str, shape: tuple, *, default=None) -> np.ndarray:
-    name = f"{field}.{key}" if field else key
-    if key not in block:
-        if default is None:
-            raise ConfigError(name, "missing required key")
-        return np.asarray(default, dtype=float)
-    try:
-        a = np.asarray(block[key], dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(name, f"must be a numeric array of shape {shape}") from None
-    if a.shape != tuple(shape):
-        raise ConfigError(name, f"must have shape {tuple(shape)}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ConfigError(name, "must be finite")
-    return a
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -259,7 +181,7 @@ def keys_at(model: type[pydantic.BaseModel], loc: Iterable) -> set[str]:
     return {k for tp in current for t in _alternatives(tp) if _is_model(t) for k in _keys_of(t)}
 
 
-def _message(err: dict, model: type[pydantic.BaseModel]) -> str:
+def _message(err: ErrorDetails, model: type[pydantic.BaseModel]) -> str:
     kind, msg = err["type"], err["msg"]
     if kind == "missing":
         return "missing required key"

@@ -35,7 +35,7 @@ from .integrate import rk4
 
 PyTree = Any
 State = PyTree  # the plant's continuous state (a pytree of arrays)
-Time = Float[Array, ""]  # s
+Time = Float[Array, ""] | float  # s
 
 __all__ = ["Plant", "Controller", "Scenario", "RolloutResult", "rollout", "vehicle_keys", "monte_carlo"]
 
@@ -76,10 +76,17 @@ class Scenario(Protocol):
     ``record_every`` (control steps between recorded samples).
     """
 
-    dt: float
-    n_steps: int
-    substeps: int
-    record_every: int
+    @property
+    def dt(self) -> float: ...
+
+    @property
+    def n_steps(self) -> int: ...
+
+    @property
+    def substeps(self) -> int: ...
+
+    @property
+    def record_every(self) -> int: ...
 
     def initial_state(self, plant_params: PyTree, key: PRNGKeyArray) -> State:
         """The initial state when no explicit ``x0`` is given."""

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from .config import ConfigError
+from .config import ConfigError, ConfigModel
 from .hexarotor import MODEL as HEXAROTOR
 from .models import ModelSpec
 from .monospinner import MODEL as MONOSPINNER
 from .quadrotor import MODEL as QUADROTOR
 
-__all__ = ["MODELS", "DEFAULT_MODEL", "model_spec", "model_of"]
+__all__ = ["MODELS", "DEFAULT_MODEL", "model_spec", "model_of", "spec_of"]
 
 MODELS: dict[str, ModelSpec] = {m.name: m for m in (MONOSPINNER, QUADROTOR, HEXAROTOR)}
 DEFAULT_MODEL = MONOSPINNER.name
@@ -23,6 +23,15 @@ def model_spec(name: Any) -> ModelSpec:
     return MODELS[name]
 
 
-def model_of(data: Mapping) -> ModelSpec:
+def model_of(data: Mapping[str, Any]) -> ModelSpec:
     """The model of a raw config mapping (``model:``, default the Monospinner)."""
     return model_spec(data.get("model", DEFAULT_MODEL))
+
+
+def spec_of(config: ConfigModel) -> ModelSpec:
+    """The model of a validated config: the :class:`ModelSpec` whose ``schema`` it is an instance of."""
+    for spec in MODELS.values():
+        if isinstance(config, spec.schema):
+            return spec
+    raise ConfigError("config", f"{type(config).__name__} is not the config of a known model (known: "
+                      f"{', '.join(MODELS)})")
