@@ -116,9 +116,11 @@ class AxisSpec(ConfigModel):
     def grid_values(self) -> np.ndarray:
         if self.values is not None:
             return np.asarray(self.values)
+        assert self.start is not None and self.stop is not None  # the validator's start/stop form
         if self.num is not None:
             f = np.geomspace if self.log else np.linspace
             return f(self.start, self.stop, self.num)
+        assert self.step is not None
         return stepped_values(self.start, self.stop, self.step)
 
 

@@ -4,7 +4,7 @@ host-side report for ``mcdesign analyze``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -60,7 +60,7 @@ def report(d: NominalDesign) -> dict:
     """The JSON report of ``mcdesign analyze`` (host side, float64 numbers)."""
     h, eq, lin = d.hover, d.eq, d.lin
     ok = bool(h.ok)
-    out = {"hover_ok": ok}
+    out: dict[str, Any] = {"hover_ok": ok}
     if not ok:
         out["reason"] = HOVER_REASONS[int(h.code)]
         out["hover_candidate"] = {"omega_bar_BE_B": _tolist(h.omega_BE_B), "f_bar": float(h.f),

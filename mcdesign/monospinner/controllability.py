@@ -52,7 +52,7 @@ def pbh_test(A, B, *, rank_tol: float | None = None, stability_margin: float = 1
     B = np.asarray(B, dtype=np.float64).reshape(A.shape[0], -1)
     tol = RANK_TOL[np.dtype("float64")] if rank_tol is None else rank_tol
     n = A.shape[0]
-    scale = max(np.linalg.norm(np.hstack([A, B]), 2), 1e-300)
+    scale = max(float(np.linalg.norm(np.hstack([A, B]), 2)), 1e-300)
     ev = _cluster(np.linalg.eigvals(A), 1e-4 * scale)
     sig = np.array([np.linalg.svd(np.hstack([lam * np.eye(n) - A, B]), compute_uv=False)[-1] for lam in ev]) / scale
     passes = sig > tol

@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -164,6 +165,7 @@ class Problem:
     def terms(self, x) -> dict:
         """Every term at physical design values ``x`` (d,). Non-hovering designs give ``valid = False``."""
         s = self.setup
+        assert s.noise is not None  # make_problem refuses a config without a noise block
         p = self.params(x)
         d = design(p, s.control["lqr_costs"], s.opts)
         h = d.hover
@@ -226,8 +228,8 @@ class Compiled:
     """The jitted, vmapped functions of one problem (compile once, share everywhere)."""
 
     problem: Problem
-    value_and_grad: object  # (u (B, d), w (2,)) -> ((loss (B,), terms), grad (B, d))
-    adam: object
+    value_and_grad: Callable[..., Any]  # (u (B, d), w (2,)) -> ((loss (B,), terms), grad (B, d))
+    adam: optax.GradientTransformation
 
     @classmethod
     def of(cls, problem: Problem, learning_rate, iterations: int):
@@ -303,7 +305,7 @@ def optimize(comp: Compiled, u0, weights, iterations: int, *, verbose: bool = Fa
     scale = np.ones(B)
     best_loss = np.full(B, np.inf)
     best_u = u_trial.copy()
-    path = {"u": [], "loss": [], "accepted": [], "terms": []}
+    path: dict[str, list] = {"u": [], "loss": [], "accepted": [], "terms": []}
     evals = 0
     for it in range(iterations + 1):
         (val, t), g = comp.value_and_grad(jnp.asarray(u_trial), w)

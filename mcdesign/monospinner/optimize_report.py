@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -164,15 +165,17 @@ def plot_paths(out: Path, panels: list, paths_xy: list, best_xy, chosen_xy, grid
 
 
 def _heatmaps(prob: Problem, comp: Compiled, config: MonospinnerConfig, res: dict, x_best, x_ref, names, summary,
-              out: Path) -> None:
+              out: Path | None) -> None:
     """The Fig. 6 (and Monte Carlo) maps in the plane of the varied point with the paths; fills ``summary``."""
     ocfg, dcfg = config.optimize, config.design
+    assert ocfg is not None and dcfg is not None  # run_optimize draws the maps only with both blocks
     hm = ocfg.heatmap
     axes = _electronics_axes(prob, dcfg.vary)
     if axes is None:
         return
     x_slice = x_best if hm.slice == "best" else x_ref
     th = time.time()
+    sat: dict[str, Any]
     if hm.results:
         ds = read_dataset(hm.results)
         sat = {"x": ds["x"].values, "y": ds["y"].values, "log10_p_sat": ds["log10_p_sat"].values,
@@ -227,6 +230,7 @@ def check_workload(config: MonospinnerConfig) -> None:
     the memory (:func:`mcdesign.sweeps.check_memory`): the Fig. 6 heatmap's cells (``optimize.heatmap.resolution``),
     the Monte Carlo map's vehicle-steps, and the steps and vehicles of the objective's and the re-check's runs."""
     ocfg, dcfg = config.optimize, config.design
+    assert ocfg is not None  # make_problem refuses a config without an optimize block
     rate = config.control.rate_hz
     mc, ev, hm = ocfg.montecarlo, ocfg.evaluate, ocfg.heatmap
     uses_mc = ocfg.effective_weights[1] > 0
