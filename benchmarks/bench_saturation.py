@@ -17,16 +17,15 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
-import mcdesign  # noqa: F401
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from mcdesign.config import load_yaml
-from mcdesign.monospinner.schema import parse_design
-from mcdesign.monospinner.analyze import load_setup
-from mcdesign.monospinner.study import _design_fn, make_grid
+import mcdesign
+from mcdesign.monospinner.analysis import design
+from mcdesign.monospinner.analyze import Setup
+from mcdesign.monospinner.study import design_cells_fn
+from mcdesign.monospinner.vehicle import vehicle_with_point
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,21 +68,22 @@ def main():
     args = ap.parse_args()
     dev = jax.devices()[0]
     print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}")
-    cfg = load_yaml(ROOT / "configs" / "fig6_saturation.yaml")
-    cfg["design"]["resolution"] = args.resolution
-    s = load_setup(cfg)
-    dcfg = parse_design(cfg["design"])
-    grid = make_grid(dcfg)
-    n = grid.n if args.cells <= 0 else min(args.cells, grid.n)
+    cfg = mcdesign.load_config(ROOT / "configs" / "fig6_saturation.yaml", [f"design.resolution={args.resolution}"])
+    s = Setup.of(cfg)
+    dcfg = cfg.design
+    X, Y = np.meshgrid(dcfg.x_values, dcfg.y_values)  # cells: the row-major flattening of the (y, x) grid
+    grid_xy = np.stack([X.ravel(), Y.ravel()], axis=1)
+    n_grid = grid_xy.shape[0]
+    n = n_grid if args.cells <= 0 else min(args.cells, n_grid)
     comp, aero = s.vehicle_data
-    print(f"grid: {grid.shape[1]} x {grid.shape[0]} = {grid.n} cells at {args.resolution} m; timing {n} cells")
+    print(f"grid: {X.shape[1]} x {X.shape[0]} = {n_grid} cells at {args.resolution} m; timing {n} cells")
     print(f"{'variant':9} {'dtype':8} {'cells':>8} {'chunk':>6} {'time_s':>9} {'compile_s':>9} {'cells/s':>10}")
     for dt_name in args.dtype:
         dtype = jnp.float32 if dt_name == "float32" else jnp.float64
-        fn = _design_fn(comp, aero, dcfg["vary"], dcfg["z"], s.opts, dtype, s.control, s.noise)
+        fn = design_cells_fn(s, dcfg.vary, dcfg.z, dtype, s.noise)
         chunk = min(args.chunk, n)
         n_chunks = int(np.ceil(n / chunk))
-        xy = np.concatenate([grid.xy[:n], np.repeat(grid.xy[n - 1:n], n_chunks * chunk - n, 0)])
+        xy = np.concatenate([grid_xy[:n], np.repeat(grid_xy[n - 1:n], n_chunks * chunk - n, 0)])
         xs = [jnp.asarray(xy[i * chunk:(i + 1) * chunk], dtype) for i in range(n_chunks)]
         g = jnp.full((chunk, 1, 3), jnp.nan, dtype)
         t0 = time.perf_counter()
@@ -98,18 +98,19 @@ def main():
         print(f"{'mcdesign':9} {dt_name:8} {n:8d} {chunk:6d} {t:9.3f} {comp_s:9.2f} {n / t:10.3e}   "
               f"(hover ok {ok.mean():.2f}, finite log10P {np.isfinite(lp).mean():.2f})", flush=True)
     if args.sample:
-        from mcdesign.monospinner.analysis import design
-        from mcdesign.monospinner.study import _cell_params
+        def cell_design(xy):
+            position = jnp.stack([xy[0], xy[1], jnp.asarray(dcfg.z, xy.dtype)])
+            return design(vehicle_with_point(comp, aero, dcfg.vary, position, jnp.float64), s.control["lqr_costs"],
+                          s.opts)
 
-        single = jax.jit(lambda xy: design(_cell_params(comp, aero, dcfg["vary"], dcfg["z"], xy, jnp.float64),
-                                           s.control["lqr_costs"], s.opts))
+        single = jax.jit(cell_design)
         rng = np.random.default_rng(0)
-        idx = rng.choice(grid.n, size=args.sample, replace=False)
-        single(jnp.asarray(grid.xy[idx[0]]))  # compile
+        idx = rng.choice(n_grid, size=min(args.sample, n_grid), replace=False)
+        single(jnp.asarray(grid_xy[idx[0]]))  # compile
         t0 = time.perf_counter()
         done = 0
         for i in idx:
-            d = single(jnp.asarray(grid.xy[i]))
+            d = single(jnp.asarray(grid_xy[i]))
             if bool(d.hover.ok):
                 scipy_cell(d, s.noise, s.control)
             done += 1

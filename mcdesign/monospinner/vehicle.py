@@ -14,10 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ..config import ConfigError
-
 __all__ = ["VehicleParams", "Components", "vehicle_from_components", "vehicle_with_point", "mass_properties", "PAPER_KEYS",
-           "AERO_KEYS", "vehicle_from_dict", "validate_vehicle"]
+           "vehicle_from_dict"]
 
 
 class VehicleParams(NamedTuple):
@@ -68,9 +66,6 @@ PAPER_KEYS = {
     "max_thrust": "max_thrust",
     "gravity": "gravity",
 }
-# Parameters a components-built vehicle shares with an explicit one (everything but mass, inertia, r_P, n_P).
-AERO_KEYS = ("thrust_coefficient", "torque_to_thrust", "drag_coefficients_B", "propeller_inertia",
-             "motor_time_constant", "max_thrust", "gravity")
 
 
 @jax.tree_util.register_dataclass
@@ -132,7 +127,7 @@ def mass_properties(c: Components):
 def vehicle_from_components(c: Components, aero: dict) -> VehicleParams:
     """VehicleParams of a components model: mass, CoM and inertia computed, r_P re-referenced to the CoM.
 
-    ``aero`` holds the :data:`AERO_KEYS` (scalars or arrays, as in ``paper_vehicle``).
+    ``aero`` holds the :data:`mcdesign.monospinner.schema.AERO_KEYS` (scalars or arrays, as in ``paper_vehicle``).
     """
     m, com, inertia = mass_properties(c)
     dt = c.points.dtype
@@ -163,29 +158,3 @@ def vehicle_from_dict(d: dict, dtype=jnp.float64) -> VehicleParams:
     kw = {field: jnp.asarray(np.asarray(d[key], dtype=float), dtype) for key, field in PAPER_KEYS.items()}
     kw["n_P_B"] = kw["n_P_B"] / jnp.linalg.norm(kw["n_P_B"])
     return VehicleParams(**kw)
-
-
-def validate_vehicle(p: VehicleParams, field: str = "vehicle", *, unit_tol: float = 1e-6) -> None:
-    """Physical sanity checks; raises :class:`mcdesign.config.ConfigError` naming the field."""
-    v = jax.tree.map(np.asarray, p)
-    if not np.isfinite(v.mass) or v.mass <= 0:
-        raise ConfigError(f"{field}.mass", f"must be positive, got {float(v.mass)}")
-    inertia = v.inertia_B
-    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-12):
-        raise ConfigError(f"{field}.inertia_B", "inertia must be symmetric")
-    ev = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
-    if ev[0] <= 0:
-        raise ConfigError(f"{field}.inertia_B", f"inertia must be positive definite (eigenvalues {ev.tolist()})")
-    a, b, c = ev
-    if a + b < c * (1 - 1e-9):
-        raise ConfigError(f"{field}.inertia_B",
-                          f"principal moments {ev.tolist()} violate the triangle inequality (I1 + I2 >= I3)")
-    checks = [("thrust_coefficient", "thrust_coefficient", True), ("torque_to_thrust", "torque_to_thrust", False),
-              ("propeller_inertia", "propeller_inertia", False), ("motor_time_constant", "motor_time_constant", True),
-              ("max_thrust", "max_thrust", True), ("gravity", "gravity", True)]
-    for attr, key, strict in checks:
-        x = float(getattr(v, attr))
-        if not np.isfinite(x) or (x <= 0 if strict else x < 0):
-            raise ConfigError(f"{field}.{key}", f"must be {'positive' if strict else 'non-negative'}, got {x}")
-    if np.any(v.drag_B < 0) or not np.all(np.isfinite(v.drag_B)):
-        raise ConfigError(f"{field}.drag_coefficients_B", f"must be non-negative, got {v.drag_B.tolist()}")
