@@ -286,11 +286,11 @@ def exported_program(jitted, name: str, static: str = ""):
     program, so that a later process skips tracing and lowering it.
 
     The persistent compilation cache saves XLA's compile time, but every process still traces each program
-    and lowers it to StableHLO before it can look the compiled program up (about 2.5 s for the Monospinner
-    design program on a 2-core CPU, against 0.9 s for loading its exported form). Here the first call with a
-    given argument structure exports the program (:func:`jax.export.export`) and saves it; later calls, in this
-    process or another, deserialize it and run it through ``Exported.call``, whose compilation the persistent
-    cache holds. Results are identical to ``jitted``'s (the same StableHLO).
+    and lowers it to StableHLO before it can look the compiled program up (for the Monospinner design program
+    that takes longer than loading its exported form; ``benchmarks/RESULTS.md`` has the timings). Here the first
+    call with a given argument structure exports the program (:func:`jax.export.export`) and saves it; later
+    calls, in this process or another, deserialize it and run it through ``Exported.call``, whose compilation the
+    persistent cache holds. Results are identical to ``jitted``'s (the same StableHLO).
 
     ``name`` names the file (``NAME-HASH.jaxexport``); ``static`` describes what the traced function closes over
     (its static choices: model options, scenario, dtype, ...). The key is ``name``, ``static``, the argument

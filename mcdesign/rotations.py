@@ -17,10 +17,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["inv3", "skew", "rot_x", "rot_y", "rot_z", "euler_ypr_to_rotmat", "euler_rates_matrix",
-           "quat_multiply", "quat_conjugate", "quat_to_rotmat", "rotmat_to_quat", "quat_normalize",
-           "quat_derivative", "quat_from_axis_angle", "quat_from_rpy", "rpy_from_quat", "rotation_about_axis",
-           "rotation_from_rotvec", "rotation_to_direction", "uniform_rotation"]
+__all__ = ["inv3", "skew", "rot_x", "rot_y", "rot_z", "euler_ypr_to_rotmat", "euler_ypr_from_rotmat",
+           "euler_rates_matrix", "quat_multiply", "quat_conjugate", "quat_to_rotmat", "rotmat_to_quat",
+           "quat_normalize", "quat_derivative", "quat_from_axis_angle", "quat_from_rpy", "rpy_from_quat",
+           "rotation_about_axis", "rotation_from_rotvec", "rotation_to_direction", "uniform_rotation"]
 
 
 def skew(a: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
@@ -57,6 +57,15 @@ def rot_z(psi):
 def euler_ypr_to_rotmat(phi, theta, psi) -> Float[Array, "3 3"]:
     """(17): ``R^{CL} = R_x(phi) R_y(theta) R_z(psi)`` (roll, pitch, yaw)."""
     return rot_x(phi) @ rot_y(theta) @ rot_z(psi)
+
+
+def euler_ypr_from_rotmat(R: Float[Array, "... 3 3"]) -> Float[Array, "... 3"]:
+    """The inverse of (17): ``(phi, theta, psi)`` (rad) with ``R = R_x(phi) R_y(theta) R_z(psi)``, pitch
+    ``theta`` in ``[-pi/2, pi/2]`` (``R[..., 0, 2] = -sin(theta)``, clipped to [-1, 1] against rounding)."""
+    theta = -jnp.arcsin(jnp.clip(R[..., 0, 2], -1.0, 1.0))
+    phi = jnp.arctan2(R[..., 1, 2], R[..., 2, 2])
+    psi = jnp.arctan2(R[..., 0, 1], R[..., 0, 0])
+    return jnp.stack([phi, theta, psi], axis=-1)
 
 
 def euler_rates_matrix(phi, theta) -> Float[Array, "3 3"]:
