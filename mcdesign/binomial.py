@@ -1,5 +1,5 @@
 """Statistics of failure counts: the Clopper-Pearson interval of a binomial proportion and Fisher's exact test of
-two of them. Both use :mod:`scipy.special` only (the regularized incomplete beta function's inverse and log-gamma),
+two of them, and the per-cell failure variables every study writes (``docs/results.md``). Both statistics use :mod:`scipy.special` only (the regularized incomplete beta function's inverse and log-gamma),
 which imports in a fraction of the time of :mod:`scipy.stats`: every command starts faster.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import special
 
-__all__ = ["clopper_pearson", "fisher_exact"]
+__all__ = ["clopper_pearson", "fisher_exact", "failure_variables"]
 
 
 def clopper_pearson(k, n, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
@@ -46,3 +46,25 @@ def fisher_exact(table) -> tuple[float, float]:
     observed = logp[a - x[0]]
     p = np.exp(logp[logp <= observed + np.log1p(1e-7)]).sum()
     return float(odds), float(min(p, 1.0))
+
+
+FAILURE_ATTRS = {
+    "failures": {"units": "1", "long_name": "number of failed vehicles of the cell (NaN: no Monte Carlo ran)"},
+    "failure_fraction": {"units": "1", "long_name": "fraction of the cell's vehicles that failed"},
+    "failure_fraction_lower": {"units": "1",
+                               "long_name": "lower end of the 95 % Clopper-Pearson interval of the failure fraction"},
+    "failure_fraction_upper": {"units": "1",
+                               "long_name": "upper end of the 95 % Clopper-Pearson interval of the failure fraction"},
+}
+
+
+def failure_variables(dims: tuple[str, ...], failures, vehicles: int) -> dict[str, tuple]:
+    """The failure variables of ``docs/results.md`` as ``xarray.Dataset`` entries over ``dims``: ``failures``
+    (failed vehicles per cell, as given: NaN where no Monte Carlo ran), ``failure_fraction = failures /
+    vehicles`` and its 95 % Clopper-Pearson interval ``failure_fraction_lower``, ``failure_fraction_upper``
+    (NaN with ``failures``)."""
+    k = np.asarray(failures, dtype=float)
+    lower, upper = clopper_pearson(np.where(np.isfinite(k), k, -1.0), vehicles, 0.95)
+    values = {"failures": np.asarray(failures), "failure_fraction": k / vehicles,
+              "failure_fraction_lower": lower, "failure_fraction_upper": upper}
+    return {name: (dims, v, dict(FAILURE_ATTRS[name])) for name, v in values.items()}

@@ -6,7 +6,7 @@ model: hexarotor_michieletto
 sweep:
   alpha_deg: [0, 5, 10, 15, 20, 25, 30, 35, 40, 45]   # |alpha_i|, signs alternate as in vehicle.alpha_deg
   beta_deg: [-20, -15, -10, -5, 0, 5, 10, 15, 20]
-  n_vehicles: 32
+  vehicles: 32
   seed: 0
   chunk_cells: 6
   duration_s: 10

@@ -3,7 +3,7 @@ model: hexarotor_michieletto
 sweep:
   alpha_deg: [0, 30]
   beta_deg: [0, 10]
-  n_vehicles: 3
+  vehicles: 3
   seed: 0
   chunk_cells: 2
   duration_s: 6

@@ -1,7 +1,6 @@
 # Scenarios of the Fritsch thrust-direction tracker: mcdesign simulate configs/quadrotor_simulate.yaml --out out/quad
 # Parameters default to mcdesign/data/quadrotor_fritsch.yaml; override any key under `parameters:`.
 model: quadrotor_fritsch
-seed: 0
 integral: true
 simulation:
   loop: continuous        # the paper's setting (law evaluated at every RK4 stage); "sampled" = ZOH at dt
@@ -17,7 +16,8 @@ scenarios:
               azimuth_deg: 200, wt0: [1, 0, 0]}
   error_identity: {phi0_deg: 120, azimuth_deg: -40, wt0: [1.0, -2.0, 3.0], yaw_deg: 25}
 montecarlo:
-  n: 500
+  vehicles: 500
+  seed: 0
   loop: continuous
   rate_max: 3.0           # rad/s, error rates uniform in the ball
   inertia_rel: 0.0        # the paper's claims assume the controller knows J

@@ -3,7 +3,6 @@
 # Grid over c_phi x delta_phi; per cell a Monte Carlo of vehicles with inertia mismatch and a yaw disturbance,
 # started from attitudes uniform on SO(3) with random rates, sampled-data controller (ZOH at simulation.dt).
 model: quadrotor_fritsch
-seed: 1
 integral: true
 simulation:
   dt: 0.002            # s, control period (500 Hz) of the sampled loop
@@ -13,7 +12,8 @@ simulation:
 sweep:
   x: {param: c_phi, values: [1.0, 1.7, 2.4, 3.1, 3.8]}       # must stay < tau_xy / sin(phi_l) = 3.86
   y: {param: delta_phi, values: [0.02, 0.04, 0.08, 0.16, 0.32, 0.64]}  # = d_perp (33)
-  n_vehicles: 48
+  vehicles: 48           # per cell
+  seed: 1                # vehicle keys: (seed, global cell index, vehicle index)
   chunk_cells: 6
   loop: sampled
   horizon: 3.0

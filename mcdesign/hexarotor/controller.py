@@ -31,19 +31,20 @@ quaternion; 1/s): ``d*`` (body frame) may change between phases (any direction i
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
 
 from mcdesign.integrate import rk4_step
 from mcdesign.rotations import quat_conjugate, quat_multiply, quat_normalize, quat_to_rotmat
 
 from .plant import HZ, MultirotorPlant
 
-__all__ = ["AssumptionError", "ZeroMomentAnalysis", "analyze", "null_space", "controller_params",
-           "ZeroMomentController", "DelayedSampledFeedback", "ideal_closed_loop_rhs"]
+__all__ = ["AssumptionError", "ZeroMomentAnalysis", "analyze", "null_space", "ZeroMomentGains", "ZeroMomentParams",
+           "controller_params", "ZeroMomentController", "DelayedSampledFeedback", "ideal_closed_loop_rhs"]
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -143,18 +144,56 @@ def analyze(F, M, d_star=None, *, mass=None, gravity=9.81, rtol=1e-9) -> ZeroMom
                               hover_rates)
 
 
-def controller_params(analysis: ZeroMomentAnalysis, *, mass, inertia, gravity=9.81, gains: dict,
-                      f0=None, qd0=(1.0, 0.0, 0.0, 0.0)) -> dict:
-    """Controller parameter pytree from the nominal model: ``mass`` (kg), ``inertia`` (kg m^2, diagonal or 3 x 3),
-    ``gravity`` (m/s^2), ``gains`` a mapping with ``k_pp, k_pd, k_ap, k_ad, k_Delta``; the initial force state
-    ``f0`` (N, default ``m g``) and desired attitude ``qd0``."""
+class ZeroMomentGains(NamedTuple):
+    """The gains of (22)-(29)."""
+
+    k_pp: Float[Array, ""]
+    """Position gain, N/m."""
+    k_pd: Float[Array, ""]
+    """Velocity gain, N s/m."""
+    k_ap: Float[Array, ""]
+    """Attitude proportional gain, 1/s^2."""
+    k_ad: Float[Array, ""]
+    """Attitude derivative gain, 1/s."""
+    k_Delta: Float[Array, ""]
+    """Force gain, 1/s."""
+
+
+class ZeroMomentParams(NamedTuple):
+    """The controller's parameters: the nominal model, the allocation of the analysis (Lemma 1, Prop. 1), the
+    gains and the initial controller state; ``n`` rotors."""
+
+    m: Float[Array, ""]
+    """Nominal mass, kg."""
+    J: Float[Array, "3 3"]
+    """Nominal inertia, body frame, kg m^2."""
+    g: Float[Array, ""]
+    """Gravitational acceleration, m/s^2."""
+    Mk: Float[Array, "n 3"]
+    """M_K^dagger = K M^T (M K M^T)^-1 (Lemma 1)."""
+    G: Float[Array, "n 3"]
+    """u_bar = G d for d in Im(F M_bar) (Prop. 1)."""
+    gains: ZeroMomentGains
+    """The gains of (22)-(29)."""
+    f0: Float[Array, ""]
+    """Initial force state f(0), N."""
+    qd0: Float[Array, "4"]
+    """Initial desired attitude q_d(0)."""
+
+
+def controller_params(analysis: ZeroMomentAnalysis, *, mass: float, inertia, gravity: float = 9.81,
+                      gains: ZeroMomentGains, f0: float | None = None,
+                      qd0=(1.0, 0.0, 0.0, 0.0)) -> ZeroMomentParams:
+    """The controller's parameters from the nominal model: ``mass`` (kg), ``inertia`` (kg m^2, diagonal or 3 x 3),
+    ``gravity`` (m/s^2), the ``gains``; the initial force state ``f0`` (N, default ``m g``) and desired attitude
+    ``qd0``."""
     J = np.asarray(inertia, dtype=float)
     J = np.diag(J) if J.shape == (3,) else J
-    g = {k: jnp.asarray(float(gains[k])) for k in ("k_pp", "k_pd", "k_ap", "k_ad", "k_Delta")}
-    return {"m": jnp.asarray(float(mass)), "J": jnp.asarray(J), "g": jnp.asarray(float(gravity)),
-            "Mk": jnp.asarray(analysis.M_K_dagger), "G": jnp.asarray(analysis.G), "gains": g,
-            "f0": jnp.asarray(float(mass * gravity if f0 is None else f0)),
-            "qd0": jnp.asarray(qd0, dtype=float)}
+    return ZeroMomentParams(
+        m=jnp.asarray(float(mass)), J=jnp.asarray(J), g=jnp.asarray(float(gravity)),
+        Mk=jnp.asarray(analysis.M_K_dagger), G=jnp.asarray(analysis.G),
+        gains=ZeroMomentGains(*(jnp.asarray(float(v)) for v in gains)),
+        f0=jnp.asarray(float(mass * gravity if f0 is None else f0)), qd0=jnp.asarray(qd0, dtype=float))
 
 
 def _e3():
@@ -163,17 +202,19 @@ def _e3():
 
 @dataclass(frozen=True)
 class ZeroMomentController:
+    """The controller (19)-(29) with Remark 3 behind the engine's controller protocol, at the period ``dt`` (s)."""
+
     dt: float = 0.002
     omega_dd: str = "exact"        # "exact" | "box1"
     remark3: str = "qd"            # "qd" | "q" | "printed"
     qd0_from_measurement: bool = False
 
     # -- the control law ---------------------------------------------------------------------------------------
-    def parts(self, params, p, v, q, q_d, f, ref):
+    def parts(self, params: ZeroMomentParams, p, v, q, q_d, f, ref):
         """``omega_d`` (63) and the intermediate quantities of (22)-(27)."""
-        gn = params["gains"]
-        m, g = params["m"], params["g"]
-        kpp, kpd, kD = gn["k_pp"], gn["k_pd"], gn["k_Delta"]
+        gn = params.gains
+        m, g = params.m, params.g
+        kpp, kpd, kD = gn.k_pp, gn.k_pd, gn.k_Delta
         d = ref["d"]
         e_p = p - ref["p"]
         e_v = v
@@ -193,30 +234,30 @@ class ZeroMomentController:
         w_d = w_d - ref["k_q"] * d * (d @ qp[1:])                                        # (63)-(64)
         return w_d, {"e_p": e_p, "e_v": e_v, "f_D": f_D, "nu": nu, "Rd": Rd}
 
-    def omega_d(self, params, p, v, q, q_d, f, ref):
+    def omega_d(self, params: ZeroMomentParams, p, v, q, q_d, f, ref):
         return self.parts(params, p, v, q, q_d, f, ref)[0]
 
-    def controller_rhs(self, params, p, v, q, q_d, f, ref):
+    def controller_rhs(self, params: ZeroMomentParams, p, v, q, q_d, f, ref):
         """``(q_d', f')`` of (23), (26)."""
         w_d, aux = self.parts(params, p, v, q, q_d, f, ref)
         q_d_dot = 0.5 * quat_multiply(q_d, jnp.concatenate([jnp.zeros(1), w_d]))
         f_dot = (aux["Rd"] @ ref["d"]) @ aux["nu"]
         return q_d_dot, f_dot
 
-    def omega_dd_exact(self, params, p, v, q, w, q_d, f, ref):
+    def omega_dd_exact(self, params: ZeroMomentParams, p, v, q, w, q_d, f, ref):
         """d/dt omega_d along the closed loop: p' = v, v' = -g e3 + R(q) d* f / m, q' = q o w / 2, (23), (26)."""
-        v_dot = -params["g"] * _e3() + quat_to_rotmat(quat_normalize(q)) @ ref["d"] * f / params["m"]
+        v_dot = -params.g * _e3() + quat_to_rotmat(quat_normalize(q)) @ ref["d"] * f / params.m
         q_dot = 0.5 * quat_multiply(q, jnp.concatenate([jnp.zeros(1), w]))
         q_d_dot, f_dot = self.controller_rhs(params, p, v, q, q_d, f, ref)
         fn = lambda p_, v_, q_, qd_, f_: self.omega_d(params, p_, v_, q_, qd_, f_, ref)  # noqa: E731
         return jax.jvp(fn, (p, v, q, q_d, f), (v, v_dot, q_dot, q_d_dot, f_dot))[1]
 
-    def omega_dd_box1(self, params, p, v, q, q_d, f, ref):
+    def omega_dd_box1(self, params: ZeroMomentParams, p, v, q, q_d, f, ref):
         """Box 1 (30)-(35) with its printed errors fixed (signs of kappa and of k_pp^2/m; xi = 1). Remark 3 not
         included."""
-        gn = params["gains"]
-        m = params["m"]
-        kpp, kpd, kD = gn["k_pp"], gn["k_pd"], gn["k_Delta"]
+        gn = params.gains
+        m = params.m
+        kpp, kpd, kD = gn.k_pp, gn.k_pd, gn.k_Delta
         _, a = self.parts(params, p, v, q, q_d, f, ref)
         d, Rd = ref["d"], a["Rd"]
         kappa = -2.0 / f * d @ (Rd.T @ a["nu"])                                         # (35)
@@ -227,9 +268,9 @@ class ZeroMomentController:
         inner = k1 * quat_to_rotmat(quat_normalize(q)) @ d * f + k2 * a["e_p"] + k3 * a["e_v"] + k4 * a["f_D"]
         return jnp.cross(d, Rd.T @ inner) / f                                           # (30)
 
-    def law(self, params, y, q_d, f, ref):
+    def law(self, params: ZeroMomentParams, y, q_d, f, ref):
         """Generalized input ``u`` (19) and the quantities worth recording."""
-        gn = params["gains"]
+        gn = params.gains
         p, v, q, w = y["p"], y["v"], y["q"], y["w"]
         w_d = self.omega_d(params, p, v, q, q_d, f, ref)
         if self.omega_dd == "exact":
@@ -239,15 +280,15 @@ class ZeroMomentController:
         else:
             raise ValueError(f"unknown omega_dd form {self.omega_dd!r}")
         q_D = quat_multiply(quat_conjugate(q_d), q)                                     # (28)
-        J = params["J"]
-        tau_r = -gn["k_ap"] * q_D[1:] - gn["k_ad"] * (w - w_d) + jnp.cross(w, J @ w) + J @ w_dd   # (29)
-        u = params["Mk"] @ tau_r + (params["G"] @ ref["d"]) * f                         # (19)
+        J = params.J
+        tau_r = -gn.k_ap * q_D[1:] - gn.k_ad * (w - w_d) + jnp.cross(w, J @ w) + J @ w_dd   # (29)
+        u = params.Mk @ tau_r + (params.G @ ref["d"]) * f                         # (19)
         return u, {"omega_d": w_d, "omega_dd": w_dd, "tau_r": tau_r}
 
     # -- engine API ------------------------------------------------------------------------------------------
     def init(self, params, y0, ref0):
-        q_d = y0["q"] if self.qd0_from_measurement else params["qd0"]
-        return {"q_d": q_d / jnp.linalg.norm(q_d), "f": params["f0"]}
+        q_d = y0["q"] if self.qd0_from_measurement else params.qd0
+        return {"q_d": q_d / jnp.linalg.norm(q_d), "f": params.f0}
 
     def step(self, params, state, y, ref, t):
         q_d, f = state["q_d"], state["f"]
@@ -295,7 +336,7 @@ def ideal_closed_loop_rhs(controller: ZeroMomentController, ctrl_params, plant_p
 
     For analysis (linearization) and for checking ``omega_dd`` against finite differences of ``omega_d``.
     """
-    plant = MultirotorPlant(n_rotors=plant_params["positions"].shape[0], motor_dynamics=False, quantize=False,
+    plant = MultirotorPlant(n_rotors=plant_params.positions.shape[0], motor_dynamics=False, quantize=False,
                             limit_rates=False)
 
     def rhs(z):

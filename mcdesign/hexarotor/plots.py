@@ -130,8 +130,8 @@ def plot_sweep(ds, out: str | Path) -> list[Path]:
     """The tilt sweep's heatmaps over (``|alpha|``, ``beta``) (deg): failures, saturation, steady rates, position
     error, nominal hover rate; the configured design marked. Writes ``OUT/hexarotor_tilt_heatmaps.{png,svg}``."""
     a, b = ds["alpha"].values, ds["beta"].values
-    nv = int(ds.attrs.get("n_vehicles", ds.sizes.get("vehicle", 0)))
-    panels = [("failure_count", f"failures (of {nv})", "Reds", "{:.0f}"),
+    nv = int(ds.attrs.get("vehicles", ds.sizes.get("vehicle", 0)))
+    panels = [("failures", f"failures (of {nv})", "Reds", "{:.0f}"),
               ("saturation_fraction", "saturation: fraction of steps at a rate limit", "Oranges", "{:.2f}"),
               ("worst_steady_rate_hz", "worst (highest) steady rotor rate [Hz]", "viridis", "{:.0f}"),
               ("lowest_steady_rate_hz", "lowest steady rotor rate [Hz]", "viridis", "{:.0f}"),

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 from pydantic import Field, FiniteFloat, ValidationInfo, field_validator, model_validator
 
-from mcdesign.config import ConfigError, ConfigModel, described
+from mcdesign.config import ConfigError, ConfigModel, Seed, described
 from mcdesign.grids import AxisSpec
 
 from .controller import AssumptionError, analyze
@@ -87,7 +87,7 @@ def defaults() -> dict:
         "tolerances": {"position_m": 0.05, "attitude_deg": 2.0},
         "sweep": {
             "alpha_deg": [0.0, 10.0, 20.0, 30.0, 40.0], "beta_deg": [-10.0, 0.0, 10.0, 20.0],
-            "n_vehicles": 16, "seed": 0, "chunk_cells": 4, "duration_s": 10.0, "steady_window_s": [7.0, 10.0],
+            "vehicles": 16, "seed": 0, "chunk_cells": 4, "duration_s": 10.0, "steady_window_s": [7.0, 10.0],
             "initial_position": [0.0, 0.0, 1.0], "reference_position": [1.0, 1.0, 1.0], "tilt_roll_deg": 10.0,
             "realistic": True,
             "perturbation": {"mass_rel": 0.02, "inertia_rel": 0.10, "c_f_rel": 0.03, "c_tau_rel": 0.10,
@@ -323,12 +323,13 @@ class SweepFailure(ConfigModel):
 class Sweep(ConfigModel):
     """The tilt-angle Monte Carlo study: ``|alpha|`` and ``beta`` grids (deg), vehicles per cell, seed, cells per
     chunk, manoeuvre length and steady-state window (s), start and reference positions (m), hover roll (deg),
-    realistic effects on or off, the perturbation and the failure test."""
+    realistic effects on or off, the perturbation and the failure test. Vehicle keys come from ``seed`` and the
+    global cell index (``docs/results.md``)."""
 
     alpha_deg: Annotated[list[Angle], Field(min_length=1, max_length=1000)] = described("grid of |alpha| values", "deg")
     beta_deg: Annotated[list[Angle], Field(min_length=1, max_length=1000)] = described("grid of beta values", "deg")
-    n_vehicles: Annotated[int, Field(ge=1, le=MAX_VEHICLES)] = described("perturbed vehicles per cell", "1")
-    seed: Annotated[int, Field(ge=0, lt=2**31)] = described("seed of the perturbed vehicles", "1")
+    vehicles: Annotated[int, Field(ge=1, le=MAX_VEHICLES)] = described("perturbed vehicles per cell", "1")
+    seed: Seed = described("seed of the sweep's vehicle keys", "1")
     chunk_cells: Annotated[int, Field(ge=1, le=MAX_CELLS)] = described("cells per compiled call", "1")
     duration_s: Duration = described("manoeuvre length", "s")
     steady_window_s: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] = described(
@@ -340,6 +341,14 @@ class Sweep(ConfigModel):
     realistic: bool = described("simulate the realistic effects of Section 7", "n/a")
     perturbation: SweepPerturbation = described("the spreads of the perturbed vehicles", "n/a")
     failure: SweepFailure = described("the failure test", "n/a")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data: Any) -> Any:
+        """Refuse the key that carries another name now (``docs/results.md``), naming the key to use."""
+        if isinstance(data, dict) and "n_vehicles" in data:
+            raise ConfigError("n_vehicles", "is named sweep.vehicles (docs/results.md)")
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> "Sweep":

@@ -1,19 +1,31 @@
 """Quadrotor thrust-direction tracking: Fritsch, "Fast Tracking Control for the Thrust Direction of a Quadrotor
 Helicopter". The attitude plant (6)-(7) (:mod:`.plant`), the energy-based saturating controller (1)-(49)
-(:mod:`.controller`), the typed config (:mod:`.schema`), scenarios, ``simulate`` and the design sweep
-(:mod:`.study`), and their figures (:mod:`.plots`). ``MODEL`` is what the registry and the CLI use.
+(:mod:`.controller`), the closed loops and the tracking scenario behind the engine seam (:mod:`.scenarios`), the
+typed config (:mod:`.schema`), the design sweep (:mod:`.study`), the time histories of ``simulate``
+(:mod:`.simulate`) and their figures (:mod:`.plots`). ``MODEL`` is what the registry and the CLI use.
 """
 
 from ..models import ModelSpec
-from .controller import Cone, Lissajous, SetPoint, ThrustDirectionController, control_law, controller_params
-from .plant import QuadrotorAttitude, nominal_params
+from .controller import (
+    Cone,
+    Lissajous,
+    SetPoint,
+    ThrustDirectionController,
+    ThrustDirectionGains,
+    control_law,
+    controller_params,
+)
+from .plant import QuadrotorAttitude, QuadrotorParams, nominal_params
 from .plots import plot_sweep
+from .scenarios import ClosedLoopParams, Loop, TrackingScenario
 from .schema import Parameters, QuadrotorConfig
-from .study import Loop, QuadrotorStudy, TrackingScenario, simulate, sweep_study
+from .simulate import simulate as simulate_scenarios
+from .study import QuadrotorStudy, sweep_study
 
-__all__ = ["MODEL", "QuadrotorConfig", "Parameters", "QuadrotorAttitude", "nominal_params",
-           "ThrustDirectionController", "control_law", "controller_params", "SetPoint", "Cone", "Lissajous",
-           "Loop", "TrackingScenario", "QuadrotorStudy", "simulate", "sweep_study", "plot_sweep"]
+__all__ = ["MODEL", "QuadrotorConfig", "Parameters", "QuadrotorAttitude", "QuadrotorParams", "nominal_params",
+           "ThrustDirectionController", "ThrustDirectionGains", "control_law", "controller_params", "SetPoint",
+           "Cone", "Lissajous", "ClosedLoopParams", "Loop", "TrackingScenario", "QuadrotorStudy", "simulate_scenarios",
+           "sweep_study", "plot_sweep"]
 
 MODEL = ModelSpec(
     name="quadrotor_fritsch",
@@ -22,5 +34,5 @@ MODEL = ModelSpec(
     schema=QuadrotorConfig,
     plot=plot_sweep,
     study=sweep_study,
-    simulate=simulate,
+    simulate=simulate_scenarios,
 )

@@ -16,11 +16,8 @@ rad (config keys ending in ``_deg`` excepted), rates in rad/s, torques in N m, i
 Error state ``w = (z_dB, Omega, omega_tilde_B)`` with ``z_dB = R_BI z_dI`` and
 ``omega_tilde_B = omega_B - omega_dB``, ``omega_dB = R_BI <z_dI> z_dot_dI``.
 
-Parameters (a pytree of floats, see :func:`controller_params`): ``J_hat`` (3, 3) model inertia used in (10),
-``J1_hat`` (the roll/pitch moment used for the switching curve (37)), ``tau_xy``, ``tau_z`` (bounds (12)),
-``phi_l``, ``phi_u``, ``dphi`` (Delta phi), ``c_phi``, ``delta_phi`` (= d_perp, (33)), ``v_max``, ``v_phi``,
-``r_phi``, ``c_Omega``, ``Omega_bar``, ``d_z`` and ``k`` (the constant of (10); a state-dependent k(w) is a
-static callable on the controller).
+Parameters: :class:`ThrustDirectionGains` (built from the typed ``parameters`` block by
+:func:`controller_params`); a state-dependent k(w) of (10) is a static callable on the controller.
 
 Everything is written to stay finite (values and forward-mode derivatives) at ``phi = 0`` and ``phi = pi``,
 where e_phi and e_perp are undefined, so ``jax.jacfwd`` can linearize the closed loop exactly at both
@@ -30,11 +27,15 @@ equilibria.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
+
+if TYPE_CHECKING:
+    from .schema import Parameters
 
 __all__ = [
     "SetPoint", "Cone", "Lissajous", "reference_derivatives",
@@ -42,7 +43,7 @@ __all__ = [
     "varpi", "varpi_prime", "omega_d_of_disturbance", "geometry", "tilde_torque", "error_state",
     "input_transform", "control_law", "error_dynamics", "energy", "E_phi",
     "linearization_desired", "linearization_A0", "linearization_undesired",
-    "controller_params", "check_constraints", "ThrustDirectionController",
+    "ThrustDirectionGains", "controller_params", "check_constraints", "ThrustDirectionController",
 ]
 
 _TINY = 1e-300
@@ -142,31 +143,31 @@ def chi2(zeta, z1, z2, z3, z4, psi1: Callable, psi2: Callable):
 
 def switching_curve(phi, p):
     """(37) as corrected: the phase-plane trajectory of J1 phi_ddot = tau_xy through (phi_l, -v_max)."""
-    arg = p["v_max"] ** 2 - 2.0 / p["J1_hat"] * p["tau_xy"] * (p["phi_l"] - phi)
+    arg = p.v_max ** 2 - 2.0 / p.J1_hat * p.tau_xy * (p.phi_l - phi)
     return -jnp.sqrt(jnp.maximum(arg, 1e-12))
 
 
 def d_phi_acc(phidot, T, p):
     """(36), acceleration-supporting damping: the full bound tau_xy pushes phi towards 0 while phi grows."""
-    return jnp.where(phidot > 0, (p["tau_xy"] - T) / jnp.maximum(phidot, p["v_phi"]), 0.0)
+    return jnp.where(phidot > 0, (p.tau_xy - T) / jnp.maximum(phidot, p.v_phi), 0.0)
 
 
 def d_phi_dec(phidot, T, p):
     """(36), deceleration-supporting damping: overcompensates the spring to brake with tau_xy."""
     safe = jnp.where(phidot < -1e-12, phidot, -1.0)
-    return -(T + p["tau_xy"]) / safe
+    return -(T + p.tau_xy) / safe
 
 
 def d_phi_star(phi, phidot, T, p):
     """(35): d_dec below the switching curve s, d_acc above r*s, interpolated in phi_dot in between."""
     s = switching_curve(phi, p)
-    return chi(phidot, s, p["r_phi"] * s, lambda v: d_phi_dec(v, T, p), lambda v: d_phi_acc(v, T, p))
+    return chi(phidot, s, p.r_phi * s, lambda v: d_phi_dec(v, T, p), lambda v: d_phi_acc(v, T, p))
 
 
 def d_phi(phi, phidot, T, p):
     """(32): delta_phi for phi <= phi_l and phi >= phi_u, d* in between, interpolated over Delta phi."""
-    const = lambda f: p["delta_phi"] + 0.0 * f  # noqa: E731
-    return chi2(phi, p["phi_l"], p["phi_l"] + p["dphi"], p["phi_u"] - p["dphi"], p["phi_u"], const,
+    const = lambda f: p.delta_phi + 0.0 * f  # noqa: E731
+    return chi2(phi, p.phi_l, p.phi_l + p.dphi, p.phi_u - p.dphi, p.phi_u, const,
                 lambda f: d_phi_star(f, phidot, T, p))
 
 
@@ -177,29 +178,29 @@ def d_phi(phi, phidot, T, p):
 
 def varpi(Omega, p):
     """(20): the saturated linear spring c_Omega sat_{Omega_bar}(Omega)."""
-    return p["c_Omega"] * jnp.clip(Omega, -p["Omega_bar"], p["Omega_bar"])
+    return p.c_Omega * jnp.clip(Omega, -p.Omega_bar, p.Omega_bar)
 
 
 def varpi_prime(Omega, p):
-    return jnp.where(jnp.abs(Omega) < p["Omega_bar"], p["c_Omega"], 0.0)
+    return jnp.where(jnp.abs(Omega) < p.Omega_bar, p.c_Omega, 0.0)
 
 
 def _W(Omega, p):
     """Integral of varpi from 0 to Omega."""
     a = jnp.abs(Omega)
-    ob = p["Omega_bar"]
-    return p["c_Omega"] * jnp.where(a <= ob, 0.5 * a * a, ob * a - 0.5 * ob * ob)
+    ob = p.Omega_bar
+    return p.c_Omega * jnp.where(a <= ob, 0.5 * a * a, ob * a - 0.5 * ob * ob)
 
 
 def omega_d_of_disturbance(tau_hat_z, p):
     """Omega_d with varpi(Omega_d) = tau_hat_z (exists for |tau_hat_z| < c_Omega Omega_bar)."""
-    return tau_hat_z / p["c_Omega"]
+    return tau_hat_z / p.c_Omega
 
 
 def E_phi(zdB, p):
     """(17): c_phi times the integral of Lambda from 0 to phi, written with z_dBz near 0 and pi (exact there)."""
     zz = zdB[2]
-    c, pl, pu = p["c_phi"], p["phi_l"], p["phi_u"]
+    c, pl, pu = p.c_phi, p.phi_l, p.phi_u
     phi = jnp.arctan2(jnp.sqrt(zdB[0] ** 2 + zdB[1] ** 2), zz)
     e1 = c * (1.0 - zz)
     e2 = c * (1.0 - jnp.cos(pl)) + c * jnp.sin(pl) * (phi - pl)
@@ -237,39 +238,39 @@ def tilde_torque(zdB, Omega, wt, p, integral=True):
     """
     phi, s, e_phi, e_perp = geometry(zdB)
     zz = zdB[2]
-    cl, cu = jnp.cos(p["phi_l"]), jnp.cos(p["phi_u"])
-    sl, su = jnp.sin(p["phi_l"]), jnp.sin(p["phi_u"])
+    cl, cu = jnp.cos(p.phi_l), jnp.cos(p.phi_u)
+    sl, su = jnp.sin(p.phi_l), jnp.sin(p.phi_u)
     low, high = zz >= cl, zz <= cu
     mid = ~low & ~high
     s_mid = jnp.where(mid, s, 1.0)
     # T_phi^phi = c_phi Lambda(phi) e_phi = c_phi (Lambda / sin) (-z_y, z_x): (41) near 0, (42) near pi
     g = jnp.where(low, 1.0, jnp.where(high, sl / su, sl / s_mid))
-    T_xy = p["c_phi"] * g * jnp.array([-zdB[1], zdB[0]])
-    T_mag = p["c_phi"] * g * s
+    T_xy = p.c_phi * g * jnp.array([-zdB[1], zdB[0]])
+    T_mag = p.c_phi * g * s
     wt_xy = wt[:2]
     phidot = -(e_phi @ wt_xy)  # (21)
     dphi = d_phi(phi, phidot, T_mag, p)
-    dl = p["delta_phi"]  # d_perp = delta_phi (33)
+    dl = p.delta_phi  # d_perp = delta_phi (33)
     D_mid = dphi * jnp.outer(e_phi, e_phi) + dl * jnp.outer(e_perp, e_perp)  # (28)
     D_xy = jnp.where(mid, D_mid, dl * jnp.eye(2))  # (34)
     T_z = -varpi(Omega, p) if integral else jnp.zeros(())
     # (29), xy: the positive kappa with |T_xy - kappa a| = tau_xy (|T_xy| < tau_xy by c_phi sin(phi_l) < tau_xy)
     a = D_xy @ wt_xy
     TT, Ta, aa = T_xy @ T_xy, T_xy @ a, a @ a
-    tb2 = p["tau_xy"] ** 2
+    tb2 = p.tau_xy ** 2
     ok = aa > _TINY
     disc = jnp.where(ok, Ta * Ta + aa * (tb2 - TT), 1.0)
     rd = jnp.sqrt(disc)
     k_pos = jnp.where(Ta >= 0, (Ta + rd) / jnp.where(ok, aa, 1.0), (tb2 - TT) / jnp.where(ok, rd - Ta, 1.0))
     kappa_xy = jnp.where(ok, jnp.minimum(1.0, k_pos), 1.0)
     # (29), z
-    az = p["d_z"] * wt[2]
+    az = p.d_z * wt[2]
     okz = jnp.abs(az) > _TINY
-    kz = (jnp.sign(az) * T_z + p["tau_z"]) / jnp.where(okz, jnp.abs(az), 1.0)
+    kz = (jnp.sign(az) * T_z + p.tau_z) / jnp.where(okz, jnp.abs(az), 1.0)
     kappa_z = jnp.where(okz, jnp.minimum(1.0, kz), 1.0)
     tau_xy = T_xy - kappa_xy * a
     tau_z = T_z - kappa_z * az
-    D = jnp.zeros((3, 3)).at[:2, :2].set(kappa_xy * D_xy).at[2, 2].set(kappa_z * p["d_z"])
+    D = jnp.zeros((3, 3)).at[:2, :2].set(kappa_xy * D_xy).at[2, 2].set(kappa_z * p.d_z)
     return {"tau_tilde": jnp.concatenate([tau_xy, tau_z[None]]), "T": jnp.concatenate([T_xy, T_z[None]]),
             "D": D, "kappa_xy": kappa_xy, "kappa_z": kappa_z, "d_phi": dphi, "phi": phi, "phidot": phidot}
 
@@ -298,8 +299,8 @@ def control_law(R, w, Omega, ref, p, integral=True, k_fn: Callable | None = None
     """Torque (10) with tau_tilde from (23); also returns the error state and the law's intermediates."""
     zdB, wt, wd, wd_dot = error_state(R, w, ref)
     out = tilde_torque(zdB, Omega, wt, p, integral)
-    k = p["k"] if k_fn is None else k_fn(zdB, Omega, wt)
-    out["tau"] = input_transform(w, wd, wd_dot, out["tau_tilde"], p["J_hat"], k)
+    k = p.k if k_fn is None else k_fn(zdB, Omega, wt)
+    out["tau"] = input_transform(w, wd, wd_dot, out["tau_tilde"], p.J_hat, k)
     out.update(zdB=zdB, wt=wt, Omega=jnp.asarray(Omega, dtype=float), k=k)
     return out
 
@@ -322,8 +323,8 @@ def _second_order(J, C, B):
     return np.block([[np.zeros((n, n)), np.eye(n)], [-Ji @ C, -Ji @ B]])
 
 
-def _pnum(p):
-    return {k: np.asarray(v, dtype=float) for k, v in p.items()}
+def _pnum(p: ThrustDirectionGains) -> ThrustDirectionGains:
+    return ThrustDirectionGains(*(np.asarray(v, dtype=float) for v in p))
 
 
 def linearization_desired(p, J, tau_hat_z=0.0, integral=True):
@@ -331,22 +332,22 @@ def linearization_desired(p, J, tau_hat_z=0.0, integral=True):
     third row and column deleted (5 x 5)."""
     p = _pnum(p)
     dvarpi = float(varpi_prime(omega_d_of_disturbance(tau_hat_z, p), p))
-    A = _second_order(J, np.diag([p["c_phi"], p["c_phi"], dvarpi]), np.diag([p["delta_phi"], p["delta_phi"], p["d_z"]]))
+    A = _second_order(J, np.diag([p.c_phi, p.c_phi, dvarpi]), np.diag([p.delta_phi, p.delta_phi, p.d_z]))
     return A if integral else np.delete(np.delete(A, 2, 0), 2, 1)
 
 
 def linearization_A0(p, J):
     """(48): A_0 = A_d with its third column replaced by zeros (C_0 = diag(c_phi, c_phi, 0))."""
     p = _pnum(p)
-    return _second_order(J, np.diag([p["c_phi"], p["c_phi"], 0.0]), np.diag([p["delta_phi"], p["delta_phi"], p["d_z"]]))
+    return _second_order(J, np.diag([p.c_phi, p.c_phi, 0.0]), np.diag([p.delta_phi, p.delta_phi, p.d_z]))
 
 
 def linearization_undesired(p, J, tau_hat_z=0.0, integral=True):
     """(49): A_u in the coordinates (-z_dBy, z_dBx, Omega, omega_tilde); 5 x 5 without integral action."""
     p = _pnum(p)
-    cu = -p["c_phi"] * np.sin(p["phi_l"]) / np.sin(p["phi_u"])
+    cu = -p.c_phi * np.sin(p.phi_l) / np.sin(p.phi_u)
     dvarpi = float(varpi_prime(omega_d_of_disturbance(tau_hat_z, p), p))
-    A = _second_order(J, np.diag([cu, cu, dvarpi]), np.diag([p["delta_phi"], p["delta_phi"], p["d_z"]]))
+    A = _second_order(J, np.diag([cu, cu, dvarpi]), np.diag([p.delta_phi, p.delta_phi, p.d_z]))
     return A if integral else np.delete(np.delete(A, 2, 0), 2, 1)
 
 
@@ -354,42 +355,77 @@ def linearization_undesired(p, J, tau_hat_z=0.0, integral=True):
 # Parameters and the engine controller
 # ----------------------------------------------------------------------------------------------------------
 
-def controller_params(d, array=jnp.asarray) -> dict:
-    """The controller pytree from a parameter mapping with the keys of the ``parameters`` config block
-    (:class:`mcdesign.quadrotor.schema.Parameters` as plain data): ``inertia`` (J1, J1, J2) kg m^2,
-    ``torque_bounds`` ``{xy, z}`` N m, angles ``phi_l_deg``, ``phi_u_deg``, ``delta_phi_deg`` in deg, gains.
-    ``array=np.asarray`` gives numpy leaves (config validation must not start a JAX backend)."""
-    J = np.diag(np.asarray(d["inertia"], dtype=float))
+class ThrustDirectionGains(NamedTuple):
+    """The controller's parameters: model inertia, torque bounds (12) and gains; angles in rad. Leaves are
+    scalars except ``J_hat``; numpy leaves for config validation, jax leaves for the programs."""
+
+    J_hat: Float[Array, "3 3"]
+    """Model inertia used in (10), body frame B, kg m^2."""
+    J1_hat: Float[Array, ""]
+    """Roll/pitch moment of the switching curve (37), kg m^2."""
+    tau_xy: Float[Array, ""]
+    """Roll/pitch bound of (12), N m."""
+    tau_z: Float[Array, ""]
+    """Yaw bound of (12), N m."""
+    phi_l: Float[Array, ""]
+    """Lower region boundary of (1), rad."""
+    phi_u: Float[Array, ""]
+    """Upper region boundary of (1), rad."""
+    dphi: Float[Array, ""]
+    """Interpolation width Delta phi of (32), rad."""
+    c_phi: Float[Array, ""]
+    """Spring gain of (17), N m/rad."""
+    delta_phi: Float[Array, ""]
+    """Damping delta_phi = d_perp of (32), (33), N m s."""
+    v_max: Float[Array, ""]
+    """Largest tilt rate of the switching curve (37), rad/s."""
+    v_phi: Float[Array, ""]
+    """Ramp rate of the damping (36), rad/s."""
+    r_phi: Float[Array, ""]
+    """Switching-curve ratio of (35), 1."""
+    c_Omega: Float[Array, ""]
+    """Integral spring gain of (20), N m/rad."""
+    Omega_bar: Float[Array, ""]
+    """Integral state bound of (20), rad."""
+    d_z: Float[Array, ""]
+    """Yaw damping, N m s."""
+    k: Float[Array, ""]
+    """Constant k of the input transformation (10), 1."""
+
+
+def controller_params(parameters: Parameters, array=jnp.asarray) -> ThrustDirectionGains:
+    """The controller's parameters from the typed ``parameters`` block
+    (:class:`mcdesign.quadrotor.schema.Parameters`): ``inertia`` (J1, J1, J2) kg m^2, ``torque_bounds`` N m,
+    angles ``*_deg`` in deg, gains. ``array=np.asarray`` gives numpy leaves (config validation must not start a
+    JAX backend)."""
+    J = np.diag(np.asarray(parameters.inertia, dtype=float))
     f = lambda v: array(float(v))  # noqa: E731
-    return {
-        "J_hat": array(J), "J1_hat": f(J[0, 0]),
-        "tau_xy": f(d["torque_bounds"]["xy"]), "tau_z": f(d["torque_bounds"]["z"]),
-        "phi_l": f(np.deg2rad(d["phi_l_deg"])), "phi_u": f(np.deg2rad(d["phi_u_deg"])),
-        "dphi": f(np.deg2rad(d["delta_phi_deg"])),
-        "c_phi": f(d["c_phi"]), "delta_phi": f(d["delta_phi"]), "v_max": f(d["v_max"]), "v_phi": f(d["v_phi"]),
-        "r_phi": f(d["r_phi"]), "c_Omega": f(d["c_Omega"]), "Omega_bar": f(d["Omega_bar"]), "d_z": f(d["d_z"]),
-        "k": f(d["k"]),
-    }
+    p = parameters
+    return ThrustDirectionGains(
+        J_hat=array(J), J1_hat=f(J[0, 0]), tau_xy=f(p.torque_bounds.xy), tau_z=f(p.torque_bounds.z),
+        phi_l=f(np.deg2rad(p.phi_l_deg)), phi_u=f(np.deg2rad(p.phi_u_deg)), dphi=f(np.deg2rad(p.delta_phi_deg)),
+        c_phi=f(p.c_phi), delta_phi=f(p.delta_phi), v_max=f(p.v_max), v_phi=f(p.v_phi), r_phi=f(p.r_phi),
+        c_Omega=f(p.c_Omega), Omega_bar=f(p.Omega_bar), d_z=f(p.d_z), k=f(p.k))
 
 
-def check_constraints(p: dict, b: float) -> list[tuple[str, str]]:
+def check_constraints(p: ThrustDirectionGains, b: float) -> list[tuple[str, str]]:
     """The paper's constraints on the gains; a list of (parameter, violated condition), empty if all hold."""
     p = _pnum(p)
     bad = []
-    if not 0 < p["phi_l"] < p["phi_u"] < np.pi:
+    if not 0 < p.phi_l < p.phi_u < np.pi:
         bad.append(("phi_l_deg", "need 0 < phi_l < phi_u < 180 deg"))
-    if not p["c_phi"] * np.sin(p["phi_l"]) < p["tau_xy"]:
+    if not p.c_phi * np.sin(p.phi_l) < p.tau_xy:
         bad.append(("c_phi", "need c_phi < tau_xy / sin(phi_l) (17)"))
-    if not 0 < p["dphi"] < 0.5 * (p["phi_u"] - p["phi_l"]):
+    if not 0 < p.dphi < 0.5 * (p.phi_u - p.phi_l):
         bad.append(("delta_phi_deg", "need 0 < Delta phi < (phi_u - phi_l) / 2 (32)"))
-    if not 0 < p["r_phi"] < 1:
+    if not 0 < p.r_phi < 1:
         bad.append(("r_phi", "need 0 < r_phi < 1 (35)"))
     for name in ("v_phi", "v_max", "delta_phi", "d_z", "c_phi", "tau_xy", "tau_z", "Omega_bar", "J1_hat"):
-        if not p[name] > 0:
+        if not getattr(p, name) > 0:
             bad.append((name, "must be positive"))
-    if not 0 < b < p["tau_z"]:
+    if not 0 < b < p.tau_z:
         bad.append(("disturbance_bound_b", "need 0 < b < tau_z (13)"))
-    if not b / p["Omega_bar"] < p["c_Omega"] < p["tau_z"] / p["Omega_bar"]:
+    if not b / p.Omega_bar < p.c_Omega < p.tau_z / p.Omega_bar:
         bad.append(("c_Omega", "need b / Omega_bar < c_Omega < tau_z / Omega_bar (20)"))
     return bad
 
@@ -415,5 +451,5 @@ class ThrustDirectionController:
         out = control_law(y["R"], y["w"], Omega, ref, params, self.integral, self.k_fn)
         new = {"Omega": Omega, "t": t, "wz": out["wt"][2]}
         command = {"tau": out["tau"], "tau_tilde": out["tau_tilde"], "zdB": out["zdB"], "wt": out["wt"],
-                   "Omega": Omega, "bounds": jnp.stack([params["tau_xy"], params["tau_z"]])}
+                   "Omega": Omega, "bounds": jnp.stack([params.tau_xy, params.tau_z])}
         return new, command

@@ -12,7 +12,8 @@ with ``<w>`` the skew matrix (:func:`mcdesign.rotations.skew`). The paper's dist
 ``tau_hat_z e_z``; ``tau_dist`` (N m) is a constant body-fixed vector whose z-component is that disturbance (its
 xy-components default to zero and are outside the paper's analysis).
 
-Parameters (a pytree): ``{"J": (3, 3) inertia in B (kg m^2), "tau_dist": (3,) constant body torque (N m)}``.
+Parameters: :class:`QuadrotorParams` (``J`` (3, 3) inertia in B (kg m^2), ``tau_dist`` (3,) constant body torque
+(N m)), built from the config's principal moments by :func:`nominal_params`.
 
 ``perturb`` draws a vehicle with an inertia mismatch (principal moments scaled by ``1 + U(-rel, rel)`` each,
 principal axes rotated by a random rotation of angle ``U(0, tilt)`` about a uniform axis) and a disturbance
@@ -23,18 +24,32 @@ the nominal values. The controller keeps the nominal inertia, so a perturbed veh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Float
 
 from ..rotations import rotation_from_rotvec, skew
 
-__all__ = ["QuadrotorAttitude", "nominal_params", "body_z_inertial"]
+__all__ = ["QuadrotorParams", "QuadrotorAttitude", "nominal_params", "body_z_inertial"]
 
 
-def nominal_params(inertia_diag, tau_dist=(0.0, 0.0, 0.0)) -> dict:
-    """Plant parameters from principal moments ``(J1, J1, J2)`` (kg m^2) and a constant body torque (N m)."""
-    return {"J": jnp.diag(jnp.asarray(inertia_diag, dtype=float)), "tau_dist": jnp.asarray(tau_dist, dtype=float)}
+class QuadrotorParams(NamedTuple):
+    """The vehicle the attitude plant (6)-(7) integrates (a perturbed draw replaces both fields)."""
+
+    J: Float[Array, "3 3"]
+    """Inertia in the body frame B, kg m^2."""
+    tau_dist: Float[Array, "3"]
+    """Constant body-frame disturbance torque, N m (its z-component is the paper's tau_hat_z)."""
+
+
+def nominal_params(inertia_diag: tuple[float, float, float],
+                   tau_dist: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> QuadrotorParams:
+    """The nominal vehicle from principal moments ``(J1, J1, J2)`` (kg m^2, ``parameters.inertia``) and a constant
+    body torque (N m)."""
+    return QuadrotorParams(J=jnp.diag(jnp.asarray(inertia_diag, dtype=float)),
+                           tau_dist=jnp.asarray(tau_dist, dtype=float))
 
 
 @dataclass(frozen=True)
@@ -54,11 +69,11 @@ class QuadrotorAttitude:
     dist_xy: float = 0.0
     rate_noise: float = 0.0
 
-    def dynamics(self, params, x, u):
+    def dynamics(self, params: QuadrotorParams, x, u):
         R, w = x["R"], x["w"]
-        J = params["J"]
+        J = params.J
         tau = u["tau"] if isinstance(u, dict) else u
-        w_dot = jnp.linalg.solve(J, -jnp.cross(w, J @ w) + tau + params["tau_dist"])
+        w_dot = jnp.linalg.solve(J, -jnp.cross(w, J @ w) + tau + params.tau_dist)
         return {"R": -skew(w) @ R, "w": w_dot}
 
     def actuate(self, params, command, key):
@@ -69,7 +84,7 @@ class QuadrotorAttitude:
             return {"R": x["R"], "w": x["w"]}
         return {"R": x["R"], "w": x["w"] + self.rate_noise * jax.random.normal(key, (3,))}
 
-    def perturb(self, params, key):
+    def perturb(self, params: QuadrotorParams, key) -> QuadrotorParams:
         k_scale, k_axis, k_ang, k_z, k_xy_r, k_xy_a = jax.random.split(key, 6)
         scale = 1.0 + self.inertia_rel * jax.random.uniform(k_scale, (3,), minval=-1.0, maxval=1.0)
         axis = jax.random.normal(k_axis, (3,))
@@ -77,13 +92,13 @@ class QuadrotorAttitude:
         angle = jnp.deg2rad(self.axis_tilt_deg) * jax.random.uniform(k_ang, ())
         Q = rotation_from_rotvec(angle * axis)
         S = jnp.diag(jnp.sqrt(scale))
-        J = Q @ (S @ params["J"] @ S) @ Q.T
+        J = Q @ (S @ params.J @ S) @ Q.T
         J = 0.5 * (J + J.T)
         tz = self.dist_z * jax.random.uniform(k_z, (), minval=-1.0, maxval=1.0)
         r = self.dist_xy * jnp.sqrt(jax.random.uniform(k_xy_r, ()))
         a = 2 * jnp.pi * jax.random.uniform(k_xy_a, ())
-        tau = params["tau_dist"] + jnp.array([r * jnp.cos(a), r * jnp.sin(a), tz])
-        return {**params, "J": J, "tau_dist": tau}  # other keys pass through
+        tau = params.tau_dist + jnp.array([r * jnp.cos(a), r * jnp.sin(a), tz])
+        return QuadrotorParams(J=J, tau_dist=tau)
 
 
 def body_z_inertial(R):

@@ -9,15 +9,20 @@ directions in inertial north-east-down coordinates), writes ``STEM.png`` and ``S
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..plots import new_figure, save_figure
 
+if TYPE_CHECKING:
+    from .controller import ThrustDirectionGains
+
 __all__ = ["plot_setpoint", "plot_tracking", "plot_identity", "plot_montecarlo", "plot_sweep"]
 
 
-def plot_setpoint(tr: dict, V: np.ndarray, gains: dict, curve: tuple, tol_deg: float, stem: Path) -> list[Path]:
+def plot_setpoint(tr: dict, V: np.ndarray, gains: ThrustDirectionGains, curve: tuple, tol_deg: float,
+                  stem: Path) -> list[Path]:
     """The set-point run: phi, V (15), torques against the bounds (12), and the phase plane with the switching
     curve (37) (``curve = (phi grid, s_phi)``, rad and rad/s); ``gains`` the controller's numbers."""
     t = tr["t"]
@@ -29,8 +34,8 @@ def plot_setpoint(tr: dict, V: np.ndarray, gains: dict, curve: tuple, tol_deg: f
     ax[0, 1].set(xlabel="t [s]", ylabel="V [J]", title="energy V (15) (non-increasing)")
     ax[1, 0].plot(t, np.linalg.norm(tr["tau_tilde"][:, :2], axis=1), label="|tau~_xy|")
     ax[1, 0].plot(t, np.abs(tr["tau_tilde"][:, 2]), label="|tau~_z|")
-    ax[1, 0].axhline(float(gains["tau_xy"]), color="C0", ls=":", lw=0.8)
-    ax[1, 0].axhline(float(gains["tau_z"]), color="C1", ls=":", lw=0.8)
+    ax[1, 0].axhline(float(gains.tau_xy), color="C0", ls=":", lw=0.8)
+    ax[1, 0].axhline(float(gains.tau_z), color="C1", ls=":", lw=0.8)
     ax[1, 0].set(xlabel="t [s]", ylabel="torque [N m]", title="torques and bounds (12)")
     ax[1, 0].legend()
     # phase plane: phi_dot = -e_phi . omega~_xy (21)
@@ -42,8 +47,8 @@ def plot_setpoint(tr: dict, V: np.ndarray, gains: dict, curve: tuple, tol_deg: f
     a = ax[1, 1]
     a.plot(np.degrees(tr["phi"]), phidot, label="trajectory")
     a.plot(np.degrees(grid), sw, "k--", lw=0.8, label="s_phi (37)")
-    a.plot(np.degrees(grid), float(gains["r_phi"]) * sw, "k:", lw=0.8, label="r_phi s_phi")
-    pl, pu, dp = (float(gains[k]) for k in ("phi_l", "phi_u", "dphi"))
+    a.plot(np.degrees(grid), float(gains.r_phi) * sw, "k:", lw=0.8, label="r_phi s_phi")
+    pl, pu, dp = (float(getattr(gains, k)) for k in ("phi_l", "phi_u", "dphi"))
     for v in (pl, pl + dp, pu - dp, pu):
         a.axvline(np.degrees(v), color="0.7", lw=0.5)
     a.set(xlabel="phi [deg]", ylabel="phi_dot [rad/s]", title="phase plane (cf. Fig. 2)")

@@ -26,6 +26,7 @@ from pydantic import BeforeValidator, Field, ValidationInfo, field_validator, mo
 from ..config import ConfigError, ConfigModel, Seed, described
 from ..grids import AxisSpec
 from . import controller as td
+from .plant import QuadrotorParams, nominal_params
 
 __all__ = ["QuadrotorConfig", "Parameters", "TorqueBounds", "Simulation", "SetPointReference", "ConeReference",
            "LissajousReference", "Reference", "InitialError", "SetPointScenario", "ConeScenario",
@@ -130,23 +131,31 @@ class Parameters(ConfigModel):
                                          f"{list(self.inertia)}")
         if J2 > 2 * J1:
             raise ConfigError("inertia", f"J2 <= 2 J1 holds for every rigid body; got {list(self.inertia)}")
-        for name, msg in td.check_constraints(td.controller_params(self.to_dict(), np.asarray),
-                                              self.disturbance_bound_b):
+        for name, msg in td.check_constraints(td.controller_params(self, np.asarray), self.disturbance_bound_b):
             raise ConfigError(_CONFIG_NAME.get(name, name), msg)
         return self
 
-    def gains(self) -> dict:
-        """The controller pytree (:func:`~mcdesign.quadrotor.controller.controller_params`)."""
-        return td.controller_params(self.to_dict())
+    def gains(self) -> td.ThrustDirectionGains:
+        """The controller's parameters (:func:`~mcdesign.quadrotor.controller.controller_params`)."""
+        return td.controller_params(self)
+
+    def plant_params(self) -> QuadrotorParams:
+        """The nominal vehicle of the plant (:func:`~mcdesign.quadrotor.plant.nominal_params`)."""
+        return nominal_params(self.inertia)
 
 
-def cell_gains(gains: dict, values: dict):
+def cell_gains(gains: td.ThrustDirectionGains, values: dict[str, float]) -> td.ThrustDirectionGains:
     """``gains`` with the sweep parameters ``values`` (config name -> value in config units) set."""
-    p = dict(gains)
-    for name, v in values.items():
-        sp = SWEEP_PARAMS[name]
-        p[sp.key] = v * sp.factor
-    return p
+    return gains._replace(**{SWEEP_PARAMS[name].key: v * SWEEP_PARAMS[name].factor for name, v in values.items()})
+
+
+def _renamed(data, renames: dict[str, str]):
+    """Refuse the keys of a block that carry another name now (``docs/results.md``), naming the key to use."""
+    if isinstance(data, dict):
+        for old, new in renames.items():
+            if old in data:
+                raise ConfigError(old, f"is named {new} (docs/results.md)")
+    return data
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -334,9 +343,16 @@ class _Batch(ConfigModel):
 
 
 class MonteCarlo(_Batch):
-    """The random-start Monte Carlo of ``simulate`` (the paper's almost-global-convergence claim)."""
+    """The random-start Monte Carlo of ``simulate`` (the paper's almost-global-convergence claim): ``vehicles``
+    random-start vehicles, keys from ``seed``."""
 
-    n: Annotated[int, Field(ge=1)] = described("number of random-start vehicles", "1", 500)
+    vehicles: Annotated[int, Field(ge=1)] = described("number of random-start vehicles", "1", 500)
+    seed: Seed = described("seed of the random starts and perturbations of simulate's Monte Carlo", "1", 0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data):
+        return _renamed(data, {"n": "montecarlo.vehicles"})
 
 
 def _distinct_numbers(v: list) -> list:
@@ -360,13 +376,14 @@ class SweepAxis(ConfigModel):
 
 
 class Sweep(_Batch):
-    """The design study: a grid over ``x.param`` x ``y.param``, per cell a Monte Carlo of ``n_vehicles``
-    perturbed vehicles. ``record_cell``: the (x, y) values of the cell whose closed loops ``--record`` keeps
-    (default: the first cell)."""
+    """The design study: a grid over ``x.param`` x ``y.param``, per cell a Monte Carlo of ``vehicles``
+    perturbed vehicles, keys from ``seed`` and the global cell index. ``record_cell``: the (x, y) values of the
+    cell whose closed loops ``--record`` keeps (default: the first cell)."""
 
     x: SweepAxis = described("the grid's x axis", "n/a")
     y: SweepAxis = described("the grid's y axis", "n/a")
-    n_vehicles: Annotated[int, Field(ge=1)] = described("perturbed vehicles per cell", "1", 32)
+    vehicles: Annotated[int, Field(ge=1)] = described("perturbed vehicles per cell", "1", 32)
+    seed: Seed = described("seed of the sweep's vehicle keys (random starts and perturbations)", "1", 0)
     chunk_cells: Annotated[int, Field(ge=1)] = described("cells per compiled call", "1", 4)
     loop: Loop = described(
         "control loop: continuous (law evaluated at every RK4 stage) or sampled (zero-order hold at "
@@ -390,6 +407,11 @@ class Sweep(_Batch):
     def _distinct(cls, v):
         return _distinct_numbers(v)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data):
+        return _renamed(data, {"n_vehicles": "sweep.vehicles"})
+
     @model_validator(mode="after")
     def _axes(self):
         if self.x.param == self.y.param:
@@ -412,7 +434,6 @@ class QuadrotorConfig(ConfigModel):
     grid: dict[str, AxisSpec] | None = described(
         "grid axes over any config value, by dotted path (mcdesign.grids)",
         "n/a", None)
-    seed: Seed = described("seed of the random starts and perturbations", "1", 0)
     integral: bool = described("integral action (14), (20); false drops E_Omega and E_tau_hat", "n/a", True)
     parameters: Parameters = described("vehicle inertia and controller gains", "n/a", Parameters())
     simulation: Simulation = described("integration and judging of every closed loop", "n/a", Simulation())
@@ -421,6 +442,12 @@ class QuadrotorConfig(ConfigModel):
         "the random-start Monte Carlo of simulate",
         "n/a", default_factory=MonteCarlo, validate_default=True)
     sweep: Sweep | None = described("the design study over two controller parameters", "n/a", None)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data):
+        return _renamed(data, {"seed": "sweep.seed (the sweep's vehicles) and montecarlo.seed (simulate's Monte "
+                                       "Carlo)"})
 
     @field_validator("montecarlo")
     @classmethod
@@ -435,7 +462,7 @@ class QuadrotorConfig(ConfigModel):
         sw = sw.resolved(info)
         params = info.data.get("parameters")
         if params is not None:  # every cell must satisfy the paper's constraints
-            gains, b = td.controller_params(params.to_dict(), np.asarray), params.disturbance_bound_b
+            gains, b = td.controller_params(params, np.asarray), params.disturbance_bound_b
             for xv in sw.x.values:
                 for yv in sw.y.values:
                     bad = td.check_constraints(cell_gains(gains, {sw.x.param: xv, sw.y.param: yv}), b)

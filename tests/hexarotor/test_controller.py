@@ -10,8 +10,15 @@ import scipy.linalg
 from jax.flatten_util import ravel_pytree
 
 import mcdesign  # noqa: F401
-from mcdesign.hexarotor.controller import (AssumptionError, DelayedSampledFeedback, ZeroMomentController,
-                                           analyze, controller_params, ideal_closed_loop_rhs)
+from mcdesign.hexarotor.controller import (
+    AssumptionError,
+    DelayedSampledFeedback,
+    ZeroMomentController,
+    ZeroMomentGains,
+    analyze,
+    controller_params,
+    ideal_closed_loop_rhs,
+)
 from mcdesign.hexarotor.plant import allocation_matrices, nominal_params, star_geometry
 from mcdesign.integrate import rk4_step
 from mcdesign.rotations import quat_from_rpy
@@ -21,7 +28,7 @@ ALPHA = np.radians([30, -30, 30, -30, 30, -30])
 BETA = np.radians(10.0)
 M_, G_ = 1.5, 9.81
 J_ = [0.075, 0.075, 0.15]
-GAINS = dict(k_pp=12, k_pd=8, k_ap=5, k_ad=2.5, k_Delta=1.3)
+GAINS = ZeroMomentGains(k_pp=12, k_pd=8, k_ap=5, k_ad=2.5, k_Delta=1.3)
 D_TILT = np.array([0.0, np.sin(np.pi / 18), np.cos(np.pi / 18)])
 
 

@@ -7,8 +7,15 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import mcdesign  # noqa: F401
-from mcdesign.hexarotor.plant import (HZ, MultirotorPlant, MultirotorPerturbation, allocation_matrices, nominal_params,
-                                      star_geometry)
+from mcdesign.hexarotor.plant import (
+    HZ,
+    FeedbackNoise,
+    MultirotorPerturbation,
+    MultirotorPlant,
+    allocation_matrices,
+    nominal_params,
+    star_geometry,
+)
 from mcdesign.integrate import rk4_step
 from mcdesign.rotations import quat_from_rpy, quat_multiply, quat_normalize, quat_to_rotmat, rpy_from_quat
 
@@ -71,7 +78,7 @@ def test_quaternion_helpers_match_scipy():
 def test_hover_equilibrium_and_free_fall():
     params = _hex_params()
     plant = MultirotorPlant(motor_dynamics=False, quantize=False, limit_rates=False)
-    F, M = map(np.asarray, allocation_matrices(params["positions"], params["axes"], 1e-5, 1e-7, SIGMA))
+    F, M = map(np.asarray, allocation_matrices(params.positions, params.axes, 1e-5, 1e-7, SIGMA))
     u = np.linalg.solve(np.vstack([F, M]), np.r_[0, 0, 1.5 * 9.81, 0, 0, 0])  # independent hover input
     assert np.all(u > 0)
     x = plant.hover_state(jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
@@ -84,14 +91,14 @@ def test_hover_equilibrium_and_free_fall():
 
 def test_torque_free_rotation_conserves_momentum_and_energy():
     params = _hex_params()
-    params["J"] = jnp.diag(jnp.array([0.05, 0.075, 0.15]))
+    params = params._replace(J=jnp.diag(jnp.array([0.05, 0.075, 0.15])))
     plant = MultirotorPlant(motor_dynamics=False, quantize=False, limit_rates=False)
     x = plant.hover_state(jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
     x["w"] = jnp.array([0.3, 2.0, 0.5])  # near the intermediate axis: strongly non-trivial motion
     u0 = {"rate": jnp.zeros(6), "noise": jnp.zeros(6)}
     f = lambda s: plant.dynamics(params, s, u0)  # noqa: E731
     xs = jax.jit(lambda x: jax.lax.fori_loop(0, 2000, lambda _, s: rk4_step(f, s, 1e-3), x))(x)
-    J = np.asarray(params["J"])
+    J = np.asarray(params.J)
 
     def world_momentum(s):
         return np.asarray(quat_to_rot(s["q"])) @ (J @ np.asarray(s["w"]))
@@ -147,15 +154,15 @@ def test_10_bit_quantization_has_levels_0_to_1023(rate_max_hz):
 
 
 def test_measurement_noise_has_table2_std():
-    noise = {"p": 6.4e-4, "v": 1.4e-3, "q": 1.2e-3, "w": 2.7e-3}
+    noise = FeedbackNoise(p=6.4e-4, v=1.4e-3, q=1.2e-3, w=2.7e-3, rotor_rel=0.0)
     params = _hex_params(noise=noise)
     plant = MultirotorPlant()
     x = plant.hover_state(jnp.array([1.0, 2, 3]), jnp.array([1.0, 0, 0, 0]))
     ys = jax.jit(jax.vmap(lambda k: plant.measure(params, x, k)))(jax.random.split(jax.random.PRNGKey(3), 4000))
-    np.testing.assert_allclose(np.std(np.asarray(ys["p"]), 0), noise["p"], rtol=0.06)
-    np.testing.assert_allclose(np.std(np.asarray(ys["v"]), 0), noise["v"], rtol=0.06)
-    np.testing.assert_allclose(np.std(np.asarray(ys["w"]), 0), noise["w"], rtol=0.06)
-    np.testing.assert_allclose(np.std(np.asarray(ys["q"])[:, 1:], 0), noise["q"], rtol=0.06)
+    np.testing.assert_allclose(np.std(np.asarray(ys["p"]), 0), noise.p, rtol=0.06)
+    np.testing.assert_allclose(np.std(np.asarray(ys["v"]), 0), noise.v, rtol=0.06)
+    np.testing.assert_allclose(np.std(np.asarray(ys["w"]), 0), noise.w, rtol=0.06)
+    np.testing.assert_allclose(np.std(np.asarray(ys["q"])[:, 1:], 0), noise.q, rtol=0.06)
     np.testing.assert_allclose(np.linalg.norm(np.asarray(ys["q"]), axis=1), 1.0, atol=1e-12)
 
 
@@ -165,26 +172,26 @@ def test_perturbation_statistics():
     plant = MultirotorPlant(perturbation=pt)
     params = _hex_params()
     ps = jax.jit(jax.vmap(lambda k: plant.perturb(params, k)))(jax.random.split(jax.random.PRNGKey(4), 3000))
-    m = np.asarray(ps["m"])
+    m = np.asarray(ps.m)
     assert abs(m.mean() - 1.5) < 0.01 and abs(m.std() / 1.5 - 0.05) < 0.005
-    cf = np.asarray(ps["c_f"]) / 1e-5 - 1
+    cf = np.asarray(ps.c_f) / 1e-5 - 1
     assert abs(cf.std() - 0.03) < 0.003 and abs(np.corrcoef(cf[:, 0], cf[:, 1])[0, 1]) < 0.06
-    J = np.asarray(ps["J"])
+    J = np.asarray(ps.J)
     np.testing.assert_allclose(J[:, 0, 1], 0.0)  # stays diagonal
     assert abs((J[:, 2, 2] / 0.15 - 1).std() - 0.1) < 0.01
-    dp = np.asarray(ps["positions"]) - np.asarray(params["positions"])
+    dp = np.asarray(ps.positions) - np.asarray(params.positions)
     assert abs(dp.std() - 0.005) < 0.0005
-    ax = np.asarray(ps["axes"])
+    ax = np.asarray(ps.axes)
     np.testing.assert_allclose(np.linalg.norm(ax, axis=-1), 1.0, atol=1e-12)
-    ang = np.arccos(np.clip(np.sum(ax * np.asarray(params["axes"]), -1), -1, 1))
+    ang = np.arccos(np.clip(np.sum(ax * np.asarray(params.axes), -1), -1, 1))
     # a rotation vector with 2 components perpendicular to the axis: rms angle ~ sqrt(2) sigma
     assert 0.012 < np.sqrt(np.mean(ang**2)) < 0.016
-    assert np.all(np.asarray(ps["m"]) > 0)
+    assert np.all(np.asarray(ps.m) > 0)
 
 
 @pytest.mark.parametrize("limit", [True, False])
 def test_rotor_rate_noise_scales_with_rate(limit):
-    params = _hex_params(noise={"rotor_rel": 0.01}, rate_max_hz=200.0)
+    params = _hex_params(noise=FeedbackNoise(p=0.0, v=0.0, q=0.0, w=0.0, rotor_rel=0.01), rate_max_hz=200.0)
     plant = MultirotorPlant(limit_rates=limit, quantize=False)
     act = jax.jit(jax.vmap(lambda k: plant.actuate(params, {"u": jnp.full(6, 400.0**2)}, k)))(
         jax.random.split(jax.random.PRNGKey(5), 2000))

@@ -15,9 +15,7 @@ from scipy.spatial.transform import Rotation
 
 import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError, validate_config
-from mcdesign.hexarotor import MODEL, HexarotorConfig
-from mcdesign.hexarotor import plots as hplots
-from mcdesign.hexarotor import study as hx
+from mcdesign.hexarotor import MODEL, HexarotorConfig, plots as hplots, scenarios as hs, simulate as hx
 from mcdesign.hexarotor.schema import geometry, tilted_direction, vehicle_analysis
 from mcdesign.results import read_dataset
 from mcdesign.sweeps import run_sweep
@@ -112,18 +110,18 @@ def test_fig5_all_nine_converge_within_10s(cfg, runs, realistic):
 
 def test_mass_mismatch_gives_the_predicted_steady_offset(cfg):
     """Equilibrium of (22)-(27) with a true mass m' != m: e_p = -(k_pd/m + k_D) (m' - m) g / (k_D k_pp) e3."""
-    plant, ctrl = hx.loop_objects(cfg, False)
-    sc = hx.fig5_scenario(cfg)
+    plant, ctrl = hs.loop_objects(cfg, False)
+    sc = hs.fig5_scenario(cfg)
     pos, axes, _, _, an = vehicle_analysis(cfg.vehicle, d_star=np.asarray(sc.phases[0][2]))
-    pp = hx.vehicle_plant_params(cfg, pos, axes, False)
-    cp = hx.vehicle_controller_params(cfg, an, 1.0)
+    pp = hs.vehicle_plant_params(cfg, pos, axes, False)
+    cp = hs.vehicle_controller_params(cfg, an, 1.0)
     m, g = cfg.vehicle.mass, cfg.vehicle.gravity
     gn = cfg.controller.gains
     dm = 0.05 * m
-    pp["m"] = jnp.asarray(m + dm)
+    pp = pp._replace(m=jnp.asarray(m + dm))
     q_hover = jnp.asarray(Rotation.from_euler("x", math.atan2(sc.phases[0][2][1], sc.phases[0][2][2]))
                           .as_quat()[[3, 0, 1, 2]])
-    x0 = hx.initial_states(plant, [sc.phases[0][1]], q_hover[None])
+    x0 = hs.initial_states(plant, [sc.phases[0][1]], q_hover[None])
     res = hx.rollout_batch(plant, ctrl, sc, pp, cp, x0, jax.random.split(jax.random.PRNGKey(0), 1), record=True)
     e_end = np.asarray(res.trajectory["p"])[0, -1] - np.asarray(sc.phases[0][1])
     predicted = -(gn.k_pd / m + gn.k_Delta) * dm * g / (gn.k_Delta * gn.k_pp)
@@ -149,11 +147,12 @@ def test_validate_accepts_the_configs():
     ({"vehicle": {"alpha_deg": 0, "beta_deg": 0}}, "simulation.three_phase.tilt_roll_deg"),
     ({"effects": {"position_attitude_rate_hz": 300}}, "effects.position_attitude_rate_hz"),
     ({"sweep": {"steady_window_s": [5, 50]}}, "sweep.steady_window_s"),
-    ({"sweep": {"n_vehicles": 0}}, "sweep.n_vehicles"),
+    ({"sweep": {"vehicles": 0}}, "sweep.vehicles"),
+    ({"sweep": {"n_vehicles": 3}}, "sweep.n_vehicles"),  # named sweep.vehicles (docs/results.md)
     # upper limits: relative spreads below 1/3 (a 3-sigma draw keeps the mass positive), sane sizes
     ({"sweep": {"perturbation": {"mass_rel": 3.0}}}, "sweep.perturbation.mass_rel"),
     ({"sweep": {"perturbation": {"c_tau_rel": 0.5}}}, "sweep.perturbation.c_tau_rel"),
-    ({"sweep": {"n_vehicles": 10**9}}, "sweep.n_vehicles"),
+    ({"sweep": {"vehicles": 10**9}}, "sweep.vehicles"),
     ({"sweep": {"duration_s": 1e5, "steady_window_s": [0, 1]}}, "sweep.duration_s"),
     ({"simulation": {"fig5": {"duration_s": 1e5}}}, "simulation.fig5.duration_s"),
     ({"effects": {"rotor_rate_noise_rel": 2.0}}, "effects.rotor_rate_noise_rel"),
@@ -244,22 +243,27 @@ def test_sweep_small_and_resume_identical(tmp_path):
     run_sweep(MODEL.study(conf), tmp_path, progress=False)
     path = tmp_path / "results.nc"
     ds = read_dataset(path)
-    n = conf.sweep.n_vehicles
     for f in ("hexarotor_tilt_heatmaps.png", "hexarotor_tilt_heatmaps.svg"):
         assert (tmp_path / f).exists()
     assert ds.attrs["model"] == "hexarotor_michieletto" and ds.attrs["seed"] == conf.sweep.seed
     assert "config_yaml" in ds.attrs and ds.attrs["elapsed_s"] > 0
-    assert list(ds["failure_count"].dims) == ["alpha", "beta"] and list(ds["failed"].dims) == ["alpha", "beta",
-                                                                                               "vehicle"]
+    assert list(ds["failures"].dims) == ["alpha", "beta"] and list(ds["failed"].dims) == ["alpha", "beta",
+                                                                                          "vehicle"]
     for name, v in ds.variables.items():
         assert v.attrs.get("units") and v.attrs.get("long_name"), name
     errors, crashed = cf_check(path)  # compliance-checker --test=cf:1.10
     assert errors == [] and not crashed, (errors, list(crashed))
-    # parallel axes (alpha = beta = 0): the tilted hover direction is no zero-moment direction -> all fail
-    assert not bool(ds["assumption1"].sel(alpha=0, beta=0)) and int(ds["failure_count"].sel(alpha=0, beta=0)) == n
+    # parallel axes (alpha = beta = 0): the tilted hover direction is no zero-moment direction -> no vehicle flies,
+    # the failures are missing and the reason is kept
+    assert not bool(ds["assumption1"].sel(alpha=0, beta=0)) and np.isnan(float(ds["failures"].sel(alpha=0, beta=0)))
+    assert np.isnan(float(ds["failure_fraction"].sel(alpha=0, beta=0)))
+    assert ds["failures"].attrs["ancillary_variables"] == "assumption1" and "0.0,0.0" in ds.attrs["reasons"]
+    ran = ds["assumption1"].values
+    np.testing.assert_array_equal(ds["failures"].values[ran], ds["failed"].values[ran].sum(-1))
+    np.testing.assert_allclose(ds["failure_fraction"].values[ran], ds["failed"].values[ran].mean(-1))
     # the paper's tilt: hover feasible, rotor rates inside the limits at steady state, nobody lost
     cell = ds.sel(alpha=30, beta=10)
-    assert bool(cell["hover_feasible"]) and int(cell["failure_count"]) == 0
+    assert bool(cell["hover_feasible"]) and int(cell["failures"]) == 0
     assert 0 < float(cell["lowest_steady_rate_hz"]) < float(cell["worst_steady_rate_hz"]) < 122.88
     assert float(ds["worst_steady_rate_hz"].max()) <= TOP_LEVEL_HZ + 1e-9
     # resume: drop one Monte Carlo checkpoint and the results; the other must be reused, the result identical
@@ -300,7 +304,7 @@ def _compare(new, old, skip=None):
         if a.dtype.kind == "f":
             np.testing.assert_allclose(b[keep], a[keep], rtol=1e-9, atol=0, equal_nan=True, err_msg=name)
         else:
-            np.testing.assert_array_equal(b, a, err_msg=name)
+            np.testing.assert_array_equal(b[keep], a[keep], err_msg=name)
 
 
 def test_regression_tilt_small_equals_the_numbers_before_the_package_move():
@@ -315,7 +319,8 @@ def test_regression_tilt_small_equals_the_numbers_before_the_package_move():
       position errors differ. With the old quantization restored (rate limit 122.88 Hz and 11 bits, so that
       level 1024 exists again) every number is the old one.
     * ``position_error_m`` is NaN where Assumption 1 fails (no vehicle is flown there); the old file holds the
-      error of a substitute vehicle flown with that cell's keys.
+      error of a substitute vehicle flown with that cell's keys. There ``failures`` (the old ``failure_count``) is
+      missing (NaN) and ``failed`` False, where the old file counted every vehicle as lost.
     """
     old = read_dataset(DATA / "premove_tilt_small.nc")
     raw = load("hexarotor_tilt_small.yaml")
@@ -323,14 +328,17 @@ def test_regression_tilt_small_equals_the_numbers_before_the_package_move():
     infeasible = ~old["hover_feasible"].values
     assert no_a1.any() and (infeasible & ~no_a1).any()  # both exceptions are exercised
     assert int(old["failure_count"].sum()) == 6  # the stored counts are not trivial
+    old = old.rename({"failure_count": "failures"})
 
     new = run_sweep(MODEL.study(typed(raw)), None, progress=False)
-    _compare(new, old, {"position_error_m": infeasible, "median_position_error_m": infeasible})
+    skip = {"failures": no_a1, "failed": no_a1}
+    _compare(new, old, {**skip, "position_error_m": infeasible, "median_position_error_m": infeasible})
     assert np.all(np.isnan(new["position_error_m"].values[no_a1]))
+    assert np.all(np.isnan(new["failures"].values[no_a1])) and not new["failed"].values[no_a1].any()
 
     old_quantization = typed({**raw, "effects": {"rate_max_hz": 122.88, "quantization_bits": 11}})
     new = run_sweep(MODEL.study(old_quantization), None, progress=False)
-    _compare(new, old, {"position_error_m": no_a1})
+    _compare(new, old, {**skip, "position_error_m": no_a1})
 
 
 def test_workload_counts_the_vehicle_steps_and_the_limit_names_the_field():
@@ -345,7 +353,7 @@ def test_workload_counts_the_vehicle_steps_and_the_limit_names_the_field():
     w = check_workload(study, grid)
     sc = study.scenario
     assert w["cells"] == grid.n == 4
-    assert w["vehicle_steps"] == 4 * conf.sweep.n_vehicles * sc.n_steps * max(1, sc.substeps)
+    assert w["vehicle_steps"] == 4 * conf.sweep.vehicles * sc.n_steps * max(1, sc.substeps)
 
     class Huge:  # the same study, with a chunk far beyond any memory
         def __getattr__(self, name):

@@ -12,7 +12,7 @@ import scipy.optimize
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.quadrotor import controller as td
-from mcdesign.quadrotor.plant import QuadrotorAttitude
+from mcdesign.quadrotor.plant import QuadrotorAttitude, QuadrotorParams
 from mcdesign.quadrotor.schema import Parameters
 from mcdesign.rotations import skew as hat
 
@@ -23,12 +23,8 @@ J_FULL = np.array([[0.0075, 0.0004, -0.0002], [0.0004, 0.0082, 0.0003], [-0.0002
 
 
 def cp_with(J=None, **kw):
-    p = dict(CP)
-    if J is not None:
-        p["J_hat"] = jnp.asarray(J)
-    for k, v in kw.items():
-        p[k] = jnp.asarray(float(v))
-    return p
+    p = CP if J is None else CP._replace(J_hat=jnp.asarray(J))
+    return p._replace(**{k: jnp.asarray(float(v)) for k, v in kw.items()})
 
 
 def align(v, top=True):
@@ -44,7 +40,7 @@ def align(v, top=True):
 def physical_error_field(p, J, tau_dist, ref, t0, integral=True, k_fn=None, top=True):
     """d/dt of (z_dB, Omega, omega_tilde) from the plant (6)-(7) under the torque (10), by the chain rule only:
     z_dB = R z_dI, omega_tilde = omega - R (z_dI x z_dot_dI); the reference's time derivative by jax.jvp."""
-    pp = {"J": jnp.asarray(J), "tau_dist": jnp.asarray(tau_dist)}
+    pp = QuadrotorParams(J=jnp.asarray(J), tau_dist=jnp.asarray(tau_dist))
     r = ref(t0)
     zxzd = lambda t: jnp.cross(ref(t)["z"], ref(t)["zd"])  # noqa: E731
     zxzd0, zxzd_dot = jax.jvp(zxzd, (jnp.asarray(t0),), (jnp.ones(()),))
@@ -164,7 +160,7 @@ def test_saturation_gain_29_is_the_root_scipy_finds_and_bound_12_holds():
     p = cp_with()
     zdB, Om, wt = random_states(jax.random.PRNGKey(4), 300, rate=30.0)
     out = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda z, O, w: td.tilde_torque(z, O, w, p)))(zdB, Om, wt))
-    tb = float(p["tau_xy"])
+    tb = float(p.tau_xy)
     n_sat = 0
     for i in range(len(Om)):
         T, D = out["T"][i, :2], out["D"][i, :2, :2] / out["kappa_xy"][i]
@@ -177,7 +173,7 @@ def test_saturation_gain_29_is_the_root_scipy_finds_and_bound_12_holds():
             assert out["kappa_xy"][i] == 1.0
     assert n_sat > 50  # the draw really exercises the saturation
     assert np.all(np.linalg.norm(out["tau_tilde"][:, :2], axis=1) <= tb * (1 + 1e-12))
-    assert np.all(np.abs(out["tau_tilde"][:, 2]) <= float(p["tau_z"]) * (1 + 1e-12))
+    assert np.all(np.abs(out["tau_tilde"][:, 2]) <= float(p.tau_z) * (1 + 1e-12))
 
 
 # ------------------------------------------------------------------------- damping strategy (32)-(37), (1)-(3)
@@ -192,14 +188,14 @@ def _state(phi, phidot, w_perp=0.0, wz=0.0, beta=0.7):
 
 def test_bang_bang_regions_use_the_full_torque_bound():
     p = cp_with()
-    tb, c, pl = float(p["tau_xy"]), float(p["c_phi"]), float(p["phi_l"])
+    tb, c, pl = float(p.tau_xy), float(p.c_phi), float(p.phi_l)
     law = jax.jit(lambda z, w: td.tilde_torque(z, 0.0, w, p)["tau_tilde"])
     for phi in (0.6, 1.5, 2.5):  # inside [phi_l + dphi, phi_u - dphi]
         s = float(td.switching_curve(phi, p))
         # phi growing: accelerate back with the full bound (ramped below v_phi); below s: brake with the full
         # bound; between r*s and 0: no damping, the spring alone (the set E_2 of (53))
-        T, vp = c * math.sin(pl), float(p["v_phi"])
-        cases = [(1.3, tb), (0.5 * vp, T + (tb - T) * 0.5), (1.2 * s, -tb), (0.5 * float(p["r_phi"]) * s, T)]
+        T, vp = c * math.sin(pl), float(p.v_phi)
+        cases = [(1.3, tb), (0.5 * vp, T + (tb - T) * 0.5), (1.2 * s, -tb), (0.5 * float(p.r_phi) * s, T)]
         for phidot, expect in cases:
             zdB, wt, e_phi = _state(phi, phidot)
             tau = np.asarray(law(zdB, wt))
@@ -208,10 +204,10 @@ def test_bang_bang_regions_use_the_full_torque_bound():
 
 def test_switching_curve_is_the_max_deceleration_trajectory():
     p = cp_with()
-    assert float(td.switching_curve(p["phi_l"], p)) == pytest.approx(-float(p["v_max"]), rel=1e-14)
+    assert float(td.switching_curve(p.phi_l, p)) == pytest.approx(-float(p.v_max), rel=1e-14)
     # phase-plane trajectory of J1 phi_ddot = tau_xy: d(phidot^2 / 2)/dphi = tau_xy / J1
     g = jax.jit(jax.vmap(jax.grad(lambda f: 0.5 * td.switching_curve(f, p) ** 2)))(jnp.linspace(0.3, 3.1, 7))
-    np.testing.assert_allclose(g, float(p["tau_xy"] / p["J1_hat"]), rtol=1e-12)
+    np.testing.assert_allclose(g, float(p.tau_xy / p.J1_hat), rtol=1e-12)
 
 
 def test_spring_torque_is_the_gradient_of_E_phi():
@@ -219,16 +215,16 @@ def test_spring_torque_is_the_gradient_of_E_phi():
     phis = jnp.linspace(0.01, math.pi - 0.01, 97)
     z = lambda f: jnp.array([jnp.sin(f) * 0.6, jnp.sin(f) * 0.8, jnp.cos(f)])  # noqa: E731
     dE = jax.jit(jax.vmap(jax.grad(lambda f: td.E_phi(z(f), p))))(phis)
-    lam = td.Lambda(phis, p["phi_l"], p["phi_u"])
-    np.testing.assert_allclose(dE, float(p["c_phi"]) * np.asarray(lam), atol=1e-12)
+    lam = td.Lambda(phis, p.phi_l, p.phi_u)
+    np.testing.assert_allclose(dE, float(p.c_phi) * np.asarray(lam), atol=1e-12)
     T = jax.jit(jax.vmap(lambda f: jnp.linalg.norm(td.tilde_torque(z(f), 0.0, jnp.zeros(3), p)["T"][:2])))(phis)
-    np.testing.assert_allclose(T, float(p["c_phi"]) * np.asarray(lam), atol=1e-12)
+    np.testing.assert_allclose(T, float(p.c_phi) * np.asarray(lam), atol=1e-12)
 
 
 def test_torque_is_continuous_across_every_region_boundary():
     """The interpolations (2), (3), (35) make tau_tilde continuous: no jump at any switching surface."""
     p = cp_with(Omega_bar=1.0)
-    pl, pu, dp = (float(p[k]) for k in ("phi_l", "phi_u", "dphi"))
+    pl, pu, dp = (float(getattr(p, k)) for k in ("phi_l", "phi_u", "dphi"))
     f = jax.jit(lambda z, w: td.tilde_torque(z, 0.2, w, p)["tau_tilde"])
     eps = 1e-9
     checks = []
@@ -239,7 +235,7 @@ def test_torque_is_continuous_across_every_region_boundary():
             checks.append(float(jnp.abs(a - b).max()))
     phi = 1.4
     s = float(td.switching_curve(phi, p))
-    for pd_b in (s, float(p["r_phi"]) * s, 0.0, float(p["v_phi"])):
+    for pd_b in (s, float(p.r_phi) * s, 0.0, float(p.v_phi)):
         a = f(*_state(phi, pd_b - eps, 0.4, 0.3)[:2])
         b = f(*_state(phi, pd_b + eps, 0.4, 0.3)[:2])
         checks.append(float(jnp.abs(a - b).max()))
@@ -262,7 +258,7 @@ def _jac(p, J, tau_dist, ref, t0, integral, top):
         return jnp.concatenate([head, dO[None], dw]) if integral else jnp.concatenate([head, dw])
 
     tz = tau_dist[2]
-    x0 = jnp.array([0.0, 0.0, tz / float(p["c_Omega"]), 0.0, 0.0, 0.0]) if integral else jnp.zeros(5)
+    x0 = jnp.array([0.0, 0.0, tz / float(p.c_Omega), 0.0, 0.0, 0.0]) if integral else jnp.zeros(5)
     return np.asarray(jax.jit(jax.jacfwd(local))(x0))
 
 

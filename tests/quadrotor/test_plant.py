@@ -12,7 +12,7 @@ import scipy.stats
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.integrate import rk4_step
-from mcdesign.quadrotor.plant import QuadrotorAttitude, nominal_params
+from mcdesign.quadrotor.plant import QuadrotorAttitude, QuadrotorParams, nominal_params
 from mcdesign.rotations import rotation_from_rotvec, rotation_to_direction, skew, uniform_rotation
 
 PLANT = QuadrotorAttitude()
@@ -25,7 +25,7 @@ def _integrate(params, x0, tau, h, n):
 
 
 def test_torque_free_motion_conserves_energy_and_inertial_angular_momentum():
-    params = {"J": J, "tau_dist": jnp.zeros(3)}
+    params = QuadrotorParams(J=J, tau_dist=jnp.zeros(3))
     x0 = {"R": rotation_from_rotvec(jnp.array([0.3, -1.0, 0.5])), "w": jnp.array([4.0, -2.0, 7.0])}
     xf, xs = _integrate(params, x0, jnp.zeros(3), 1e-3, 2000)
     E = 0.5 * jnp.einsum("ti,ij,tj->t", xs["w"], J, xs["w"])
@@ -38,7 +38,7 @@ def test_torque_free_motion_conserves_energy_and_inertial_angular_momentum():
 
 def test_constant_torque_about_a_principal_axis_matches_the_closed_form():
     Jd = jnp.diag(jnp.array([0.0075, 0.0075, 0.013]))
-    params = {"J": Jd, "tau_dist": jnp.array([0.0, 0.0, 0.02])}  # disturbance adds to the input torque
+    params = QuadrotorParams(J=Jd, tau_dist=jnp.array([0.0, 0.0, 0.02]))  # disturbance adds to the input torque
     tau = jnp.array([0.0, 0.0, 0.01])
     R0 = rotation_from_rotvec(jnp.array([0.2, 0.1, -0.4]))
     t = 0.8
@@ -78,12 +78,12 @@ def test_rotation_to_direction_maps_e_z_exactly_near_both_poles():
     assert np.array_equal(np.asarray(rotation_to_direction(jnp.array([0.0, 0.0, -1.0]))), np.diag([1.0, -1.0, -1.0]))
 
 
-def test_perturbation_respects_its_bounds_and_keeps_other_parameters():
+def test_perturbation_respects_its_bounds():
     plant = QuadrotorAttitude(inertia_rel=0.2, axis_tilt_deg=10.0, dist_z=0.04, dist_xy=0.01)
-    nominal = {**nominal_params([0.0075, 0.0075, 0.013]), "other": jnp.arange(3.0)}
+    nominal = nominal_params((0.0075, 0.0075, 0.013))
     keys = jax.random.split(jax.random.PRNGKey(5), 2000)
     pert = jax.jit(jax.vmap(lambda k: plant.perturb(nominal, k)))(keys)
-    Jp = np.asarray(pert["J"])
+    Jp = np.asarray(pert.J)
     np.testing.assert_allclose(Jp, np.swapaxes(Jp, 1, 2), atol=1e-18)
     ev = np.sort(np.linalg.eigvalsh(Jp), axis=1)
     nom = np.array([0.0075, 0.0075, 0.013])
@@ -93,7 +93,6 @@ def test_perturbation_respects_its_bounds_and_keeps_other_parameters():
     # (it stays the largest: the roll/pitch moments stay below 1.2 * 0.0075 < 0.8 * 0.013)
     v3 = np.linalg.eigh(Jp)[1][:, :, 2]
     assert np.degrees(np.arccos(np.abs(v3[:, 2])).max()) <= 10.0 + 1e-9
-    td = np.asarray(pert["tau_dist"])
+    td = np.asarray(pert.tau_dist)
     assert np.abs(td[:, 2]).max() <= 0.04 and np.abs(td[:, 2]).max() > 0.039
     assert np.linalg.norm(td[:, :2], axis=1).max() <= 0.01 + 1e-15
-    assert np.all(np.asarray(pert["other"]) == np.arange(3.0))

@@ -18,10 +18,8 @@ import yaml
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.config import ConfigError, validate_config
 from mcdesign.engine import rollout
-from mcdesign.quadrotor import MODEL
-from mcdesign.quadrotor import controller as td
-from mcdesign.quadrotor import study as q
-from mcdesign.quadrotor.plant import nominal_params
+from mcdesign.quadrotor import MODEL, controller as td, scenarios as q, simulate as qsim
+from mcdesign.quadrotor.plant import QuadrotorParams
 from mcdesign.quadrotor.schema import InitialError, QuadrotorConfig
 from mcdesign.results import read_dataset
 from mcdesign.rotations import uniform_rotation
@@ -36,7 +34,7 @@ PREMOVE_TINY_SWEEP = HERE / "data" / "premove_tiny_sweep.nc"
 def _simulate_config():
     cfg = yaml.safe_load((CONFIGS / "quadrotor_simulate.yaml").read_text())
     cfg["simulation"]["horizon"] = 3.0
-    cfg["montecarlo"].update(n=8, horizon=1.0)
+    cfg["montecarlo"].update(vehicles=8, horizon=1.0)
     return validate_config(QuadrotorConfig, cfg)
 
 
@@ -50,7 +48,7 @@ def fixed_runs(setup):
     """The batches simulate() runs (same objects and shapes, so simulate reuses the compiled rollouts):
     per reference its scenario start and the common error-identity start; for the set point also the
     undesired equilibrium exactly and 1e-6 rad away."""
-    pp, cp = nominal_params(setup.parameters.inertia), setup.parameters.gains()
+    pp, cp = setup.parameters.plant_params(), setup.parameters.gains()
     out = {}
     for name in ("setpoint", "cone", "lissajous"):
         scen = getattr(setup.scenarios, name)
@@ -60,7 +58,7 @@ def fixed_runs(setup):
         if name == "setpoint":
             errors += [InitialError(phi0_deg=180.0, azimuth_deg=0.0),
                        InitialError(phi0_deg=180.0 - math.degrees(1e-6), azimuth_deg=0.0)]
-        out[name] = q.run_fixed(loop, sc, pp, cp, q.error_starts(loop, errors))
+        out[name] = qsim.run_fixed(loop, sc, pp, cp, q.error_starts(loop, errors))
     return out
 
 
@@ -87,8 +85,8 @@ def test_undesired_equilibrium_stays_exactly_and_a_1e6_offset_leaves_at_the_line
     # near w_u the tilt obeys J1 x'' + delta x' - c' x = 0, c' = c_phi sin(phi_l)/sin(phi_u): from (x0, 0) the
     # growing mode has amplitude -lam_- / (lam_+ - lam_-) x0
     p = setup.parameters.gains()
-    J1, d = setup.parameters.inertia[0], float(p["delta_phi"])
-    c_u = float(p["c_phi"] * jnp.sin(p["phi_l"]) / jnp.sin(p["phi_u"]))
+    J1, d = setup.parameters.inertia[0], float(p.delta_phi)
+    c_u = float(p.c_phi * jnp.sin(p.phi_l) / jnp.sin(p.phi_u))
     lp, lm = ((-d + s * math.sqrt(d * d + 4 * J1 * c_u)) / (2 * J1) for s in (1, -1))
     t_pred = math.log(0.1 / (1e-6 * -lm / (lp - lm))) / lp
     t_leave = np.argmax(phi_off < math.pi - 0.1) * setup.simulation.dt
@@ -120,7 +118,7 @@ def test_500_random_starts_converge_with_V_non_increasing_and_the_bound_12(setup
     @functools.partial(jax.jit, compiler_options=RUNTIME_BOUND)
     def run(R0, wt0, tz):
         def one(R, w, t):
-            pp = {"J": J, "tau_dist": jnp.array([0.0, 0.0, 1.0]) * t}
+            pp = QuadrotorParams(J=J, tau_dist=jnp.array([0.0, 0.0, 1.0]) * t)
             epp, ecp = loop.params(pp, cp)
             return rollout(ep, ec, sc, epp, ecp, jax.random.PRNGKey(0), x0=loop.initial_state(R, w), record=True)
 
@@ -133,9 +131,9 @@ def test_500_random_starts_converge_with_V_non_increasing_and_the_bound_12(setup
     assert np.all(res.final_stats["phi"][~on_wu] < math.radians(1.0))
     assert np.all(phi[on_wu] == math.pi)
     assert np.array_equal(res.failed, on_wu)
-    assert res.trajectory["tt_xy"].max() <= float(cp["tau_xy"]) * (1 + 1e-12)
-    assert res.trajectory["tt_z"].max() <= float(cp["tau_z"]) * (1 + 1e-12)
-    assert res.trajectory["tt_xy"].max() > 0.99 * float(cp["tau_xy"])  # the bound is reached, and respected
+    assert res.trajectory["tt_xy"].max() <= float(cp.tau_xy) * (1 + 1e-12)
+    assert res.trajectory["tt_z"].max() <= float(cp.tau_z) * (1 + 1e-12)
+    assert res.trajectory["tt_xy"].max() > 0.99 * float(cp.tau_xy)  # the bound is reached, and respected
     assert res.step_stats["excess_xy"].max() < 1e-12 and res.step_stats["excess_z"].max() < 1e-12
     rise = np.diff(V, axis=1).max(axis=1) / V[:, 0]
     assert rise.max() < 1e-9
@@ -177,7 +175,11 @@ def test_configs_validate_and_bad_fields_are_named():
         (lambda c: c["sweep"].update(reference={"type": "cone", "half_angle_deg": 200}),
          "sweep.reference.half_angle_deg"),
         (lambda c: c.update(scenarios={"cone": {"wt0": [0, 1]}}), "scenarios.cone.wt0"),
-        (lambda c: c.update(montecarlo={"n": 0}), "montecarlo.n"),
+        (lambda c: c.update(montecarlo={"vehicles": 0}), "montecarlo.vehicles"),
+        # keys named otherwise (docs/results.md): one clear line naming the key to use
+        (lambda c: c.update(montecarlo={"n": 8}), "montecarlo.n"),
+        (lambda c: c["sweep"].update(n_vehicles=8), "sweep.n_vehicles"),
+        (lambda c: c.update(seed=1), "seed"),
         (lambda c: c.update(montecarlo={"disturbance_z": 0.041}), "montecarlo.disturbance_z"),
     ]
     for mutate, field in cases:
@@ -199,7 +201,7 @@ def test_configs_validate_and_bad_fields_are_named():
 def _tiny_sweep_config():
     cfg = yaml.safe_load((CONFIGS / "quadrotor_sweep.yaml").read_text())
     cfg["sweep"].update(x={"param": "c_phi", "values": [2.4, 3.8]}, y={"param": "delta_phi", "values": [0.04, 0.32]},
-                        n_vehicles=4, chunk_cells=2, horizon=1.0)
+                        vehicles=4, chunk_cells=2, horizon=1.0)
     return validate_config(QuadrotorConfig, cfg)
 
 
@@ -217,12 +219,13 @@ def test_sweep_writes_the_grid_and_resume_gives_identical_results(tiny_sweep):
     ds = read_dataset(out / "results.nc")
     assert ds["failed"].shape == (2, 2, 4)
     assert ds["failed"].dims == ("c_phi", "delta_phi", "vehicle")
-    assert ds.attrs["model"] == "quadrotor_fritsch" and ds.attrs["seed"] == cfg.seed
+    assert ds.attrs["model"] == "quadrotor_fritsch" and ds.attrs["seed"] == cfg.sweep.seed
     for name in ds.data_vars:
         assert ds[name].attrs["units"] and ds[name].attrs["long_name"], name
         np.testing.assert_array_equal(ds[name].values, ds0[name].values)
     tol = math.radians(cfg.simulation.tol_deg)
     np.testing.assert_array_equal(ds["failed"].values, ds["final_phi"].values >= tol)
+    np.testing.assert_array_equal(ds["failures"].values, ds["failed"].values.sum(-1))
     np.testing.assert_allclose(ds["failure_fraction"].values, ds["failed"].values.mean(-1))
     ff = ds["failure_fraction"].values  # weak damping (settles in ~1.4 s) fails a 1 s horizon, the paper's
     assert ff[:, 0].min() > ff[:, 1].max()  # delta_phi (p90 ~0.45 s in the full sweep) does not
@@ -274,7 +277,7 @@ def test_recorded_trajectories_are_the_sweep_vehicles_of_the_first_cell(tiny_swe
 
 
 def test_simulate_writes_plots_and_a_summary_consistent_with_the_runs(setup, fixed_runs, tmp_path):
-    summary = q.simulate(setup, tmp_path)
+    summary = qsim.simulate(setup, tmp_path)
     for name in ("setpoint", "tracking", "error_identity", "montecarlo"):
         assert (tmp_path / f"quadrotor_{name}.png").stat().st_size > 10_000
         assert (tmp_path / f"quadrotor_{name}.svg").exists()
@@ -283,7 +286,7 @@ def test_simulate_writes_plots_and_a_summary_consistent_with_the_runs(setup, fix
     diff = max(np.abs(fixed_runs["cone"][0].trajectory[k][1] - base[k][1]).max() for k in ("zdB", "wt", "Omega"))
     assert summary["error_identity"]["max_abs_difference"]["cone"] == pytest.approx(diff, rel=1e-12)
     assert summary["undesired_equilibrium"]["exact"]["final_phi_deg"] == 180.0
-    assert summary["montecarlo"]["n_failed"] == 0
+    assert summary["montecarlo"]["failures"] == 0
     assert summary["linearization"]["n_unstable_undesired"] == 2
     sp = summary["setpoint"]
     assert sp["settle_time"] >= sp["time_optimal_bound"]  # no |tau| <= tau_xy law beats bang-bang
