@@ -46,7 +46,7 @@ MAX_GROUPS = 100_000
 """The most combinations of ``grid`` values one sweep takes (each is a validated config and a study)."""
 
 #: Variables the generic N-D figures draw when a results file has them (first the Monte Carlo, then the closed form).
-PREFERRED_VARIABLES = ("failure_fraction", "failures", "failure_count", "log10_p_sat")
+PREFERRED_VARIABLES = ("failure_fraction", "failures", "log10_p_sat")
 
 _UNITS_BY_SUFFIX = (("_hz", "Hz"), ("_s", "s"), ("_m", "m"), ("_deg", "degree"), ("_rad", "rad"), ("_n", "N"),
                     ("_kg", "kg"), ("_rel", "1"), ("vehicles", "1"), ("seed", "1"))

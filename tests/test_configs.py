@@ -38,12 +38,12 @@ TINY = {
                                   "optimize.evaluate.vehicles=2", "optimize.evaluate.duration_s=0.05",
                                   "optimize.heatmap.resolution=0.08", "optimize.heatmap.montecarlo_resolution=0.12",
                                   "optimize.montecarlo.vehicles=2", "optimize.montecarlo.duration_s=0.05"],
-    ("quadrotor_fritsch", "sweep"): ["sweep.x.values=[2.4, 3.8]", "sweep.y.values=[0.04, 0.32]", "sweep.n_vehicles=4",
+    ("quadrotor_fritsch", "sweep"): ["sweep.x.values=[2.4, 3.8]", "sweep.y.values=[0.04, 0.32]", "sweep.vehicles=4",
                                      "sweep.chunk_cells=2", "sweep.horizon=1.0", "sweep.percentiles=[50, 90]"],
     # the sizes of tests/quadrotor/test_study.py's simulate config (its compiled programs)
-    ("quadrotor_fritsch", "simulate"): ["simulation.horizon=3.0", "montecarlo.n=8", "montecarlo.horizon=1.0"],
+    ("quadrotor_fritsch", "simulate"): ["simulation.horizon=3.0", "montecarlo.vehicles=8", "montecarlo.horizon=1.0"],
     # the sizes of configs/hexarotor_tilt_small.yaml, which tests/hexarotor/test_study.py sweeps (its programs)
-    ("hexarotor_michieletto", "sweep"): ["sweep.alpha_deg=[0, 30]", "sweep.beta_deg=[0, 10]", "sweep.n_vehicles=3",
+    ("hexarotor_michieletto", "sweep"): ["sweep.alpha_deg=[0, 30]", "sweep.beta_deg=[0, 10]", "sweep.vehicles=3",
                                          "sweep.chunk_cells=2", "sweep.duration_s=6", "sweep.steady_window_s=[5, 6]"],
     # the shipped sizes, which tests/hexarotor/test_study.py simulates (its compiled rollouts)
     ("hexarotor_michieletto", "simulate"): [],
