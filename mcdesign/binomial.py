@@ -1,6 +1,7 @@
 """Statistics of failure counts: the Clopper-Pearson interval of a binomial proportion and Fisher's exact test of
-two of them, and the per-cell failure variables every study writes (``docs/results.md``). Both statistics use :mod:`scipy.special` only (the regularized incomplete beta function's inverse and log-gamma),
-which imports in a fraction of the time of :mod:`scipy.stats`: every command starts faster.
+two of them, and the per-cell failure variables every study writes (``docs/results.md``). Both statistics use
+:mod:`scipy.special` only (the regularized incomplete beta function's inverse and log-gamma), which imports in a
+fraction of the time of :mod:`scipy.stats`: every command starts faster.
 """
 
 from __future__ import annotations

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -67,7 +68,8 @@ def vehicle_controller_params(cfg: HexarotorConfig, an: ZeroMomentAnalysis, f0_f
                              f0=f0_factor * veh.mass * veh.gravity, qd0=qd0)
 
 
-def loop_objects(cfg: HexarotorConfig, realistic: bool, perturbation: MultirotorPerturbation = MultirotorPerturbation()):
+def loop_objects(cfg: HexarotorConfig, realistic: bool,
+                 perturbation: MultirotorPerturbation = MultirotorPerturbation()) -> tuple[MultirotorPlant, Any]:
     """The static ``(plant, controller)`` pair: ideal (model (12), control law held at the control rate) or
     realistic (delayed, sampled feedback; limits, quantization, motor lag)."""
     n = len(cfg.vehicle.spin_sign)

@@ -8,6 +8,7 @@ in ``out`` when given. The noise keys come from ``simulation.seed``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -30,7 +31,15 @@ from mcdesign.rotations import (
 from mcdesign.sweeps import check_limit, check_memory
 
 from . import plots
-from .plant import HZ, MultirotorParams, MultirotorPlant, allocation_matrices, quat_angle, rotor_rates_hz
+from .plant import (
+    HZ,
+    MultirotorParams,
+    MultirotorPerturbation,
+    MultirotorPlant,
+    allocation_matrices,
+    quat_angle,
+    rotor_rates_hz,
+)
 from .scenarios import (
     fig5_initial_attitudes,
     fig5_scenario,
@@ -62,6 +71,9 @@ def _jit_batch(plant, ctrl, scenario, record: bool):
 
 def rollout_batch(plant, ctrl, scenario, pp: MultirotorParams, cp, x0s, keys, *, record: bool = True) -> RolloutResult:
     """One vehicle from a batch of explicit initial states ``x0s`` (leading axis), one key per lane."""
+    # the program's key holds what its trace reads: no perturbation, and the explicit starts replace the scenario's
+    plant = dataclasses.replace(plant, perturbation=MultirotorPerturbation())
+    scenario = dataclasses.replace(scenario, p0=(0.0, 0.0, 0.0), q0=(1.0, 0.0, 0.0, 0.0))
     return _jit_batch(plant, ctrl, scenario, record)(pp, cp, x0s, keys)
 
 
@@ -94,7 +106,7 @@ def run_three_phase(cfg: HexarotorConfig, realistic: bool) -> dict:
     """Recorded trajectory of the three-phase simulation (numpy arrays) plus the phase table."""
     pos, axes, _, _, an1 = vehicle_analysis(cfg.vehicle)
     an2 = vehicle_analysis(cfg.vehicle, d_star=tilted_direction(cfg.simulation.three_phase.tilt_roll_deg))[4]
-    plant, ctrl = loop_objects(cfg, realistic)
+    plant, ctrl = loop_objects(cfg, realistic)  # the default perturbation, which an unperturbed rollout never reads
     sc = three_phase_scenario(cfg)
     pp = vehicle_plant_params(cfg, pos, axes, realistic)
     cp = vehicle_controller_params(cfg, an1, cfg.simulation.three_phase.f0_factor)

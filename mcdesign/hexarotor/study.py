@@ -164,7 +164,8 @@ class HexarotorStudy:
                 raise ConfigError("sweep", "Assumption 1 (or the tilted d*) fails in every cell of the grid")
             return cells
 
-        fn = _jit_sweep_chunk(self.plant, self.ctrl, self.scenario)
+        # records are not kept here: simulation.record_every (a --record setting) does not key the program
+        fn = _jit_sweep_chunk(self.plant, self.ctrl, dataclasses.replace(self.scenario, record_every=1))
 
         def montecarlo(cells, done):
             params = [self._cell_params(alphas[i], betas[i]) for i in cells]

@@ -21,6 +21,7 @@ error rates uniform in a ball) are the scenario's ``initial_state``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Union
@@ -110,6 +111,12 @@ class Loop:
     plant: QuadrotorAttitude
     controller: td.ThrustDirectionController
     reference: Any
+
+    def unperturbed(self) -> Loop:
+        """This loop with the perturbation sizes of its plant at zero: what a program that never perturbs the vehicle
+        is keyed by (the sizes are static fields that such a trace does not read)."""
+        plant = dataclasses.replace(self.plant, inertia_rel=0.0, axis_tilt_deg=0.0, dist_z=0.0, dist_xy=0.0)
+        return dataclasses.replace(self, plant=plant)
 
     def engine(self):
         """``(plant, controller)`` as the engine sees them."""

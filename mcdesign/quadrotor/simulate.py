@@ -10,6 +10,7 @@ linearization and the random-start Monte Carlo (``montecarlo.vehicles`` vehicles
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -57,8 +58,10 @@ def _fixed_runner(loop: Loop, scenario: TrackingScenario):
 def run_fixed(loop: Loop, scenario: TrackingScenario, plant_params: QuadrotorParams,
               ctrl_params: td.ThrustDirectionGains, starts: dict) -> tuple[RolloutResult, np.ndarray]:
     """Recorded rollouts of one unperturbed vehicle from a batch of starts (:func:`error_starts`). One compile
-    per (loop, scenario). Returns (RolloutResult, V (n, n_rec)) as numpy."""
-    res, V = _fixed_runner(loop, scenario)(plant_params, ctrl_params, starts)
+    per (loop, scenario) up to the fields it does not read. Returns (RolloutResult, V (n, n_rec)) as numpy."""
+    loop = loop.unperturbed()  # the program's key holds what its trace reads: no perturbation, no random starts
+    res, V = _fixed_runner(loop, dataclasses.replace(scenario, loop=loop, rate_max=0.0))(plant_params, ctrl_params,
+                                                                                        starts)
     return jax.tree.map(np.asarray, res), np.asarray(V)
 
 
@@ -84,6 +87,9 @@ def run_batch(loop: Loop, scenario: TrackingScenario, nominal: QuadrotorParams, 
               keys: jax.Array, perturb: bool = True) -> tuple[RolloutResult, np.ndarray, QuadrotorParams]:
     """A recorded Monte Carlo batch (engine ``monte_carlo``, random starts); returns (result, V (n, n_rec),
     vehicles) as numpy."""
+    if not perturb:  # the perturbation sizes are not read then, and do not key the program
+        loop = loop.unperturbed()
+        scenario = dataclasses.replace(scenario, loop=loop)
     res, V, veh = _mc_runner(loop, scenario, perturb)(nominal, ctrl_params, keys)
     return jax.tree.map(np.asarray, res), np.asarray(V), jax.tree.map(np.asarray, veh)
 
