@@ -13,7 +13,6 @@ from .controller import (
     ThrustDirectionController,
     ThrustDirectionGains,
     control_law,
-    controller_params,
 )
 from .plant import QuadrotorAttitude, QuadrotorParams, nominal_params
 from .plots import plot_sweep
@@ -23,7 +22,7 @@ from .simulate import simulate as simulate_scenarios
 from .study import QuadrotorStudy, sweep_study
 
 __all__ = ["MODEL", "QuadrotorConfig", "Parameters", "QuadrotorAttitude", "QuadrotorParams", "nominal_params",
-           "ThrustDirectionController", "ThrustDirectionGains", "control_law", "controller_params", "SetPoint",
+           "ThrustDirectionController", "ThrustDirectionGains", "control_law", "SetPoint",
            "Cone", "Lissajous", "ClosedLoopParams", "Loop", "TrackingScenario", "QuadrotorStudy", "simulate_scenarios",
            "sweep_study", "plot_sweep"]
 

@@ -17,7 +17,7 @@ Error state ``w = (z_dB, Omega, omega_tilde_B)`` with ``z_dB = R_BI z_dI`` and
 ``omega_tilde_B = omega_B - omega_dB``, ``omega_dB = R_BI <z_dI> z_dot_dI``.
 
 Parameters: :class:`ThrustDirectionGains` (built from the typed ``parameters`` block by
-:func:`controller_params`); a state-dependent k(w) of (10) is a static callable on the controller.
+:meth:`mcdesign.quadrotor.schema.Parameters.gains`); a state-dependent k(w) of (10) is a static callable on the controller.
 
 Everything is written to stay finite (values and forward-mode derivatives) at ``phi = 0`` and ``phi = pi``,
 where e_phi and e_perp are undefined, so ``jax.jacfwd`` can linearize the closed loop exactly at both
@@ -27,15 +27,12 @@ equilibria.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
-
-if TYPE_CHECKING:
-    from .schema import Parameters
 
 __all__ = [
     "SetPoint", "Cone", "Lissajous", "reference_derivatives",
@@ -43,7 +40,7 @@ __all__ = [
     "varpi", "varpi_prime", "omega_d_of_disturbance", "geometry", "tilde_torque", "error_state",
     "input_transform", "control_law", "error_dynamics", "energy", "E_phi",
     "linearization_desired", "linearization_A0", "linearization_undesired",
-    "ThrustDirectionGains", "controller_params", "check_constraints", "ThrustDirectionController",
+    "ThrustDirectionGains", "check_constraints", "ThrustDirectionController",
 ]
 
 _TINY = 1e-300
@@ -391,21 +388,6 @@ class ThrustDirectionGains(NamedTuple):
     """Yaw damping, N m s."""
     k: Float[Array, ""]
     """Constant k of the input transformation (10), 1."""
-
-
-def controller_params(parameters: Parameters, array=jnp.asarray) -> ThrustDirectionGains:
-    """The controller's parameters from the typed ``parameters`` block
-    (:class:`mcdesign.quadrotor.schema.Parameters`): ``inertia`` (J1, J1, J2) kg m^2, ``torque_bounds`` N m,
-    angles ``*_deg`` in deg, gains. ``array=np.asarray`` gives numpy leaves (config validation must not start a
-    JAX backend)."""
-    J = np.diag(np.asarray(parameters.inertia, dtype=float))
-    f = lambda v: array(float(v))  # noqa: E731
-    p = parameters
-    return ThrustDirectionGains(
-        J_hat=array(J), J1_hat=f(J[0, 0]), tau_xy=f(p.torque_bounds.xy), tau_z=f(p.torque_bounds.z),
-        phi_l=f(np.deg2rad(p.phi_l_deg)), phi_u=f(np.deg2rad(p.phi_u_deg)), dphi=f(np.deg2rad(p.delta_phi_deg)),
-        c_phi=f(p.c_phi), delta_phi=f(p.delta_phi), v_max=f(p.v_max), v_phi=f(p.v_phi), r_phi=f(p.r_phi),
-        c_Omega=f(p.c_Omega), Omega_bar=f(p.Omega_bar), d_z=f(p.d_z), k=f(p.k))
 
 
 def check_constraints(p: ThrustDirectionGains, b: float) -> list[tuple[str, str]]:

@@ -18,6 +18,7 @@ import math
 from importlib import resources
 from typing import Annotated, Literal, NamedTuple, Union
 
+import jax.numpy as jnp
 import numpy as np
 import pydantic
 import yaml
@@ -131,13 +132,22 @@ class Parameters(ConfigModel):
                                          f"{list(self.inertia)}")
         if J2 > 2 * J1:
             raise ConfigError("inertia", f"J2 <= 2 J1 holds for every rigid body; got {list(self.inertia)}")
-        for name, msg in td.check_constraints(td.controller_params(self, np.asarray), self.disturbance_bound_b):
+        for name, msg in td.check_constraints(self.gains(np.asarray), self.disturbance_bound_b):
             raise ConfigError(_CONFIG_NAME.get(name, name), msg)
         return self
 
-    def gains(self) -> td.ThrustDirectionGains:
-        """The controller's parameters (:func:`~mcdesign.quadrotor.controller.controller_params`)."""
-        return td.controller_params(self)
+    def gains(self, array=jnp.asarray) -> td.ThrustDirectionGains:
+        """The controller's parameters: ``inertia`` (J1, J1, J2) kg m^2, ``torque_bounds`` N m, angles ``*_deg``
+        converted to rad, gains. ``array=np.asarray`` gives numpy leaves (config validation must not start a JAX
+        backend)."""
+        J = np.diag(np.asarray(self.inertia, dtype=float))
+        f = lambda v: array(float(v))  # noqa: E731
+        return td.ThrustDirectionGains(
+            J_hat=array(J), J1_hat=f(J[0, 0]), tau_xy=f(self.torque_bounds.xy), tau_z=f(self.torque_bounds.z),
+            phi_l=f(np.deg2rad(self.phi_l_deg)), phi_u=f(np.deg2rad(self.phi_u_deg)),
+            dphi=f(np.deg2rad(self.delta_phi_deg)), c_phi=f(self.c_phi), delta_phi=f(self.delta_phi),
+            v_max=f(self.v_max), v_phi=f(self.v_phi), r_phi=f(self.r_phi), c_Omega=f(self.c_Omega),
+            Omega_bar=f(self.Omega_bar), d_z=f(self.d_z), k=f(self.k))
 
     def plant_params(self) -> QuadrotorParams:
         """The nominal vehicle of the plant (:func:`~mcdesign.quadrotor.plant.nominal_params`)."""
@@ -462,7 +472,7 @@ class QuadrotorConfig(ConfigModel):
         sw = sw.resolved(info)
         params = info.data.get("parameters")
         if params is not None:  # every cell must satisfy the paper's constraints
-            gains, b = td.controller_params(params, np.asarray), params.disturbance_bound_b
+            gains, b = params.gains(np.asarray), params.disturbance_bound_b
             for xv in sw.x.values:
                 for yv in sw.y.values:
                     bad = td.check_constraints(cell_gains(gains, {sw.x.param: xv, sw.y.param: yv}), b)
