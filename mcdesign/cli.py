@@ -243,9 +243,15 @@ def check_backend() -> None:
 
 
 def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)  # --version and --help exit here, before JAX is imported
+    if args.command != "config":
+        # numpy, JAX and the sweep driver load while the startup handlers are in place (in the command: a signal
+        # ends it with one line), not inside an extension module's import, which would report the exception
+        # raised there as its own import error
+        from . import api  # noqa: F401
     with interrupts.raising_on_signals():
         try:
-            rc = _main(argv)
+            rc = _main(args, argv)
             interrupts.check()  # a signal whose exception a library swallowed still ends the run
             return rc
         except KeyboardInterrupt as e:
@@ -256,8 +262,7 @@ def main(argv=None) -> int:
             return interrupts.exit_code(signum)
 
 
-def _main(argv) -> int:
-    args = build_parser().parse_args(argv)  # --version and --help exit here, before JAX is imported
+def _main(args, argv) -> int:
     args.invocation = "mcdesign " + shlex.join(str(a) for a in (sys.argv[1:] if argv is None else argv))
     from .config import ConfigError, OutputError, ResultsError
     from .logs import configure
@@ -274,6 +279,8 @@ def _main(argv) -> int:
         print(f"mcdesign: {kind}: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # noqa: BLE001 - the one place that turns an internal error into one line
+        if interrupts.received() is not None:  # a library turned the signal's exception into its own error
+            raise interrupts.Interrupted(interrupts.received()) from None
         if args.verbose:
             traceback.print_exc()
         first = str(e).splitlines()[0] if str(e) else ""
@@ -282,5 +289,19 @@ def _main(argv) -> int:
         return 1
 
 
+def entry() -> None:
+    """The ``mcdesign`` command (console script and ``python -m mcdesign``): :func:`main`, then exit with its
+    code. A run ended by a signal leaves through ``os._exit`` once its line is printed and the output flushed:
+    the lock is released and the checkpoints are closed by then, and a signal that arrived while JAX was still
+    being imported, or while XLA's threads compile, must not reach the interpreter's finalization of those
+    half-started extension modules (which can crash: exit -11 instead of 128 + signal)."""
+    rc = main()
+    if rc in {interrupts.exit_code(s) for s in interrupts.SIGNALS}:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
