@@ -1,0 +1,151 @@
+"""Nonlinear multicopter dynamics: the Monospinner's (1)-(8) generalised to N rotors, with the first-order motor
+(42) per rotor, in the inertial frame and in the C/L frames of Section 2.3 ((21), (23), (31), (2)).
+
+Per rotor ``i`` (sign convention of :mod:`mcdesign.monospinner.dynamics`, ``sigma_i`` the handedness of
+:mod:`mcdesign.multicopter.vehicle`):
+
+* spin relative to the air along the thrust-producing sense ``w_i = Omega_i - sigma_i n_i . omega_BE`` [rad/s],
+  thrust (5) ``f_i = kappa_f,i w_i^2``, so ``n_i . omega_PiE = -sigma_i w_i = -sigma_i sqrt(f_i / kappa_f,i)``
+  and ``Omega_i = w_i + sigma_i n_i . omega_BE``;
+* reaction torque (6) ``tau_i = sigma_i kappa_i f_i n_i``;
+* propeller angular momentum ``I_P,i n_i (n_i . omega_PiE)``; the thrust is the input of the linear model and the
+  state of the motor (42), so the momentum is a function of the thrust;
+* a failed rotor (``active_i = 0``): ``f_i = tau_i = 0`` and ``Omega_i = 0``, so ``n_i . omega_PiE = n_i .
+  omega_BE``: its axial inertia turns with the body (:func:`mcdesign.multicopter.vehicle.effective_inertia`).
+
+Euler's equation (2) summed over the rotors, with ``h = I_eff omega + sum_active (-sigma_i I_P,i w_i n_i)``:
+
+    I_eff omega_dot = sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i) + tau_d - omega x h
+                      + sum_active sigma_i I_P,i n_i w_i_dot,
+
+the last (spin-up) term with ``w_i_dot = f_i_dot / (2 sqrt(kappa_f,i f_i))`` (option ``spinup_torque``). With one
+left-handed rotor every expression is the Monospinner's.
+
+State layouts (flat vectors), ``N`` rotors:
+
+* inertial (13 + N): ``s^E (3), v^E (3), q_EB (4, scalar first), omega_BE^B (3), f (N)``;
+* C/L thrust-input (12): order (32), the N thrusts are the input (the linearization model of (33)).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..monospinner.dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
+from ..rotations import (
+    euler_rates_matrix,
+    euler_ypr_to_rotmat,
+    quat_derivative,
+    quat_normalize,
+    quat_to_rotmat,
+    rot_z,
+    rotmat_to_quat,
+)
+from .vehicle import MulticopterParams, effective_inertia
+
+__all__ = ["ModelOptions", "DEFAULT_OPTIONS", "rotor_spin", "thrust_force_B", "rotor_torque_B", "angular_momentum_B",
+           "angular_acceleration_B", "inertial_dynamics", "cl_dynamics_thrust_input", "cl_to_inertial",
+           "inertial_to_cl", "propeller_speed", "gravity_E"]
+
+
+def rotor_spin(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, " N"]:
+    """``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] of the working rotors, 0 for failed ones (and for ``f_i <= 0``, where
+    the derivative is 0 rather than infinite)."""
+    pos = f > 0
+    return p.active * jnp.where(pos, jnp.sqrt(jnp.where(pos, f, 1.0) / p.thrust_coefficient), 0.0)
+
+
+def propeller_speed(p: MulticopterParams, f: Float[Array, " N"], omega_B: Float[Array, "3"]) -> Float[Array, " N"]:
+    """``Omega_i = w_i + sigma_i n_i . omega_BE`` [rad/s] relative to the body (0 for a failed rotor); the
+    Monospinner's :func:`mcdesign.monospinner.dynamics.propeller_speed` for one left-handed rotor."""
+    return p.active * (p.n_P_B @ omega_B * p.handedness) + rotor_spin(p, f)
+
+
+def thrust_force_B(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, "3"]:
+    """``sum_active f_i n_i`` [N] in B."""
+    return (p.active * f) @ p.n_P_B
+
+
+def rotor_torque_B(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, "3"]:
+    """``sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i)`` [N m] in B: the thrust moments and the reaction
+    torques (6) of the right-hand side of (2)."""
+    fa = p.active * f
+    return fa @ jnp.cross(p.r_P_B, p.n_P_B) + (fa * p.handedness * p.torque_to_thrust) @ p.n_P_B
+
+
+def angular_momentum_B(p: MulticopterParams, omega_B: Float[Array, "3"], f: Float[Array, " N"]) -> Float[Array, "3"]:
+    """``I_B omega + sum_i I_P,i n_i (n_i . omega_PiE)`` [kg m^2/s] in B (the bracket of (2))."""
+    prop = -(p.handedness * p.propeller_inertia * rotor_spin(p, f)) @ p.n_P_B
+    return effective_inertia(p) @ omega_B + prop
+
+
+def angular_acceleration_B(p: MulticopterParams, omega_B, f, f_dot=None, opts: ModelOptions = DEFAULT_OPTIONS,
+                           inertia_inv=None):
+    """Solve (2) for ``omega_dot_BE^B`` [rad/s^2] given the thrusts ``f`` (N,) and, with ``opts.spinup_torque``,
+    their rates ``f_dot`` (N,). ``inertia_inv`` (optional, ``I_eff^-1``) replaces the solve by a product."""
+    h = angular_momentum_B(p, omega_B, f)
+    rhs = rotor_torque_B(p, f) + drag_torque(p, omega_B, opts) - jnp.cross(omega_B, h)
+    if opts.spinup_torque and f_dot is not None:
+        safe = jnp.sqrt(jnp.maximum(p.thrust_coefficient * f, jnp.finfo(omega_B.dtype).tiny))
+        w_dot = p.active * f_dot / (2.0 * safe)
+        rhs = rhs + (p.handedness * p.propeller_inertia * w_dot) @ p.n_P_B
+    if inertia_inv is not None:
+        return inertia_inv @ rhs
+    return jnp.linalg.solve(effective_inertia(p), rhs)
+
+
+def gravity_E(p: MulticopterParams) -> Float[Array, "3"]:
+    """``g^E = (0, 0, -g)`` [m/s^2]."""
+    z = jnp.zeros_like(p.gravity)
+    return jnp.stack([z, z, -p.gravity])
+
+
+def inertial_dynamics(p: MulticopterParams, x: Float[Array, " S"], f_com: Float[Array, " N"],
+                      opts: ModelOptions = DEFAULT_OPTIONS, inertia_inv=None):
+    """(1)-(8) + (42): time derivative of ``(s^E, v^E, q_EB, omega_BE^B, f)``; the commanded thrusts ``f_com``
+    drive first-order motors (a failed rotor's thrust stays 0); the quaternion derivative has a small
+    normalization drift correction."""
+    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13:]
+    R_EB = quat_to_rotmat(q)
+    f_dot = p.active * (f_com - f) / p.motor_time_constant
+    a = R_EB @ thrust_force_B(p, f) / p.mass + gravity_E(p)
+    w_dot = angular_acceleration_B(p, w, f, f_dot, opts, inertia_inv)
+    q_dot = quat_derivative(q, w) + 0.5 * (1.0 - q @ q) * q
+    return jnp.concatenate([v, a, q_dot, w_dot, f_dot])
+
+
+def cl_dynamics_thrust_input(p: MulticopterParams, x: Float[Array, "12"], f: Float[Array, " N"], R_CB, omega_bar,
+                             opts: ModelOptions = DEFAULT_OPTIONS):
+    """(21), (23), (31), (2) in state order (32) with the N thrusts as input (no spin-up torque): the model the
+    linearization (33) differentiates. ``omega_bar`` [rad/s] is the signed spin rate of the L frame about the
+    vertical (16)."""
+    s, v, eul, w = x[0:3], x[3:6], x[6:9], x[9:12]
+    phi, theta, psi = eul[0], eul[1], eul[2]
+    w_B = R_CB.T @ w
+    w_dot_C = R_CB @ angular_acceleration_B(p, w_B, f, None, opts)
+    R_CL = euler_ypr_to_rotmat(phi, theta, psi)
+    s_dot = v - jnp.cross(w, s)  # (21)
+    v_dot = R_CB @ thrust_force_B(p, f) / p.mass + R_CL @ gravity_E(p) - jnp.cross(w, v)  # (23)
+    z = jnp.zeros_like(omega_bar)
+    eul_dot = euler_rates_matrix(phi, theta) @ (w - R_CL @ jnp.stack([z, z, omega_bar]))  # (30)-(31)
+    return jnp.concatenate([s_dot, v_dot, eul_dot, w_dot_C])
+
+
+def cl_to_inertial(x_cl: Float[Array, " S"], R_CB, omega_bar, t=0.0) -> Float[Array, " S"]:
+    """A C/L state ``(s^C, v^C, (phi, theta, psi), omega^C, f (N))`` at time ``t`` as the inertial state (the L
+    frame has yaw ``omega_bar t``)."""
+    s, v, eul, w = x_cl[0:3], x_cl[3:6], x_cl[6:9], x_cl[9:12]
+    R_CE = euler_ypr_to_rotmat(eul[0], eul[1], eul[2]) @ rot_z(omega_bar * t)
+    return jnp.concatenate([R_CE.T @ s, R_CE.T @ v, rotmat_to_quat(R_CE.T @ R_CB), R_CB.T @ w, x_cl[12:]])
+
+
+def inertial_to_cl(x: Float[Array, " S"], R_CB, omega_bar, t=0.0) -> Float[Array, " S"]:
+    """The inertial state in the nominal C/L coordinates of (32) at time ``t`` (inverse of :func:`cl_to_inertial`)."""
+    s, v, q, w = x[0:3], x[3:6], quat_normalize(x[6:10]), x[10:13]
+    R_CE = R_CB @ quat_to_rotmat(q).T
+    R_CL = R_CE @ rot_z(omega_bar * t).T
+    theta = -jnp.arcsin(jnp.clip(R_CL[0, 2], -1.0, 1.0))
+    phi = jnp.arctan2(R_CL[1, 2], R_CL[2, 2])
+    psi = jnp.arctan2(R_CL[0, 1], R_CL[0, 0])
+    return jnp.concatenate([R_CE @ s, R_CE @ v, jnp.stack([phi, theta, psi]), R_CB @ w, x[13:]])

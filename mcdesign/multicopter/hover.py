@@ -1,0 +1,469 @@
+"""Relaxed hover of a multicopter (Mueller and D'Andrea, IJRR 2016), which generalises the Monospinner's (9)-(12),
+the C frame (13)-(14) and the equilibrium (25)-(27).
+
+A relaxed hover is constant in the body frame with the vehicle staying in one place: the body rate
+``omega_bar_BE^B = omega n_a`` is parallel to a body-fixed unit vector ``n_a`` that points up (against gravity),
+``omega`` [rad/s] the signed spin rate about it (``omega = 0``: the ordinary hover). The unknowns are ``n_a`` (2
+degrees of freedom), ``omega`` and the N thrusts; the equations are
+
+* the vertical force balance (10): ``sum_active f_i n_i . n_a = m g``;
+* the torque balance (12): ``omega_bar x h(omega_bar, f) = sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i)
+  + tau_d(omega_bar)`` with the angular momentum ``h`` of :func:`mcdesign.multicopter.dynamics.angular_momentum_B`.
+
+With N_active working rotors the solutions form an (N_active - 1)-dimensional family. The member is chosen
+
+* by default as the least sum of squared thrusts with ``0 <= f_i <= f_max,i``: Newton's method on the
+  Karush-Kuhn-Tucker system of ``min 1/2 sum (f_i / f_s)^2`` subject to the four equations (exact second
+  derivatives, a small regularisation of the ``(n_a, omega)`` block so that a flat direction of the family does
+  not make the system singular), followed by up to ``rounds - 1`` active-set rounds that pin a thrust that left
+  its bounds to the bound it crossed and solve again (a primal active-set heuristic: a pinned thrust is never
+  released; a design whose member needs a released bound is reported with the pinned one);
+* or, with ``thrust_ratios`` (one positive number per rotor), by ``f_i = rho_i t``: four equations in the four
+  unknowns ``(n_a, omega, t)``, solved by Newton's method, as the IJRR paper does. With one rotor both are the
+  Monospinner's (11)-(12).
+
+Every solve runs a fixed number of iterations from several starts (the non-spinning hover, the Monospinner's
+planar closed form (B.7) generalised to the mean offset of the working rotors, and scaled and mirrored variants),
+so it vmaps without lanes waiting for each other; ``n_a`` is parametrised by two coordinates of the tangent plane at
+each start's direction. Among the converged physical candidates the smallest sum of squared thrusts wins.
+Derivatives follow by the implicit function theorem (one Newton correction with a stopped Jacobian at the
+converged root), never by unrolling the iterations.
+
+A design has a hover (``ok``) only if a rotor works, the working rotors' largest thrusts can carry the weight,
+the iteration converged, every thrust lies in ``[0, f_max]``, and a hover that does not spin needs no
+horizontal force.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ..monospinner.dynamics import drag_torque
+from .dynamics import (
+    DEFAULT_OPTIONS,
+    ModelOptions,
+    angular_momentum_B,
+    propeller_speed,
+    rotor_torque_B,
+    thrust_force_B,
+)
+from .vehicle import MulticopterParams, effective_inertia, n_rotors
+
+__all__ = ["HoverSolution", "Equilibrium", "HOVER_REASONS", "hover_equations", "solve_hover", "c_frame",
+           "equilibrium"]
+
+HOVER_REASONS = {
+    0: "",
+    1: "Newton iteration did not converge: no relaxed hover near the initial guesses",
+    2: "the hover needs a negative thrust",
+    3: "the hover needs more than max_thrust from a rotor",
+    4: "non-finite vehicle parameters",
+    5: "every rotor has failed",
+    6: "the working rotors' largest thrusts sum to less than the weight",
+    7: "the hover does not spin and needs a horizontal force (the vehicle would drift away)",
+}
+
+
+class HoverSolution(NamedTuple):
+    """A relaxed hover (overbar quantities of the paper)."""
+
+    omega_BE_B: Float[Array, "3"]  # omega_bar_BE^B = omega n_a [rad/s]
+    omega: Float[Array, ""]  # signed spin rate about n_a [rad/s]
+    n_a_B: Float[Array, "3"]  # the vertical (up) in B, (9)
+    f: Float[Array, " N"]  # thrusts f_bar_i [N], 0 for failed rotors
+    Omega: Float[Array, " N"]  # propeller speeds relative to the body [rad/s], 0 for failed rotors
+    ok: Bool[Array, ""]
+    code: Int[Array, ""]  # key of HOVER_REASONS
+    residual: Float[Array, ""]  # largest dimensionless residual of the four equations
+    optimality: Float[Array, ""]  # largest residual of the KKT stationarity (0 in the thrust-ratio mode)
+
+
+class Equilibrium(NamedTuple):
+    """The C frame (13)-(14) (with the total thrust in the role of ``n_P``) and the twelve-state equilibrium (27)."""
+
+    R_CB: Float[Array, "3 3"]
+    F_C: Float[Array, "3"]  # total thrust force sum f_i n_i in C [N] (the Monospinner's f_bar n_P^C)
+    s_C: Float[Array, "3"]
+    v_C: Float[Array, "3"]
+    x: Float[Array, "12"]  # state (32) at equilibrium: (s, v, phi, theta, psi, p, q, r)
+    f: Float[Array, " N"]
+    omega: Float[Array, ""]
+
+
+def _weight(p):
+    return p.mass * p.gravity
+
+
+def _torque_scale(p):
+    return _weight(p) * (jnp.max(jnp.linalg.norm(p.r_P_B, axis=-1)) + jnp.max(p.torque_to_thrust))
+
+
+def hover_equations(p: MulticopterParams, n_a, omega, f, opts: ModelOptions = DEFAULT_OPTIONS) -> Float[Array, "4"]:
+    """The vertical force balance (10) over ``m g`` and the torque balance (12) over ``m g (max |r_i| + max
+    kappa_i)``: zero at a relaxed hover (dimensionless)."""
+    w = omega * n_a
+    force = thrust_force_B(p, f) @ n_a / _weight(p) - 1.0
+    torque = jnp.cross(w, angular_momentum_B(p, w, f)) - rotor_torque_B(p, f) - drag_torque(p, w, opts)
+    return jnp.concatenate([force[None], torque / _torque_scale(p)])
+
+
+# ------------------------------------------------------------------------------------------------------------
+# scales, starts, tangent coordinates
+# ------------------------------------------------------------------------------------------------------------
+
+class _Frame(NamedTuple):
+    """Tangent coordinates of one start: ``n_a = normalize(c + a t1 + b t2)``; ``omega = w_s * omega_hat``;
+    ``f = f_s * f_hat``."""
+
+    c: jax.Array
+    t1: jax.Array
+    t2: jax.Array
+    w_s: jax.Array
+    f_s: jax.Array
+
+
+def _perpendicular(n):
+    alt = jnp.where(jnp.abs(n[0]) < 0.9, jnp.array([1.0, 0, 0], n.dtype), jnp.array([0, 1.0, 0], n.dtype))
+    t = jnp.cross(n, alt)
+    return t / jnp.linalg.norm(t)
+
+
+def _frame(c, w_s, f_s) -> _Frame:
+    t1 = _perpendicular(c)
+    return _Frame(c, t1, jnp.cross(c, t1), w_s, f_s)
+
+
+def _direction(fr: _Frame, a, b):
+    n = fr.c + a * fr.t1 + b * fr.t2
+    return n / jnp.linalg.norm(n)
+
+
+def _mean_direction(p):
+    d = (p.active * p.max_thrust) @ p.n_P_B
+    nd = jnp.linalg.norm(d)
+    ez = jnp.array([0.0, 0.0, 1.0], d.dtype)
+    return jnp.where(nd > 1e-12, d / jnp.where(nd > 1e-12, nd, 1.0), ez)
+
+
+def _spin_scale(p, n):
+    """The Monospinner's ``r_B = sqrt(kappa f / K)`` of (B.7) with ``f = m g``, the working rotors' mean kappa and
+    ``K = n^T K_d n`` [rad/s]."""
+    na = jnp.maximum(jnp.sum(p.active), 1.0)
+    kap = jnp.maximum(jnp.sum(p.active * p.torque_to_thrust) / na, 1e-6)
+    K = jnp.maximum(n @ (p.drag_B * n), 1e-12)
+    return jnp.sqrt(kap * _weight(p) / K), kap, K
+
+
+def planar_guesses(p: MulticopterParams) -> Float[Array, "5 3"]:
+    """Body-rate guesses [rad/s] from the Monospinner's planar closed form (B.7) (with its K), generalised: ``r``
+    about the working rotors' mean thrust direction ``n`` with the sign of their net reaction torque, ``p`` along
+    their mean offset from the CoM (``l`` its length, ``Theta_y`` the inertia about ``n x e_l``). Rows: the guess,
+    0.8 and 1.25 times it, the guess with ``p`` mirrored, and the pure spin ``r n``. With one rotor the first
+    three are the starts of :func:`mcdesign.monospinner.hover.solve_hover`."""
+    n = _mean_direction(p)
+    r0, kap, K = _spin_scale(p, n)
+    na = jnp.maximum(jnp.sum(p.active), 1.0)
+    net = jnp.sum(p.active * p.handedness * p.torque_to_thrust)
+    s = jnp.where(net < 0, -1.0, 1.0)
+    r_mean = (p.active @ p.r_P_B) / na
+    r_perp = r_mean - (r_mean @ n) * n
+    l = jnp.linalg.norm(r_perp)
+    e_x = jnp.where(l > 1e-12, r_perp / jnp.where(l > 1e-12, l, 1.0), jnp.cross(_perpendicular(n), n))
+    e_y = jnp.cross(n, e_x)
+    theta_y = e_y @ effective_inertia(p) @ e_y
+    p0 = (l / theta_y) * jnp.sqrt(K * _weight(p) / kap)
+    g0 = p0 * e_x + s * r0 * n
+    return jnp.stack([g0, 0.8 * g0, 1.25 * g0, -p0 * e_x + s * r0 * n, s * r0 * n])
+
+
+def _start_of(p, w_vec, n_mean):
+    """``(c, omega)`` of a body-rate guess: ``c`` its direction turned up (towards ``n_mean``)."""
+    nw = jnp.linalg.norm(w_vec)
+    up = jnp.where(w_vec @ n_mean < 0, -1.0, 1.0)
+    spinning = nw > 1e-12
+    c = jnp.where(spinning, up * w_vec / jnp.where(spinning, nw, 1.0), n_mean)
+    return c, up * nw
+
+
+def _initial_thrusts(p, c, omega, opts):
+    """Least-norm thrusts of the four equations at ``(c, omega)`` with the propeller momentum neglected (linear in
+    ``f``), clipped to ``[0, f_max]`` [N]."""
+    N = n_rotors(p)
+    eye = jnp.eye(N, dtype=c.dtype)
+    w = omega * c
+    zero = jnp.zeros(N, c.dtype)
+    rhs_t = jnp.cross(w, effective_inertia(p) @ w) - drag_torque(p, w, opts)
+    cols = jax.vmap(lambda e: jnp.concatenate([(thrust_force_B(p, e) @ c)[None] / _weight(p),
+                                               rotor_torque_B(p, e) / _torque_scale(p)]))(eye).T  # (4, N)
+    b = jnp.concatenate([jnp.ones(1, c.dtype), rhs_t / _torque_scale(p)])
+    f = jnp.linalg.pinv(cols) @ b
+    f = jnp.where(jnp.all(jnp.isfinite(f)), f, zero)
+    return p.active * jnp.clip(f, 0.0, p.max_thrust)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Newton iterations
+# ------------------------------------------------------------------------------------------------------------
+
+def _limited(d, z, n_head):
+    """Scale a Newton step so that the tangent coordinates move at most 0.3 and the scaled spin rate and thrusts
+    at most half their size (at least 0.5): the damping of :func:`mcdesign.monospinner.hover.solve_hover`."""
+    d = jnp.where(jnp.all(jnp.isfinite(d)), d, jnp.zeros_like(d))
+    dab = jnp.linalg.norm(d[0:2])
+    lim_ab = 0.3 / jnp.maximum(dab, 1e-300)
+    rest = jnp.abs(d[2:n_head]) / (0.5 * jnp.maximum(jnp.abs(z[2:n_head]), 0.5))
+    alpha = jnp.minimum(1.0, jnp.minimum(lim_ab, 1.0 / jnp.maximum(jnp.max(rest), 1e-300)))
+    return alpha * d
+
+
+def _unpack(p, fr: _Frame, z):
+    N = n_rotors(p)
+    return _direction(fr, z[0], z[1]), fr.w_s * z[2], fr.f_s * z[3:3 + N]
+
+
+def _kkt_residual(p, fr, y, free, pin, opts):
+    """The KKT system of ``min 1/2 sum_free f_hat^2`` subject to :func:`hover_equations`: ``y = (z, lambda)``
+    with ``z = (a, b, omega_hat, f_hat (N))``; the rows of pinned thrusts say ``f_hat = pin``."""
+    N = n_rotors(p)
+    z, lam = y[:3 + N], y[3 + N:]
+
+    def lagrangian(z):
+        n_a, om, f = _unpack(p, fr, z)
+        return 0.5 * jnp.sum(free * z[3:] ** 2) + lam @ hover_equations(p, n_a, om, f, opts)
+
+    grad = jax.grad(lagrangian)(z)
+    n_a, om, f = _unpack(p, fr, z)
+    f_rows = jnp.where(free > 0, grad[3:], z[3:] - pin)
+    return jnp.concatenate([grad[:3], f_rows, hover_equations(p, n_a, om, f, opts)])
+
+
+def _ratio_unpack(p, fr, rho, z):
+    return _direction(fr, z[0], z[1]), fr.w_s * z[2], fr.f_s * z[3] * rho
+
+
+def _ratio_residual(p, fr, rho, z, opts):
+    n_a, om, f = _ratio_unpack(p, fr, rho, z)
+    return hover_equations(p, n_a, om, f, opts)
+
+
+def _ratio_newton(p, fr, rho, z, opts, iterations):
+    F = lambda z: _ratio_residual(p, fr, rho, z, opts)  # noqa: E731
+
+    def body(_, z):
+        J = jax.jacfwd(F)(z)
+        d = -jnp.linalg.solve(jnp.where(jnp.all(jnp.isfinite(J)), J, jnp.eye(4, dtype=z.dtype)), F(z))
+        return z + _limited(d, z, 4)
+
+    return jax.lax.fori_loop(0, iterations, body, z)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the solver
+# ------------------------------------------------------------------------------------------------------------
+
+class _Candidate(NamedTuple):
+    y: jax.Array  # KKT unknowns (z, lambda), or the ratio mode's z
+    frame: _Frame
+    free: jax.Array
+    pin: jax.Array
+
+
+def _tolerances(dtype):
+    return (1e-10, 1e-7) if dtype == jnp.float64 else (2e-4, 2e-3)
+
+
+def _kkt_candidate(p, c, omega, opts, iterations, rounds, reg) -> _Candidate:
+    N = n_rotors(p)
+    na = jnp.maximum(jnp.sum(p.active), 1.0)
+    w_s, _, _ = _spin_scale(p, c)
+    fr = _frame(c, w_s, _weight(p) / na)
+    f0 = _initial_thrusts(p, c, omega, opts) / fr.f_s
+    z0 = jnp.concatenate([jnp.zeros(2, c.dtype), (omega / w_s)[None], f0])
+    free = p.active
+    pin = jnp.zeros(N, c.dtype)
+    # multipliers: least squares of the stationarity rows at the start
+    G = jax.jacfwd(lambda z: hover_equations(p, *_unpack(p, fr, z), opts))(z0)  # (4, 3 + N)
+    rows = jnp.concatenate([jnp.ones(3, c.dtype), free])
+    grad_obj = jnp.concatenate([jnp.zeros(3, c.dtype), free * z0[3:]])
+    lam0 = -jnp.linalg.pinv(G.T * rows[:, None]) @ grad_obj
+    lam0 = jnp.where(jnp.all(jnp.isfinite(lam0)), lam0, 0.0)
+    y = jnp.concatenate([z0, lam0])
+    fmax_hat = p.max_thrust / fr.f_s
+    F = lambda y, free, pin: _kkt_residual(p, fr, y, free, pin, opts)  # noqa: E731
+    bump = jnp.zeros(y.shape[0], y.dtype).at[:3].set(reg)
+
+    def step(k, carry):
+        y, free, pin = carry
+        J = jax.jacfwd(F)(y, free, pin) + jnp.diag(bump)
+        d = -jnp.linalg.solve(jnp.where(jnp.all(jnp.isfinite(J)), J, jnp.eye(y.shape[0], dtype=y.dtype)),
+                              F(y, free, pin))
+        y = y + jnp.concatenate([_limited(d[:3 + N], y[:3 + N], 3 + N),
+                                 jnp.where(jnp.all(jnp.isfinite(d)), d[3 + N:], 0.0)])
+        # the end of a round: pin the thrusts that left their bounds (while more than one thrust is free)
+        f_hat = y[3:3 + N]
+        boundary = ((k + 1) % iterations == 0) & (k + 1 < rounds * iterations) & (jnp.sum(free) > 1)
+        low = boundary & (free > 0) & (f_hat < 0)
+        high = boundary & (free > 0) & (f_hat > fmax_hat)
+        pin = jnp.where(low, 0.0, jnp.where(high, fmax_hat, pin))
+        free = jnp.where(low | high, 0.0, free)
+        y = y.at[3:3 + N].set(jnp.where(low | high, pin, f_hat))
+        return y, free, pin
+
+    y, free, pin = jax.lax.fori_loop(0, rounds * iterations, step, (y, free, pin))
+    return _Candidate(y, fr, free, pin)
+
+
+def _ratio_candidate(p, c, omega, rho, opts, iterations) -> _Candidate:
+    N = n_rotors(p)
+    w_s, _, _ = _spin_scale(p, c)
+    fr = _frame(c, w_s, _weight(p))
+    f0 = _initial_thrusts(p, c, omega, opts)
+    t0 = jnp.maximum(jnp.sum(f0), 0.5 * _weight(p)) / fr.f_s
+    z0 = jnp.stack([jnp.zeros((), c.dtype), jnp.zeros((), c.dtype), omega / w_s, t0])
+    z = _ratio_newton(p, fr, rho, z0, opts, iterations)
+    return _Candidate(z, fr, p.active, jnp.zeros(N, c.dtype))
+
+
+def _evaluate(p, cand: _Candidate, rho, opts):
+    """``(n_a, omega, f, residual, optimality)`` of a candidate."""
+    N = n_rotors(p)
+    if rho is None:
+        n_a, om, f = _unpack(p, cand.frame, cand.y[:3 + N])
+        kkt = _kkt_residual(p, cand.frame, cand.y, cand.free, cand.pin, opts)
+        opt = jnp.max(jnp.abs(kkt[:3 + N]))
+    else:
+        n_a, om, f = _ratio_unpack(p, cand.frame, rho, cand.y)
+        opt = jnp.zeros((), n_a.dtype)
+    res = jnp.max(jnp.abs(hover_equations(p, n_a, om, f, opts)))
+    return n_a, om, p.active * f, res, opt
+
+
+def _classify(p, n_a, om, f, res, opt, tol_eq, tol_opt):
+    finite = jnp.isfinite(res) & jnp.isfinite(opt) & jnp.all(jnp.isfinite(f)) & jnp.isfinite(om)
+    converged = finite & (res < tol_eq) & (opt < tol_opt)
+    scale = jnp.max(p.max_thrust)
+    negative = jnp.any(f < -1e-9 * scale)
+    above = jnp.any(f > p.max_thrust * (1 + 1e-9))
+    F = thrust_force_B(p, f)
+    horizontal = jnp.linalg.norm(F - (F @ n_a) * n_a)
+    w_s, _, _ = _spin_scale(p, n_a)
+    drifting = (jnp.abs(om) < 1e-7 * w_s) & (horizontal > 1e-7 * _weight(p))
+    return jnp.where(~converged, 1, jnp.where(negative, 2, jnp.where(above, 3, jnp.where(drifting, 7, 0))))
+
+
+def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, thrust_ratios=None, omega_guess=None,
+                iterations: int = 30, rounds: int = 3) -> HoverSolution:
+    """The relaxed hover of one vehicle (vmap for a batch): the least-squares member, or with ``thrust_ratios``
+    (N positive numbers, failed rotors' entries ignored) the member with those ratios.
+
+    ``omega_guess`` (optional, rad/s in B, ``(3,)`` or ``(k, 3)``) adds starts, e.g. neighbouring designs'
+    solutions for continuation over a grid; NaN rows are ignored. ``iterations`` Newton steps per round,
+    ``rounds`` active-set rounds (least-squares mode)."""
+    dtype = p.inertia_B.dtype
+    N = n_rotors(p)
+    tol_eq, tol_opt = _tolerances(dtype)
+    reg = 1e-9 if dtype == jnp.float64 else 1e-5
+    params_finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(p)]))
+    p_sg = jax.lax.stop_gradient(p)
+    p_sg = jax.tree.map(lambda a: jnp.where(params_finite, a, jnp.ones_like(a)), p_sg)  # LAPACK never sees NaN
+    n_mean = _mean_direction(p_sg)
+    guesses = planar_guesses(p_sg)
+    if omega_guess is not None:
+        extra = jnp.asarray(omega_guess, dtype).reshape(-1, 3)
+        extra = jnp.where(jnp.all(jnp.isfinite(extra), axis=1, keepdims=True), extra, guesses[0])
+        guesses = jnp.concatenate([guesses, extra], axis=0)
+    cs, oms = jax.vmap(lambda w: _start_of(p_sg, w, n_mean))(guesses)
+    cs = jnp.concatenate([n_mean[None], cs])  # the non-spinning hover first
+    oms = jnp.concatenate([jnp.zeros(1, dtype), oms])
+    if thrust_ratios is None:
+        rho = None
+        cands = jax.vmap(lambda c, o: _kkt_candidate(p_sg, c, o, opts, iterations, rounds, reg))(cs, oms)
+    else:
+        r = p_sg.active * jnp.asarray(thrust_ratios, dtype)
+        rho = r / jnp.maximum(jnp.sum(r), jnp.finfo(dtype).tiny)
+        cands = jax.vmap(lambda c, o: _ratio_candidate(p_sg, c, o, rho, opts, 2 * iterations))(cs, oms)
+    n_as, omegas, fs, res, opt = jax.vmap(lambda c: _evaluate(p_sg, c, rho, opts))(cands)
+    codes = jax.vmap(lambda *a: _classify(p_sg, *a, tol_eq, tol_opt))(n_as, omegas, fs, res, opt)
+    objective = jnp.sum(fs ** 2, axis=1)
+    best_ok = jnp.argmin(jnp.where(codes == 0, objective, jnp.inf))
+    best_any = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf) + 10.0 * (codes == 1))
+    i = jnp.where(jnp.any(codes == 0), best_ok, best_any)
+    cand = jax.tree.map(lambda a: a[i], cands)
+    code = codes[i]
+    n_active = jnp.sum(p_sg.active)
+    code = jnp.where(jnp.sum(p_sg.active * p_sg.max_thrust) < _weight(p_sg), 6, code)
+    code = jnp.where(n_active < 0.5, 5, code)
+    code = jnp.where(params_finite, code, 4)
+    ok = code == 0
+    # implicit-function-theorem correction: the value is unchanged at a root, the derivative is -J^-1 dF/dp
+    y_fixed = jax.lax.stop_gradient(cand.y)
+    if rho is None:
+        F = lambda y, q: _kkt_residual(q, cand.frame, y, cand.free, cand.pin, opts)  # noqa: E731
+        bump = jnp.zeros(y_fixed.shape[0], dtype).at[:3].set(reg)
+    else:
+        rho_t = p.active * jnp.asarray(thrust_ratios, dtype)
+        rho_t = rho_t / jnp.maximum(jnp.sum(rho_t), jnp.finfo(dtype).tiny)
+        F = lambda y, q: _ratio_residual(q, cand.frame, rho_t, y, opts)  # noqa: E731
+        bump = jnp.zeros(4, dtype)
+    J = jax.lax.stop_gradient(jax.jacfwd(F)(y_fixed, p_sg)) + jnp.diag(bump)
+    J = jnp.where(ok & jnp.all(jnp.isfinite(J)), J, jnp.eye(J.shape[0], dtype=dtype))
+    y_corr = y_fixed - jnp.linalg.solve(J, F(y_fixed, p))
+    y = jnp.where(ok, y_corr, y_fixed)
+    if rho is None:
+        n_a, omega, f = _unpack(p, cand.frame, y[:3 + N])
+    else:
+        n_a, omega, f = _ratio_unpack(p, cand.frame, rho_t, y)
+    f = p.active * f
+    w = omega * n_a
+    return HoverSolution(w, omega, n_a, f, propeller_speed(p, f, w), ok, code, res[i], opt[i])
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the C frame and the equilibrium
+# ------------------------------------------------------------------------------------------------------------
+
+def c_frame(n_a_B: Float[Array, "3"], d_B: Float[Array, "3"]) -> Float[Array, "3 3"]:
+    """``R^{CB}`` of (13)-(14), rows the C axes in B: ``n_a^C = e_z`` and ``d^C = (*, 0, *)`` with ``d_x^C < 0``
+    for the body direction ``d`` (the Monospinner's ``n_P``; here the total thrust). If ``d`` is parallel to
+    ``n_a``, the C x axis is the projection of B's x (of B's y where that vanishes)."""
+    c_z = n_a_B
+    nd = jnp.linalg.norm(d_B)
+    d = d_B / jnp.where(nd > 0, nd, 1.0)
+    cross = jnp.cross(c_z, d)
+    nc = jnp.linalg.norm(cross)
+    c_y_a = cross / jnp.where(nc > 1e-12, nc, 1.0)
+    c_x_a = jnp.cross(c_y_a, c_z)
+    flip = c_x_a @ d > 0
+    c_x_a = jnp.where(flip, -c_x_a, c_x_a)
+    c_y_a = jnp.where(flip, -c_y_a, c_y_a)
+    ex = jnp.array([1.0, 0.0, 0.0], dtype=c_z.dtype)
+    ey = jnp.array([0.0, 1.0, 0.0], dtype=c_z.dtype)
+    px = ex - (ex @ c_z) * c_z
+    py = ey - (ey @ c_z) * c_z
+    c_x_b = jnp.where(jnp.linalg.norm(px) > 1e-6, px, py)
+    c_x_b = c_x_b / jnp.linalg.norm(c_x_b)
+    c_y_b = jnp.cross(c_z, c_x_b)
+    degenerate = nc <= 1e-12
+    return jnp.stack([jnp.where(degenerate, c_x_b, c_x_a), jnp.where(degenerate, c_y_b, c_y_a), c_z])
+
+
+def equilibrium(p: MulticopterParams, h: HoverSolution) -> Equilibrium:
+    """(13)-(15), (25)-(27) with the total thrust ``F = sum f_i n_i`` for ``f_P n_P``: ``v_y = -F_x^C / (omega
+    m)``, ``s_x = v_y / omega`` (both 0 for a hover that does not spin, whose horizontal thrust is zero)."""
+    F_B = thrust_force_B(p, h.f)
+    R_CB = c_frame(h.n_a_B, F_B)
+    F_C = R_CB @ F_B
+    w = h.omega
+    spinning = jnp.abs(w) > 0
+    safe = jnp.where(spinning, w, 1.0)
+    z = jnp.zeros_like(w)
+    vy = jnp.where(spinning, -F_C[0] / (safe * p.mass), z)
+    sx = jnp.where(spinning, vy / safe, z)
+    s_C = jnp.stack([sx, z, z])
+    v_C = jnp.stack([z, vy, z])
+    x = jnp.concatenate([s_C, v_C, jnp.zeros(3, w.dtype), jnp.stack([z, z, w])])
+    return Equilibrium(R_CB, F_C, s_C, v_C, x, h.f, w)
