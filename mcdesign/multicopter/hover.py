@@ -25,7 +25,8 @@ With N_active working rotors the solutions form an (N_active - 1)-dimensional fa
 Every solve runs a fixed number of iterations from several starts (the non-spinning hover, the Monospinner's
 planar closed form (B.7) generalised to the mean offset of the working rotors, and scaled and mirrored variants),
 so it vmaps without lanes waiting for each other; ``n_a`` is parametrised by two coordinates of the tangent plane at
-each start's direction. Among the converged physical candidates the smallest sum of squared thrusts wins.
+each start's direction. Among the converged physical candidates the smallest sum of squared thrusts wins (ties
+within 1e-10 relative go to the earlier start, the non-spinning one first).
 Derivatives follow by the implicit function theorem (one Newton correction with a stopped Jacobian at the
 converged root), never by unrolling the iterations.
 
@@ -342,7 +343,7 @@ def _evaluate(p, cand: _Candidate, rho, opts):
     return n_a, om, p.active * f, res, opt
 
 
-def _classify(p, n_a, om, f, res, opt, tol_eq, tol_opt):
+def _classify(p, n_a, om, f, res, opt, free, pin, tol_eq, tol_opt):
     finite = jnp.isfinite(res) & jnp.isfinite(opt) & jnp.all(jnp.isfinite(f)) & jnp.isfinite(om)
     converged = finite & (res < tol_eq) & (opt < tol_opt)
     scale = jnp.max(p.max_thrust)
@@ -352,7 +353,10 @@ def _classify(p, n_a, om, f, res, opt, tol_eq, tol_opt):
     horizontal = jnp.linalg.norm(F - (F @ n_a) * n_a)
     w_s, _, _ = _spin_scale(p, n_a)
     drifting = (jnp.abs(om) < 1e-7 * w_s) & (horizontal > 1e-7 * _weight(p))
-    return jnp.where(~converged, 1, jnp.where(negative, 2, jnp.where(above, 3, jnp.where(drifting, 7, 0))))
+    # a bound pinned in an active-set round whose solve then failed: the hover needs that rotor beyond its range
+    pinned = (p.active > 0) & (free == 0)
+    failed = jnp.where(jnp.any(pinned & (pin > 0)), 3, jnp.where(jnp.any(pinned), 2, 1))
+    return jnp.where(~converged, failed, jnp.where(negative, 2, jnp.where(above, 3, jnp.where(drifting, 7, 0))))
 
 
 def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, thrust_ratios=None, omega_guess=None,
@@ -387,10 +391,14 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
         rho = r / jnp.maximum(jnp.sum(r), jnp.finfo(dtype).tiny)
         cands = jax.vmap(lambda c, o: _ratio_candidate(p_sg, c, o, rho, opts, 2 * iterations))(cs, oms)
     n_as, omegas, fs, res, opt = jax.vmap(lambda c: _evaluate(p_sg, c, rho, opts))(cands)
-    codes = jax.vmap(lambda *a: _classify(p_sg, *a, tol_eq, tol_opt))(n_as, omegas, fs, res, opt)
+    codes = jax.vmap(lambda *a: _classify(p_sg, *a, tol_eq, tol_opt))(n_as, omegas, fs, res, opt, cands.free,
+                                                                      cands.pin)
     objective = jnp.sum(fs ** 2, axis=1)
-    best_ok = jnp.argmin(jnp.where(codes == 0, objective, jnp.inf))
-    best_any = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf) + 10.0 * (codes == 1))
+    # the smallest sum of squared thrusts; candidates within 1e-10 of it are ties, won by the earlier start (the
+    # non-spinning hover first: a flat direction of the family must not turn rounding into a slow spin)
+    least = jnp.min(jnp.where(codes == 0, objective, jnp.inf))
+    best_ok = jnp.argmax((codes == 0) & (objective <= least * (1 + 1e-10)))
+    best_any = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf) + 10.0 * (codes == 1) + 5.0 * (codes == 0))
     i = jnp.where(jnp.any(codes == 0), best_ok, best_any)
     cand = jax.tree.map(lambda a: a[i], cands)
     code = codes[i]
@@ -418,6 +426,10 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
     else:
         n_a, omega, f = _ratio_unpack(p, cand.frame, rho_t, y)
     f = p.active * f
+    # a spin below 1e-12 of the spin scale is rounding of the ordinary hover: exactly 0 (the yaw choice and the
+    # equilibrium (25)-(26) read omega == 0)
+    w_s, _, _ = _spin_scale(p_sg, n_a)
+    omega = jnp.where(jnp.abs(omega) < 1e-12 * w_s, jnp.zeros_like(omega), omega)
     w = omega * n_a
     return HoverSolution(w, omega, n_a, f, propeller_speed(p, f, w), ok, code, res[i], opt[i])
 

@@ -1,0 +1,124 @@
+"""An X quadrotor healthy and with each failure set of the IJRR paper (one; two opposing; two adjacent; three):
+relaxed hovers found, checked by the independent numpy equations of :mod:`tests.multicopter.equations` to 1e-9,
+the healthy symmetric vehicle's ordinary hover (omega = 0, m g / 4 each), and controllability of the linear models
+(yaw kept where the vehicle does not spin, removed where it spins)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from mcdesign.monospinner.controllability import pbh_test
+from mcdesign.multicopter.analyze import DESIGN, HOVER, keep_yaw_for
+from mcdesign.multicopter.vehicle import from_monospinner
+from tests.conftest import PAPER_COSTS
+from tests.multicopter.conftest import COSTS, FAILURE_SETS, quadrotor_numbers, symmetric_quadrotor
+from tests.multicopter.equations import equilibrium_residuals
+
+
+def _numbers(p) -> dict:
+    return {k: np.asarray(v, float) for k, v in p._asdict().items()}
+
+
+def _check(p, d, tol=1e-9):
+    h, eq = d.hover, d.eq
+    res = equilibrium_residuals(_numbers(p), h.omega_BE_B, h.f, eq.s_C, eq.v_C, eq.R_CB)
+    assert res["force"] < tol and res["torque"] < tol and res["horizontal"] < tol, res
+    assert res["translation"] < tol and res["c_z_is_vertical"] < tol, res
+    assert np.all(np.asarray(h.f) >= 0) and np.all(np.asarray(h.f) <= np.asarray(p.max_thrust))
+    assert np.all(np.asarray(h.f)[np.asarray(p.active) == 0] == 0)
+    return res
+
+
+@pytest.fixture(scope="module")
+def designs(failed_quadrotors):
+    out = {}
+    for name, p in failed_quadrotors.items():
+        h = HOVER(p)
+        out[name] = (p, DESIGN(p, h, dict(COSTS), keep_yaw=keep_yaw_for("auto", h.omega)))
+    return out
+
+
+def test_healthy_symmetric_quadrotor_hovers_without_spinning():
+    p = symmetric_quadrotor()
+    h = HOVER(p)
+    assert bool(h.ok)
+    assert np.max(np.abs(np.asarray(h.omega_BE_B))) < 1e-12
+    np.testing.assert_allclose(np.asarray(h.f), 0.5 * 9.81 / 4, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(h.n_a_B), [0, 0, 1], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(FAILURE_SETS))
+def test_relaxed_hover_of_each_failure_set(designs, name):
+    p, d = designs[name]
+    assert bool(d.hover.ok), int(d.hover.code)
+    res = _check(p, d)
+    spin = float(d.hover.omega)
+    if name == "none":
+        assert abs(spin) < 1e-9  # the ordinary hover: no spin (the perturbed inertia is nearly symmetric)
+    else:
+        assert abs(spin) > 5.0  # a failed rotor's reaction torque is not balanced: the vehicle spins
+        np.testing.assert_allclose(np.asarray(d.hover.omega_BE_B) / spin, res["n_a"], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(FAILURE_SETS))
+def test_linear_model_controllable_with_the_yaw_removed_where_it_spins(designs, name):
+    """Mueller and D'Andrea (2014, 2016): the quadrotor stays controllable with one, two (opposing or adjacent) or
+    three propellers lost when the yaw is given up (removed where it spins, kept by the healthy vehicle); the PBH
+    test of the package against the host's :func:`mcdesign.monospinner.controllability.pbh_test` (numpy), and the
+    LQR closed loop stable."""
+    p, d = designs[name]
+    assert d.lin.A_c.shape[0] == (16 if name == "none" else 15)
+    assert bool(d.controllable) and bool(d.lqr_ok)
+    assert pbh_test(np.asarray(d.lin.A_c), np.asarray(d.lin.B_c)).controllable
+    closed = np.asarray(d.lin.A_c) - np.asarray(d.lin.B_c) @ np.asarray(d.K)
+    assert np.max(np.linalg.eigvals(closed).real) < 0
+
+
+def test_a_spinning_monospinner_s_full_twelve_state_system_is_not_stabilizable(paper_design):
+    """Section 3.2.1 with one input: the yaw (and s_z) columns of A are zero, rank [-A B] <= 11 (so the yaw goes)."""
+    p = from_monospinner(paper_design.params)
+    d = DESIGN(p, HOVER(p), dict(PAPER_COSTS), keep_yaw=False)
+    A, B = np.asarray(d.lin.A), np.asarray(d.lin.B)
+    assert not pbh_test(A, B).stabilizable
+
+
+def test_healthy_quadrotor_keeps_its_yaw():
+    """Without spin the yaw is a controllable state: the full 12-state + 4-motor pair passes PBH."""
+    p = symmetric_quadrotor()
+    d = DESIGN(p, HOVER(p), dict(COSTS), keep_yaw=True)
+    assert bool(d.controllable) and bool(d.lqr_ok)
+    assert d.lin.A_c.shape == (16, 16)
+
+
+def test_centre_of_mass_offset_least_squares_member_beats_the_ordinary_hover():
+    """The CoM moved by (3, 2) cm: the ordinary hover (omega = 0) is the 4 x 4 linear system of force and torque
+    balance (numpy); the least-squares relaxed hover, checked by the independent equations, needs no larger a sum
+    of squared thrusts (here it spins slowly: the drag torque of the spin takes some of the yaw balance)."""
+    from tests.multicopter.conftest import params_of
+
+    v = quadrotor_numbers(com_offset=(0.03, 0.02, 0.0))
+    p = params_of(v)
+    h = HOVER(p)
+    assert bool(h.ok)
+    d = DESIGN(p, h, dict(COSTS), keep_yaw=keep_yaw_for("auto", h.omega))
+    _check(p, d)
+    n, r = v["n_P_B"], v["r_P_B"]
+    M = np.vstack([np.ones(4), (np.cross(r, n) + (v["handedness"] * v["torque_to_thrust"])[:, None] * n).T])
+    static = np.linalg.solve(M, [v["mass"] * v["gravity"], 0, 0, 0])
+    assert np.all(static > 0)
+    assert np.sum(np.asarray(h.f) ** 2) <= np.sum(static ** 2) * (1 + 1e-12)
+    assert abs(float(h.omega)) < 2.0
+
+
+def test_hover_differentiates_by_the_implicit_function_theorem(quadrotor):
+    """d f_bar / d mass of the one-failure hover: the IFT derivative equals a central difference."""
+    from mcdesign.multicopter.vehicle import with_failed
+
+    p = with_failed(quadrotor, [0])
+    fn = jax.jit(lambda m: HOVER(p._replace(mass=m)).f)
+    grad = jax.jacfwd(fn)(p.mass)
+    eps = 1e-5
+    fd = (fn(p.mass + eps) - fn(p.mass - eps)) / (2 * eps)
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(fd), rtol=1e-5, atol=1e-8)
