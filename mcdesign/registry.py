@@ -8,11 +8,12 @@ from .config import ConfigError
 from .hexarotor import MODEL as HEXAROTOR
 from .models import ModelSpec
 from .monospinner import MODEL as MONOSPINNER
+from .multicopter import MODEL as MULTICOPTER
 from .quadrotor import MODEL as QUADROTOR
 
 __all__ = ["MODELS", "DEFAULT_MODEL", "model_spec", "model_of"]
 
-MODELS: dict[str, ModelSpec] = {m.name: m for m in (MONOSPINNER, QUADROTOR, HEXAROTOR)}
+MODELS: dict[str, ModelSpec] = {m.name: m for m in (MONOSPINNER, QUADROTOR, HEXAROTOR, MULTICOPTER)}
 DEFAULT_MODEL = MONOSPINNER.name
 
 

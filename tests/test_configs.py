@@ -47,6 +47,8 @@ TINY = {
                                          "sweep.chunk_cells=2", "sweep.duration_s=6", "sweep.steady_window_s=[5, 6]"],
     # the shipped sizes, which tests/hexarotor/test_study.py simulates (its compiled rollouts)
     ("hexarotor_michieletto", "simulate"): [],
+    # every multicopter config: a Monte Carlo of 2 vehicles over 0.05 s per cell (the grids are small as shipped)
+    ("multicopter", "sweep"): ["montecarlo.vehicles=2", "montecarlo.duration_s=0.05"],
 }
 
 

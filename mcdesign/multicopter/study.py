@@ -1,0 +1,153 @@
+"""The multicopter study: the one design of a config's vehicle (a 0-dimensional study that ``grid:`` blocks over
+any config path extend: arm length, rotor tilt, centre-of-mass offset, the failed set, noise), run by the shared
+driver :func:`mcdesign.sweeps.run_sweep`.
+
+Stages per cell: ``design`` (relaxed hover, linear model, PBH, LQR and, with the saturation metric, (46)-(54)
+per rotor and for any rotor) and, with the montecarlo metric, ``montecarlo``
+(:func:`mcdesign.multicopter.loop.montecarlo_cell`) where the design has a hover and is controllable.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..binomial import clopper_pearson
+from ..cf import bool_attrs, flag_attrs
+from ..config import ConfigError
+from ..grids import plot_grid
+from ..sweeps import Stage
+from .analyze import design_of, saturation_of
+from .hover import HOVER_REASONS
+from .schema import MulticopterConfig
+from .vehicle import n_rotors
+
+__all__ = ["MulticopterStudy"]
+
+
+def _q(long_name: str, units: str) -> dict:
+    return {"long_name": long_name, "units": units}
+
+
+VARIABLES = {
+    "hover_ok": ("", bool_attrs("a relaxed hover exists", "no relaxed hover", "relaxed hover")),
+    "hover_code": ("", flag_attrs("relaxed hover status", {0: "hover found", **{k: v for k, v in
+                                                                                  HOVER_REASONS.items() if k}})),
+    "omega_bar_BE_B": ("axis", _q("hover body rate omega_bar_BE^B in B", "rad/s")),
+    "omega_bar": ("", _q("signed hover spin rate about the vertical n_a", "rad/s")),
+    "f_bar": ("rotor", _q("hover thrust of each rotor (0 for failed rotors)", "N")),
+    "Omega_bar": ("rotor", _q("hover propeller speed relative to the body (0 for failed rotors)", "rad/s")),
+    "failed_count": ("", _q("number of failed rotors", "1")),
+    "controllable": ("", bool_attrs("(A_c, B_c) passes the PBH test (35)", "not controllable", "controllable")),
+    "lqr_ok": ("", bool_attrs("the LQR gain (44) exists", "no LQR gain", "LQR gain")),
+    "log10_p_sat": ("", _q("log10 of the union bound of the probability per control step that any working rotor "
+                           "leaves [0, f_max], (46)-(54)", "1")),
+    "log10_p_sat_lower": ("", _q("log10 of the largest per-rotor probability of leaving [0, f_max] (a lower "
+                                 "bound of the any-rotor probability)", "1")),
+    "log10_p_leave_rotor": ("rotor", _q("log10 of the probability per control step that the rotor leaves "
+                                        "[0, f_max], (46)-(54) (NaN for failed rotors)", "1")),
+    "std_u_rotor": ("rotor", _q("standard deviation of the rotor's thrust input u_true, (54)", "N")),
+    "failures": ("", _q("Monte Carlo vehicles that failed (NaN where none ran)", "1")),
+    "median_final_distance": ("", _q("median final distance to the reference of the Monte Carlo vehicles", "m")),
+}
+
+
+class MulticopterStudy:
+    """The :class:`mcdesign.sweeps.Study` of a multicopter config: one cell (no dims of its own)."""
+
+    model = "multicopter"
+
+    def __init__(self, config: MulticopterConfig):
+        self.config = config
+        self.seed = config.sweep.seed
+        metrics = config.sweep.metrics
+        if "saturation" in metrics and config.noise is None:
+            raise ConfigError("noise", "the saturation metric needs a noise block")
+        self.montecarlo = "montecarlo" in metrics
+        self._record = None
+
+    def axes(self):
+        return []
+
+    def workload(self, grid) -> dict:
+        mc = self.config.montecarlo
+        steps = int(round(mc.duration_s * self.config.control.rate_hz)) * mc.substeps
+        out = {"cells": grid.n, "bytes_per_cell": 1024, "fields": {"cells": "grid"}}
+        if self.montecarlo:
+            out.update(steps=steps, vehicle_steps=grid.n * mc.vehicles * steps,
+                       bytes_per_cell_run=mc.vehicles * 8192)
+            out["fields"].update(vehicle_steps="montecarlo.vehicles", steps="montecarlo.duration_s",
+                                 bytes_per_cell_run="montecarlo.vehicles")
+        return out
+
+    def _design_cell(self) -> dict:
+        cfg = self.config
+        p, h, d, keep = design_of(cfg)
+        N = n_rotors(p)
+        nan = np.full(N, np.nan)
+        out = {"hover_ok": np.asarray(h.ok), "hover_code": np.asarray(h.code, np.int32),
+               "omega_bar_BE_B": np.asarray(h.omega_BE_B), "omega_bar": np.asarray(h.omega),
+               "f_bar": np.asarray(h.f), "Omega_bar": np.asarray(h.Omega),
+               "failed_count": np.asarray(len(cfg.vehicle.failed), np.int32),
+               "controllable": np.asarray(d.controllable), "lqr_ok": np.asarray(d.lqr_ok)}
+        if "saturation" in cfg.sweep.metrics:
+            if bool(h.ok):
+                s = saturation_of(cfg, d, keep)
+                out.update(log10_p_sat=np.asarray(s.log10_p_any), log10_p_sat_lower=np.asarray(s.log10_p_any_lower),
+                           log10_p_leave_rotor=np.asarray(s.log10_p_leave), std_u_rotor=np.asarray(s.std_u))
+            else:
+                out.update(log10_p_sat=np.asarray(np.nan), log10_p_sat_lower=np.asarray(np.nan),
+                           log10_p_leave_rotor=nan, std_u_rotor=nan)
+        self._design = (p, h, d, keep)
+        return out
+
+    def stages(self, grid):
+        def compute(cells, done):
+            one = self._design_cell()
+            return {k: np.repeat(np.asarray(v)[None], len(cells), axis=0) for k, v in one.items()}
+
+        stages = [Stage("design", "multicopter design + saturation", 1, compute)]
+        if self.montecarlo:
+            from .loop import montecarlo_stage
+
+            stage, self._record = montecarlo_stage(self)
+            stages.append(stage)
+        return stages
+
+    def to_dataset(self, grid, results) -> xr.Dataset:
+        data = {}
+        for k, v in results.items():
+            extra, attrs = VARIABLES.get(k, ("", _q(k, "1")))
+            dims = (*grid.dims, *((extra,) if extra else ()))
+            data[k] = (dims, grid.reshape(v), attrs)
+        if "failures" in results:
+            n = self.config.montecarlo.vehicles
+            k = grid.reshape(results["failures"]).astype(float)
+            lower, upper = clopper_pearson(k, n, 0.95)
+            data["failure_fraction"] = (grid.dims, np.where(k >= 0, k / n, np.nan),
+                                        _q("fraction of the Monte Carlo vehicles that failed", "1"))
+            data["failure_fraction_lower"] = (grid.dims, lower, _q("95 % Clopper-Pearson lower bound", "1"))
+            data["failure_fraction_upper"] = (grid.dims, upper, _q("95 % Clopper-Pearson upper bound", "1"))
+        N = len(self.config.vehicle.rotors)
+        coords = {**grid.coords(), "axis": ("axis", np.array(["x", "y", "z"]), {"long_name": "axis of B"}),
+                  "rotor": ("rotor", np.arange(N), {"long_name": "rotor index", "units": "1"})}
+        ds = xr.Dataset(data, coords=coords)
+        ds.attrs.update({"title": "mcdesign multicopter study", "metrics": ",".join(self.config.sweep.metrics),
+                         "hover_codes": json.dumps({str(k): v for k, v in HOVER_REASONS.items()})})
+        return ds
+
+    def trajectories(self, n: int, results):
+        if self._record is None:
+            raise ConfigError("--record", "recording needs the montecarlo metric")
+        return self._record(n)
+
+    def plot(self, ds, out: Path):
+        return []  # one design has no map; grid: studies draw the generic N-D figures (mcdesign.grids.plot_grid)
+
+
+def plot_results(ds, out: Path) -> list[Path]:
+    """``mcdesign plot``: the generic N-D figures of a results file."""
+    return plot_grid(ds, out)
