@@ -23,7 +23,7 @@ With N_active working rotors the solutions form an (N_active - 1)-dimensional fa
   Monospinner's (11)-(12).
 
 Every solve runs a fixed number of iterations from several starts (the non-spinning hover, the Monospinner's
-planar closed form (B.7) generalised to the mean offset of the working rotors, and scaled and mirrored variants),
+planar closed form (B.7) generalised to the mean offset of the working rotors, its mirror image and a pure spin),
 so it vmaps without lanes waiting for each other; ``n_a`` is parametrised by two coordinates of the tangent plane at
 each start's direction. Among the converged physical candidates the smallest sum of squared thrusts wins (ties
 within 1e-10 relative go to the earlier start, the non-spinning one first).
@@ -159,12 +159,12 @@ def _spin_scale(p, n):
     return jnp.sqrt(kap * _weight(p) / K), kap, K
 
 
-def planar_guesses(p: MulticopterParams) -> Float[Array, "5 3"]:
+def planar_guesses(p: MulticopterParams) -> Float[Array, "3 3"]:
     """Body-rate guesses [rad/s] from the Monospinner's planar closed form (B.7) (with its K), generalised: ``r``
     about the working rotors' mean thrust direction ``n`` with the sign of their net reaction torque, ``p`` along
     their mean offset from the CoM (``l`` its length, ``Theta_y`` the inertia about ``n x e_l``). Rows: the guess,
-    0.8 and 1.25 times it, the guess with ``p`` mirrored, and the pure spin ``r n``. With one rotor the first
-    three are the starts of :func:`mcdesign.monospinner.hover.solve_hover`."""
+    the guess with ``p`` mirrored, and the pure spin ``r n``. With one rotor the first is the closed-form start of
+    :func:`mcdesign.monospinner.hover.solve_hover`."""
     n = _mean_direction(p)
     r0, kap, K = _spin_scale(p, n)
     na = jnp.maximum(jnp.sum(p.active), 1.0)
@@ -178,7 +178,7 @@ def planar_guesses(p: MulticopterParams) -> Float[Array, "5 3"]:
     theta_y = e_y @ effective_inertia(p) @ e_y
     p0 = (l / theta_y) * jnp.sqrt(K * _weight(p) / kap)
     g0 = p0 * e_x + s * r0 * n
-    return jnp.stack([g0, 0.8 * g0, 1.25 * g0, -p0 * e_x + s * r0 * n, s * r0 * n])
+    return jnp.stack([g0, -p0 * e_x + s * r0 * n, s * r0 * n])
 
 
 def _start_of(p, w_vec, n_mean):
@@ -360,7 +360,7 @@ def _classify(p, n_a, om, f, res, opt, free, pin, tol_eq, tol_opt):
 
 
 def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, thrust_ratios=None, omega_guess=None,
-                iterations: int = 30, rounds: int = 3) -> HoverSolution:
+                iterations: int = 15, rounds: int = 2) -> HoverSolution:
     """The relaxed hover of one vehicle (vmap for a batch): the least-squares member, or with ``thrust_ratios``
     (N positive numbers, failed rotors' entries ignored) the member with those ratios.
 
