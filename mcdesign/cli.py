@@ -221,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     _with_set(cs)
     cs.set_defaults(func=cmd_config_show)
     cc = csub.add_parser("schema", parents=command, help="print a model's config schema (JSON Schema)")
-    cc.add_argument("model", help="a model name: monospinner, quadrotor_fritsch, hexarotor_michieletto (an "
+    cc.add_argument("model", help="a model name: monospinner, quadrotor_fritsch, hexarotor_michieletto, multicopter (an "
                     "unknown name is a config error listing the known ones)")
     cc.set_defaults(func=cmd_config_schema)
     return ap

@@ -173,7 +173,7 @@ def test_jax_runs_in_float64_whoever_imports_it_first(tmp_path):
     assert out.splitlines() == [f"float64 {tmp_path / 'mcdesign' / 'jax'}", "mcdesign.api mcdesign.config run_sweep"]
 
 
-MODEL_PACKAGES = ("mcdesign.monospinner", "mcdesign.quadrotor", "mcdesign.hexarotor")
+MODEL_PACKAGES = ("mcdesign.monospinner", "mcdesign.quadrotor", "mcdesign.hexarotor", "mcdesign.multicopter")
 
 
 def test_the_core_never_imports_a_model_package():

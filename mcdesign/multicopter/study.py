@@ -22,6 +22,7 @@ from ..grids import plot_grid
 from ..sweeps import Stage
 from .analyze import design_of, saturation_of
 from .hover import HOVER_REASONS
+from .loop import montecarlo_stage
 from .schema import MulticopterConfig
 from .vehicle import n_rotors
 
@@ -111,8 +112,6 @@ class MulticopterStudy:
 
         stages = [Stage("design", "multicopter design + saturation", 1, compute)]
         if self.montecarlo:
-            from .loop import montecarlo_stage
-
             stage, self._record = montecarlo_stage(self)
             stages.append(stage)
         return stages
