@@ -279,8 +279,9 @@ def _main(args, argv) -> int:
         print(f"mcdesign: {kind}: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # noqa: BLE001 - the one place that turns an internal error into one line
-        if interrupts.received() is not None:  # a library turned the signal's exception into its own error
-            raise interrupts.Interrupted(interrupts.received()) from None
+        signum = interrupts.received()
+        if signum is not None:  # a library turned the signal's exception into its own error
+            raise interrupts.Interrupted(signum) from None
         if args.verbose:
             traceback.print_exc()
         first = str(e).splitlines()[0] if str(e) else ""
