@@ -101,7 +101,7 @@ def analyze(F, M, d_star=None, *, mass=None, gravity=9.81, rtol=1e-9) -> ZeroMom
     M_bar, rank_M = null_space(M, rtol)
     MFb = M @ F_bar
     sv = np.linalg.svd(MFb, compute_uv=False) if MFb.size else np.zeros(0)
-    scale = max(np.linalg.norm(M, 2) * max(np.linalg.norm(F_bar, 2), 1.0), 1e-300)
+    scale = max(float(np.linalg.norm(M, 2)) * max(float(np.linalg.norm(F_bar, 2)), 1.0), 1e-300)
     rank_MFb = int(np.sum(sv > rtol * scale))
     if rank_MFb < 3:
         raise AssumptionError(
@@ -145,17 +145,18 @@ def analyze(F, M, d_star=None, *, mass=None, gravity=9.81, rtol=1e-9) -> ZeroMom
 
 
 class ZeroMomentGains(NamedTuple):
-    """The gains of (22)-(29)."""
+    """The gains of (22)-(29): floats as configured, jax scalars inside :class:`ZeroMomentParams`
+    (:func:`controller_params`)."""
 
-    k_pp: Float[Array, ""]
+    k_pp: Float[Array, ""] | float
     """Position gain, N/m."""
-    k_pd: Float[Array, ""]
+    k_pd: Float[Array, ""] | float
     """Velocity gain, N s/m."""
-    k_ap: Float[Array, ""]
+    k_ap: Float[Array, ""] | float
     """Attitude proportional gain, 1/s^2."""
-    k_ad: Float[Array, ""]
+    k_ad: Float[Array, ""] | float
     """Attitude derivative gain, 1/s."""
-    k_Delta: Float[Array, ""]
+    k_Delta: Float[Array, ""] | float
     """Force gain, 1/s."""
 
 
@@ -174,7 +175,8 @@ class ZeroMomentParams(NamedTuple):
     G: Float[Array, "n 3"]
     """u_bar = G d for d in Im(F M_bar) (Prop. 1)."""
     gains: ZeroMomentGains
-    """The gains of (22)-(29)."""
+    """The gains of (22)-(29): floats as configured, jax scalars inside :class:`ZeroMomentParams`
+    (:func:`controller_params`)."""
     f0: Float[Array, ""]
     """Initial force state f(0), N."""
     qd0: Float[Array, "4"]

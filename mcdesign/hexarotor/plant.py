@@ -88,17 +88,18 @@ def allocation_matrices(positions, axes, c_f, c_tau_plus, sigma, xp=jnp):
 
 # -------------------------------------------------------------------------------------------------- plant
 class FeedbackNoise(NamedTuple):
-    """Standard deviations of the noise (Table 2; the rotor-rate noise is relative)."""
+    """Standard deviations of the noise (Table 2; the rotor-rate noise is relative): floats as configured, jax
+    scalars inside :class:`MultirotorParams` (:func:`nominal_params`)."""
 
-    p: Float[Array, ""]
+    p: Float[Array, ""] | float
     """Position feedback, m."""
-    v: Float[Array, ""]
+    v: Float[Array, ""] | float
     """Velocity feedback, m/s."""
-    q: Float[Array, ""]
+    q: Float[Array, ""] | float
     """Each quaternion component of the attitude feedback, 1."""
-    w: Float[Array, ""]
+    w: Float[Array, ""] | float
     """Body rates, rad/s."""
-    rotor_rel: Float[Array, ""]
+    rotor_rel: Float[Array, ""] | float
     """Rotor rates, relative to the rate, 1."""
 
 

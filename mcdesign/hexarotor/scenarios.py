@@ -77,7 +77,8 @@ def loop_objects(cfg: HexarotorConfig, realistic: bool,
     dt = cfg.dt
     plant = MultirotorPlant(n_rotors=n, motor_dynamics=realistic, quantize=realistic, limit_rates=realistic,
                             perturbation=perturbation)
-    ctrl = ZeroMomentController(dt=dt, omega_dd=cfg.controller.omega_dd, remark3=cfg.controller.remark3)
+    ctrl: ZeroMomentController | DelayedSampledFeedback = ZeroMomentController(
+        dt=dt, omega_dd=cfg.controller.omega_dd, remark3=cfg.controller.remark3)
     if realistic:
         every = int(round(eff.control_rate_hz / eff.position_attitude_rate_hz))
         ctrl = DelayedSampledFeedback(ctrl, delay_steps=int(round(eff.delay_s / dt)), sample_every=every)

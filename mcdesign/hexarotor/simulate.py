@@ -13,6 +13,7 @@ import functools
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -241,7 +242,7 @@ def simulate(config: HexarotorConfig, out: Path | None = None) -> dict:
     tol_p, tol_a = cfg.tolerances.position_m, math.radians(cfg.tolerances.attitude_deg)
     _, _, _, _, an = vehicle_analysis(cfg.vehicle)
     an2 = vehicle_analysis(cfg.vehicle, d_star=tilted_direction(cfg.simulation.three_phase.tilt_roll_deg))[4]
-    summary = {"model": NAME, "analysis": {
+    summary: dict[str, Any] = {"model": NAME, "analysis": {
         "rank_F": an.rank_F, "rank_M": an.rank_M, "singular_values_M_Fbar": an.sv_MFbar,
         "zero_moment_directions_dim": an.zero_moment_dim,
         "d_star_phase1": an.d_star, "u_bar_phase1": an.u_bar, "hover_rates_phase1_hz": an.hover_rates_hz,

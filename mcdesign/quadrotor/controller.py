@@ -40,7 +40,7 @@ __all__ = [
     "varpi", "varpi_prime", "omega_d_of_disturbance", "geometry", "tilde_torque", "error_state",
     "input_transform", "control_law", "error_dynamics", "energy", "E_phi",
     "linearization_desired", "linearization_A0", "linearization_undesired",
-    "ThrustDirectionGains", "check_constraints", "ThrustDirectionController",
+    "ScalarLeaf", "ThrustDirectionGains", "check_constraints", "ThrustDirectionController",
 ]
 
 _TINY = 1e-300
@@ -352,41 +352,46 @@ def linearization_undesired(p, J, tau_hat_z=0.0, integral=True):
 # Parameters and the engine controller
 # ----------------------------------------------------------------------------------------------------------
 
+ScalarLeaf = Float[Array, ""] | Float[np.ndarray, ""] | float
+"""A scalar leaf of :class:`ThrustDirectionGains`: a jax scalar in the programs, a numpy scalar or a float on the
+host (config validation, linearizations, a sweep cell's value)."""
+
+
 class ThrustDirectionGains(NamedTuple):
     """The controller's parameters: model inertia, torque bounds (12) and gains; angles in rad. Leaves are
     scalars except ``J_hat``; numpy leaves for config validation, jax leaves for the programs."""
 
-    J_hat: Float[Array, "3 3"]
+    J_hat: Float[Array, "3 3"] | Float[np.ndarray, "3 3"]
     """Model inertia used in (10), body frame B, kg m^2."""
-    J1_hat: Float[Array, ""]
+    J1_hat: ScalarLeaf
     """Roll/pitch moment of the switching curve (37), kg m^2."""
-    tau_xy: Float[Array, ""]
+    tau_xy: ScalarLeaf
     """Roll/pitch bound of (12), N m."""
-    tau_z: Float[Array, ""]
+    tau_z: ScalarLeaf
     """Yaw bound of (12), N m."""
-    phi_l: Float[Array, ""]
+    phi_l: ScalarLeaf
     """Lower region boundary of (1), rad."""
-    phi_u: Float[Array, ""]
+    phi_u: ScalarLeaf
     """Upper region boundary of (1), rad."""
-    dphi: Float[Array, ""]
+    dphi: ScalarLeaf
     """Interpolation width Delta phi of (32), rad."""
-    c_phi: Float[Array, ""]
+    c_phi: ScalarLeaf
     """Spring gain of (17), N m/rad."""
-    delta_phi: Float[Array, ""]
+    delta_phi: ScalarLeaf
     """Damping delta_phi = d_perp of (32), (33), N m s."""
-    v_max: Float[Array, ""]
+    v_max: ScalarLeaf
     """Largest tilt rate of the switching curve (37), rad/s."""
-    v_phi: Float[Array, ""]
+    v_phi: ScalarLeaf
     """Ramp rate of the damping (36), rad/s."""
-    r_phi: Float[Array, ""]
+    r_phi: ScalarLeaf
     """Switching-curve ratio of (35), 1."""
-    c_Omega: Float[Array, ""]
+    c_Omega: ScalarLeaf
     """Integral spring gain of (20), N m/rad."""
-    Omega_bar: Float[Array, ""]
+    Omega_bar: ScalarLeaf
     """Integral state bound of (20), rad."""
-    d_z: Float[Array, ""]
+    d_z: ScalarLeaf
     """Yaw damping, N m s."""
-    k: Float[Array, ""]
+    k: ScalarLeaf
     """Constant k of the input transformation (10), 1."""
 
 

@@ -255,7 +255,7 @@ def build_loop(config: QuadrotorConfig, reference, mode: str | None = None,
     """The loop of a config; ``batch`` (its ``montecarlo`` or ``sweep`` block) sets the plant's perturbation
     magnitudes (none without it)."""
     plant = QuadrotorAttitude() if batch is None else QuadrotorAttitude(
-        inertia_rel=batch.inertia_rel, axis_tilt_deg=batch.axis_tilt_deg, dist_z=batch.disturbance_z,
+        inertia_rel=batch.inertia_rel, axis_tilt_deg=batch.axis_tilt_deg, dist_z=batch.resolved_disturbance_z,
         dist_xy=batch.disturbance_xy)
     return Loop(mode or config.simulation.loop, plant, td.ThrustDirectionController(config.integral), reference)
 

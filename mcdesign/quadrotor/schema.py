@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from importlib import resources
-from typing import Annotated, Literal, NamedTuple, Union
+from typing import Annotated, Literal, NamedTuple, Union, get_args
 
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +32,7 @@ from .plant import QuadrotorParams, nominal_params
 __all__ = ["QuadrotorConfig", "Parameters", "TorqueBounds", "Simulation", "SetPointReference", "ConeReference",
            "LissajousReference", "Reference", "InitialError", "SetPointScenario", "ConeScenario",
            "LissajousScenario", "ErrorIdentity", "Scenarios", "MonteCarlo", "SweepAxis", "Sweep", "SweepParam",
-           "SWEEP_PARAMS", "DEFAULT_PARAMETERS", "cell_gains"]
+           "SweepParamName", "SWEEP_PARAMS", "DEFAULT_PARAMETERS", "cell_gains"]
 
 DEFAULT_PARAMETERS: dict = yaml.safe_load(
     resources.files("mcdesign").joinpath("data/quadrotor_fritsch.yaml").read_text())
@@ -49,6 +49,10 @@ class SweepParam(NamedTuple):
     long_name: str
 
 
+SweepParamName = Literal["c_phi", "delta_phi", "v_max", "v_phi", "r_phi", "c_Omega", "d_z", "k", "tau_xy", "tau_z",
+                         "phi_l_deg", "phi_u_deg", "delta_phi_deg"]
+"""The config name of a sweepable controller parameter: the keys of :data:`SWEEP_PARAMS`, in order."""
+
 SWEEP_PARAMS: dict[str, SweepParam] = {
     "c_phi": SweepParam("c_phi", 1.0, "N m/rad", "spring gain c_phi (17)"),
     "delta_phi": SweepParam("delta_phi", 1.0, "N m s", "damping delta_phi = d_perp (32), (33)"),
@@ -64,6 +68,8 @@ SWEEP_PARAMS: dict[str, SweepParam] = {
     "phi_u_deg": SweepParam("phi_u", math.pi / 180, "degree", "upper region boundary phi_u (1)"),
     "delta_phi_deg": SweepParam("dphi", math.pi / 180, "degree", "interpolation width Delta phi (32)"),
 }
+if tuple(SWEEP_PARAMS) != get_args(SweepParamName):
+    raise ImportError("SweepParamName must list the keys of SWEEP_PARAMS, in order")
 
 # a gains-pytree key as the config names it (for the errors of check_constraints)
 _CONFIG_NAME = {**{p.key: name for name, p in SWEEP_PARAMS.items()}, "J1_hat": "inertia",
@@ -154,9 +160,11 @@ class Parameters(ConfigModel):
         return nominal_params(self.inertia)
 
 
-def cell_gains(gains: td.ThrustDirectionGains, values: dict[str, float]) -> td.ThrustDirectionGains:
+def cell_gains(gains: td.ThrustDirectionGains, values: dict[str, td.ScalarLeaf]) -> td.ThrustDirectionGains:
     """``gains`` with the sweep parameters ``values`` (config name -> value in config units) set."""
-    return gains._replace(**{SWEEP_PARAMS[name].key: v * SWEEP_PARAMS[name].factor for name, v in values.items()})
+    leaves = gains._asdict()
+    leaves.update({SWEEP_PARAMS[name].key: v * SWEEP_PARAMS[name].factor for name, v in values.items()})
+    return td.ThrustDirectionGains(**leaves)
 
 
 def _renamed(data, renames: dict[str, str]):
@@ -337,6 +345,21 @@ class _Batch(ConfigModel):
     reference: Reference = described("the desired thrust direction z_d the vehicles track", "n/a", SetPointReference())
     horizon: Horizon | None = described("flight time of each closed loop (default simulation.horizon)", "s", None)
 
+    @property
+    def resolved_disturbance_z(self) -> float:
+        """``disturbance_z`` of a validated config (N m): the configured half-range, else
+        ``parameters.disturbance_bound_b``."""
+        if self.disturbance_z is None:
+            raise ConfigError("disturbance_z", "not resolved: validate the block as part of a QuadrotorConfig")
+        return self.disturbance_z
+
+    @property
+    def resolved_horizon(self) -> float:
+        """``horizon`` of a validated config (s): the configured flight time, else ``simulation.horizon``."""
+        if self.horizon is None:
+            raise ConfigError("horizon", "not resolved: validate the block as part of a QuadrotorConfig")
+        return self.horizon
+
     def resolved(self, info: ValidationInfo):
         """This block with the inherited defaults filled in and checked against the other blocks."""
         params, sim = info.data.get("parameters"), info.data.get("simulation")
@@ -374,7 +397,7 @@ def _distinct_numbers(v: list) -> list:
 class SweepAxis(ConfigModel):
     """One grid axis: a controller parameter (config name and units) and its values."""
 
-    param: Literal[tuple(SWEEP_PARAMS)] = described("the controller parameter the axis varies (its config name)", "n/a")
+    param: SweepParamName = described("the controller parameter the axis varies (its config name)", "n/a")
     values: Annotated[list[Num], Field(min_length=1)] = described(
         "the parameter's values, in its config units (SWEEP_PARAMS: N m/rad, N m s, rad/s, N m, deg or 1)",
         "as param")

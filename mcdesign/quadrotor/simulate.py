@@ -120,7 +120,7 @@ def check_simulate_workload(config: QuadrotorConfig) -> None:
     check_limit("steps", steps * sim.substeps, "simulation.dt", forceable=False)
     check_memory(3 * 4 * (steps + 1) * SIMULATE_SAMPLE_BYTES, "simulation.dt",
                  f"recording 12 closed loops of {steps:.3g} steps")
-    mc_steps = mc.horizon / sim.dt
+    mc_steps = mc.resolved_horizon / sim.dt
     check_limit("steps", mc_steps * sim.substeps, "montecarlo.horizon", forceable=False)
     check_limit("vehicle_steps", mc.vehicles * mc_steps * sim.substeps, "montecarlo.vehicles", forceable=False)
     check_memory(mc.vehicles * (mc_steps / sim.record_every + 1) * SIMULATE_SAMPLE_BYTES, "montecarlo.vehicles",
@@ -191,7 +191,7 @@ def simulate(config: QuadrotorConfig, out: Path | None = None) -> dict:
     summary["error_identity"] = {"max_abs_difference": dev, "loop": sim.loop, "phi0_deg": ident_err.phi0_deg}
 
     # --- the undesired equilibrium
-    und = {}
+    und: dict[str, Any] = {}
     for label, (res, V) in und_runs.items():
         phi = res.trajectory["phi"]
         leave = int(np.argmax(phi < math.pi - 0.1)) if np.any(phi < math.pi - 0.1) else -1
@@ -205,7 +205,7 @@ def simulate(config: QuadrotorConfig, out: Path | None = None) -> dict:
     # --- Monte Carlo over initial attitudes uniform on SO(3)
     mc = config.montecarlo
     loop = build_loop(config, mc.reference.build(), mode=mc.loop, batch=mc)
-    sc = build_scenario(config, loop, horizon=mc.horizon, rate_max=mc.rate_max)
+    sc = build_scenario(config, loop, horizon=mc.resolved_horizon, rate_max=mc.rate_max)
     keys = vehicle_keys(mc.seed, jnp.arange(1), mc.vehicles)[0]
     res, V, _ = run_batch(loop, sc, pp, cp, keys)
     ts = last_exit_time(res.trajectory["phi"] >= tol, sc.dt * sc.record_every)
@@ -236,7 +236,7 @@ def simulate(config: QuadrotorConfig, out: Path | None = None) -> dict:
             tracking[name] = (tr, np.asarray(jax.vmap(lambda s: loop_n.reference(s)["z"])(jnp.asarray(tr["t"]))))
         plot_tracking(tracking, sim.tol_deg, out / "quadrotor_tracking")
         plot_identity(ident, sim.loop, out / "quadrotor_error_identity")
-        plot_montecarlo(res.trajectory["t"][0], res.trajectory["phi"], V, ts, res.failed, sim.tol_deg,
+        plot_montecarlo(res.trajectory["t"][0], res.trajectory["phi"], V, ts, np.asarray(res.failed), sim.tol_deg,
                         out / "quadrotor_montecarlo")
         (out / "quadrotor_summary.json").write_text(json.dumps(summary, indent=2))
     return summary

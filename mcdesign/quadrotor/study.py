@@ -26,7 +26,7 @@ from . import controller as td
 from .plant import QuadrotorParams
 from .plots import plot_sweep
 from .scenarios import Loop, TrackingScenario, build_loop, build_scenario
-from .schema import SWEEP_PARAMS, QuadrotorConfig, cell_gains
+from .schema import SWEEP_PARAMS, QuadrotorConfig, Sweep, cell_gains
 from .simulate import run_batch
 
 __all__ = ["QuadrotorStudy", "sweep_study"]
@@ -72,10 +72,11 @@ class QuadrotorStudy:
         if config.sweep is None:
             raise ConfigError("sweep", "missing required key")
         self.config = config
-        self.seed = config.sweep.seed
-        sw = config.sweep
+        self.sweep: Sweep = config.sweep
+        sw = self.sweep
+        self.seed = sw.seed
         self.loop = build_loop(config, sw.reference.build(), mode=sw.loop, batch=sw)
-        self.scenario = build_scenario(config, self.loop, horizon=sw.horizon, rate_max=sw.rate_max)
+        self.scenario = build_scenario(config, self.loop, horizon=sw.resolved_horizon, rate_max=sw.rate_max)
         self.nominal = config.parameters.plant_params()
         self.gains = config.parameters.gains()
         self.tol = math.radians(config.simulation.tol_deg)
@@ -92,7 +93,7 @@ class QuadrotorStudy:
         x ``sweep.vehicles`` x control steps x RK4 substeps), ``steps`` per vehicle, ``bytes_per_cell_run`` and
         ``bytes_per_chunk`` [B] (one cell's or ``sweep.chunk_cells`` cells' vehicles x their state and recorded
         phi), ``bytes_per_cell`` (the per-vehicle metrics) and ``bytes_per_record`` [B]."""
-        sw, sc = self.config.sweep, self.scenario
+        sw, sc = self.sweep, self.scenario
         steps = sc.n_steps * max(1, sc.substeps)
         samples = sc.n_steps // sc.record_every + 1
         return {"cells": grid.n, "vehicle_steps": grid.n * sw.vehicles * steps, "steps": steps,
@@ -105,17 +106,17 @@ class QuadrotorStudy:
                            "bytes_per_cell": "sweep.vehicles"}}
 
     def axes(self) -> list[Axis]:
-        sw = self.config.sweep
+        sw = self.sweep
         return [Axis(a.param, np.asarray(a.values, dtype=float),
                      {"units": SWEEP_PARAMS[a.param].units, "long_name": SWEEP_PARAMS[a.param].long_name})
                 for a in (sw.x, sw.y)]
 
     def stages(self, grid: Grid) -> list[Stage]:
-        return [Stage("montecarlo", "quadrotor sweep", self.config.sweep.chunk_cells,
+        return [Stage("montecarlo", "quadrotor sweep", self.sweep.chunk_cells,
                       lambda cells, done: self._compute(grid, cells))]
 
     def _compute(self, grid: Grid, cells: np.ndarray) -> dict:
-        sw = self.config.sweep
+        sw = self.sweep
         run = _sweep_runner(self.loop, self.scenario, sw.x.param, sw.y.param)
         xv, yv = (jnp.asarray(grid.values(a.param)[cells]) for a in (sw.x, sw.y))
         keys = vehicle_keys(self.seed, jnp.asarray(cells), sw.vehicles)
@@ -124,7 +125,7 @@ class QuadrotorStudy:
         return out
 
     def to_dataset(self, grid: Grid, results) -> xr.Dataset:
-        sw = self.config.sweep
+        sw = self.sweep
         xn, yn = grid.dims
         nv = sw.vehicles
         full = {k: grid.reshape(results[k]) for k in _METRICS}
@@ -151,7 +152,7 @@ class QuadrotorStudy:
 
     def record_cell(self) -> int:
         """The global index of the cell ``--record`` keeps: ``sweep.record_cell`` or the first cell."""
-        sw = self.config.sweep
+        sw = self.sweep
         if sw.record_cell is None:
             return 0
         ix, iy = sw.x.values.index(sw.record_cell[0]), sw.y.values.index(sw.record_cell[1])
@@ -161,7 +162,7 @@ class QuadrotorStudy:
         """Recorded closed loops of the first ``n`` vehicles of the record cell (the sweep's vehicles: same keys
         and gains): ``t`` (n_rec,) s, and per vehicle ``phi``, ``zdB``, ``wt``, ``Omega``, ``tau``,
         ``tau_tilde``, ``z_I``, ``V`` (n, n_rec, ...), ``J``, ``tau_dist``, ``failed``, ``final_phi``."""
-        sw = self.config.sweep
+        sw = self.sweep
         cell = self.record_cell()
         xval = sw.x.values[cell // len(sw.y.values)]
         yval = sw.y.values[cell % len(sw.y.values)]

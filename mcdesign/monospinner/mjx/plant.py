@@ -76,7 +76,7 @@ class MjxPlant:
         self.nominal = nominal_fields(self.mj_model)
         self._model64 = mjx.put_model(self.mj_model)
         self._data64 = mjx.make_data(self._model64)
-        self._cache = {}
+        self._cache: dict[str, tuple[Any, Any]] = {}  # dtype name -> (mjx.Model, mjx.Data) cast to it
 
     def _model_data(self, dtype):
         key = jnp.dtype(dtype).name
