@@ -29,7 +29,7 @@ from typing import Any, NamedTuple, Union
 import jax
 import jax.numpy as jnp
 
-from ..rotations import rotation_about_axis, rotation_to_direction, uniform_rotation
+from ..rotations import rot_z, rotation_about_axis, rotation_to_direction, uniform_rotation
 from . import controller as td
 from .plant import QuadrotorAttitude, QuadrotorParams
 from .schema import InitialError, MonteCarlo, QuadrotorConfig, Sweep
@@ -163,11 +163,6 @@ class Loop:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def _rot_z(yaw):
-    c, s = math.cos(yaw), math.sin(yaw)
-    return jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def error_attitude(err: InitialError, ref0) -> jax.Array:
     """R_BI(0) with R_BI(0) z_dI(0) = z_dB(0) at ``err.phi0_deg`` from e_z (exact at 180 deg), turned by
     ``err.yaw_deg`` about z_d."""
@@ -175,7 +170,8 @@ def error_attitude(err: InitialError, ref0) -> jax.Array:
     s, c = (0.0, -1.0) if err.phi0_deg == 180.0 else (math.sin(phi), math.cos(phi))
     n = jnp.array([-math.sin(beta), math.cos(beta), 0.0])
     A = rotation_about_axis(n, s, c)  # e_z -> z_dB0, exact at phi0 = 180 deg
-    return A @ _rot_z(math.radians(err.yaw_deg)) @ rotation_to_direction(ref0["z"]).T
+    turn = rot_z(math.radians(err.yaw_deg)).T  # the active rotation by yaw about e_z (rot_z is passive, (20))
+    return A @ turn @ rotation_to_direction(ref0["z"]).T
 
 
 def error_starts(loop: Loop, errors, Omega0: float = 0.0) -> dict:

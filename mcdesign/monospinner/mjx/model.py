@@ -9,7 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ...rotations import rotmat_to_quat
+from ...rotations import rotation_to_direction, rotmat_to_quat
+from ..schema import check_inertia
 from ..vehicle import Components, VehicleParams
 from .install import mujoco_module
 
@@ -26,27 +27,20 @@ def _f(x) -> str:
     return " ".join(repr(float(v)) for v in np.ravel(np.asarray(x, float)))
 
 
-def _quat_z_to(n) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of the shortest rotation taking e_z to the unit vector n."""
-    n = np.asarray(n, float) / np.linalg.norm(n)
-    c = n[2]
-    if c < -1 + 1e-12:
-        return np.array([0.0, 1.0, 0.0, 0.0])
-    axis = np.cross([0.0, 0.0, 1.0], n)
-    q = np.array([1.0 + c, *axis])
-    return q / np.linalg.norm(q)
-
-
 def _principal(inertia):
-    """Principal moments (ascending) and a proper rotation Q with ``inertia = Q diag(lam) Q^T``. A planar body
-    (I3 = I1 + I2, e.g. every components vehicle with all points in one plane) is put exactly on the bound
-    that MuJoCo's compiler checks (its eigendecomposition would otherwise miss it by rounding)."""
-    lam, Q = np.linalg.eigh(0.5 * (inertia + inertia.T))
+    """Principal moments (ascending) and a proper rotation Q with ``inertia = Q diag(lam) Q^T`` of the symmetrized
+    ``inertia`` (kg m^2), which must be a physical body's (:func:`mcdesign.monospinner.schema.check_inertia`, else
+    ValueError). A planar body (I3 = I1 + I2, e.g. every components vehicle with all points in one plane) is put
+    exactly on the bound that MuJoCo's compiler checks (its eigendecomposition would otherwise miss it by
+    rounding)."""
+    sym = 0.5 * (inertia + inertia.T)
+    why = check_inertia(sym)
+    if why is not None:
+        raise ValueError(f"inertia {why}")
+    lam, Q = np.linalg.eigh(sym)
     if np.linalg.det(Q) < 0:
         Q[:, 2] = -Q[:, 2]
-    if lam[2] > lam[0] + lam[1]:
-        if lam[2] - (lam[0] + lam[1]) > 1e-9 * lam[2]:
-            raise ValueError(f"inertia violates the triangle inequality: principal moments {lam.tolist()}")
+    if lam[2] > lam[0] + lam[1]:  # by at most check_inertia's relative tolerance
         lam[2] = lam[0] + lam[1]
     return lam, Q
 
@@ -58,6 +52,7 @@ def vehicle_xml(p: VehicleParams, *, components: Components | None = None, times
     propeller, motor and aerodynamic numbers."""
     v = jax.tree.map(np.asarray, p)
     n = v.n_P_B / np.linalg.norm(v.n_P_B)
+    prop_quat = np.asarray(rotmat_to_quat(rotation_to_direction(jnp.asarray(n))))  # the rotation e_z -> n
     I_P = float(v.propeller_inertia)
     lines = []
     if components is None:
@@ -91,7 +86,7 @@ def vehicle_xml(p: VehicleParams, *, components: Components | None = None, times
     <body name="airframe">
       <freejoint name="root"/>
         {body}
-      <body name="propeller" pos="{_f(prop_pos)}" quat="{_f(_quat_z_to(n))}">
+      <body name="propeller" pos="{_f(prop_pos)}" quat="{_f(prop_quat)}">
         <joint name="spin" type="hinge" axis="0 0 -1"/>
         <inertial pos="0 0 0" mass="1e-9" diaginertia="{_f([I_P / 2, I_P / 2, I_P])}"/>
         <site name="propeller"/>
