@@ -80,6 +80,7 @@ RUNS: dict[str, Run] = {
     "quadrotor_simulate": Run(("simulate", "configs/quadrotor_simulate.yaml", "--out", "{out}")),
     "hexarotor_tilt": _sweep("hexarotor_tilt"),
     "hexarotor_simulate": Run(("simulate", "configs/hexarotor_simulate.yaml", "--out", "{out}")),
+    "derived": Run(("docs/regenerate.py", "derive", "{out}")),
     "fig6_paper": _sweep("fig6_saturation", where="gpu"),
     "fig7_paper": _sweep("fig7_montecarlo", where="gpu"),
 }
@@ -144,6 +145,108 @@ def cmd_run(names: list[str], runs: Path, jobs: int, timeout: float | None = Non
     return 1 if failed else 0
 
 
+# --------------------------------------------------------------------------------------------------- derive
+def _quadrotor_derived() -> dict:
+    """The Fritsch quadrotor's numbers that follow from ``configs/quadrotor_simulate.yaml`` and
+    ``configs/quadrotor_sweep.yaml`` by a formula: the spring torque c_phi sin(phi_l) of the acceleration phase
+    (N m), the linear decay rate delta/(2 J1) of the sweep's lightest damping (1/s), and the time at which a start
+    1e-6 rad from the undesired equilibrium leaves it by 0.1 rad by the linearization J1 x'' + delta x' - c' x = 0,
+    c' = c_phi sin(phi_l)/sin(phi_u), from (1e-6, 0) (its growing mode's amplitude included) (s)."""
+    import mcdesign
+    sim = mcdesign.load_config(ROOT / "configs" / "quadrotor_simulate.yaml")
+    sweep = mcdesign.load_config(ROOT / "configs" / "quadrotor_sweep.yaml")
+    J1 = float(sim.parameters.inertia[0])
+    c, d = sim.parameters.c_phi, sim.parameters.delta_phi
+    pl, pu = math.radians(sim.parameters.phi_l_deg), math.radians(sim.parameters.phi_u_deg)
+    c_u = c * math.sin(pl) / math.sin(pu)
+    lp, lm = ((-d + s * math.sqrt(d * d + 4 * J1 * c_u)) / (2 * J1) for s in (1, -1))
+    lightest = min(sweep.sweep.y.values)
+    return {"spring_torque_Nm": c * math.sin(pl), "lightest_delta": lightest,
+            "lightest_decay_rate": lightest / (2 * J1),
+            "leave_time_linear_s": math.log(0.1 / (1e-6 * -lm / (lp - lm))) / lp}
+
+
+def _hexarotor_derived() -> dict:
+    """The Michieletto hexarotor's numbers that follow from ``configs/hexarotor_simulate.yaml`` by a short
+    computation: the hover rates (Hz) of the opposite tilted hover ``d* = (0, -sin, cos)``; the eigenvalues
+    (1/s) of the ideal continuous closed loop linearized (``jax.jacfwd``) at the tilted hover, with the exact
+    ``omega_dd`` and with Box 1 (30)-(35); the position gain ``k_eff = k_pp m k_Delta / (k_pd + m k_Delta)`` (N/m)
+    and the steady altitude error ``-(k_pd/m + k_Delta) dm g / (k_Delta k_pp)`` (m) of a 5 % mass error."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.flatten_util import ravel_pytree
+
+    import mcdesign
+    from mcdesign.hexarotor.controller import ZeroMomentController, ideal_closed_loop_rhs
+    from mcdesign.hexarotor.scenarios import vehicle_controller_params, vehicle_plant_params
+    from mcdesign.hexarotor.schema import tilted_direction, vehicle_analysis
+    from mcdesign.rotations import quat_from_rpy
+
+    cfg = mcdesign.load_config(ROOT / "configs" / "hexarotor_simulate.yaml")
+    tp = cfg.simulation.three_phase
+    roll = math.radians(tp.tilt_roll_deg)
+    opposite = vehicle_analysis(cfg.vehicle, d_star=tilted_direction(-tp.tilt_roll_deg))[4]
+    pos, axes, _, _, an = vehicle_analysis(cfg.vehicle, d_star=tilted_direction(tp.tilt_roll_deg))
+    pp = vehicle_plant_params(cfg, pos, axes, False)
+    cp = vehicle_controller_params(cfg, an, 1.0)
+    ref = {"p": jnp.asarray(tp.reference_positions[1], float), "d": jnp.asarray(an.d_star),
+           "q_r": quat_from_rpy(*np.radians(tp.reference_orientation_rpy_deg)), "k_q": jnp.asarray(0.0)}
+    m, g = cfg.vehicle.mass, cfg.vehicle.gravity
+    q = quat_from_rpy(roll, 0.0, 0.0)
+    hover = ({"p": ref["p"], "q": q, "v": jnp.zeros(3), "w": jnp.zeros(3), "rotor": jnp.zeros(len(pos))}, q,
+             jnp.asarray(m * g))
+    flat, unravel = ravel_pytree(hover)
+    eig = {}
+    for omega_dd in ("exact", "box1"):
+        rhs = ideal_closed_loop_rhs(ZeroMomentController(omega_dd=omega_dd), cp, pp, ref)
+        A = np.asarray(jax.jit(jax.jacfwd(lambda z: ravel_pytree(rhs(unravel(z)))[0]))(flat))
+        ev = np.linalg.eigvals(A)
+        eig[omega_dd] = sorted((float(e.real) for e in ev if e.real > 1e-3), reverse=True)
+        eig[f"{omega_dd}_max_real"] = float(ev.real.max())
+    gn = cfg.controller.gains
+    dm = 0.05 * m
+    return {"hover_rates_opposite_hz": [float(r) for r in opposite.hover_rates_hz],
+            "unstable_eig_exact": eig["exact"], "unstable_eig_box1": eig["box1"],
+            "max_real_eig_exact": eig["exact_max_real"],
+            "k_eff": gn.k_pp * m * gn.k_Delta / (gn.k_pd + m * gn.k_Delta),
+            "mass_offset_5pct_m": -(gn.k_pd / m + gn.k_Delta) * dm * g / (gn.k_Delta * gn.k_pp)}
+
+
+def _optimize_derived(runs: Path) -> dict:
+    """The closed-form terms of the Monospinner designs that the committed re-evaluations fly
+    (``runs/reevaluate_{2d,4d}_principal/comparison.json``, ``designs``: the rounded optima of an optimizer run and
+    the paper's design), from ``mcdesign.monospinner.optimize.Problem.terms`` of ``configs/optimize_{2d,4d}.yaml``:
+    log10 P(sat) (46)-(54), hover thrust / max thrust, mass (kg), the hover Jacobian's smallest singular value."""
+    import jax
+    import jax.numpy as jnp
+
+    import mcdesign
+    from mcdesign.monospinner.optimize import Problem, make_problem
+
+    out = {}
+    for which in ("2d", "4d"):
+        designs = _json(runs / f"reevaluate_{which}_principal", "comparison.json")["designs"]
+        setup, ocfg, _ = make_problem(mcdesign.load_config(ROOT / "configs" / f"optimize_{which}.yaml"))
+        terms = jax.jit(jax.vmap(Problem(setup, ocfg, use_montecarlo=False).terms))
+        t = terms(jnp.asarray([designs["best"], designs["reference"]], float))
+        out[which] = {name: {"design": designs[name], **{k: float(t[k][i]) for k in (
+            "log10_p_sat", "thrust_fraction", "mass", "hover_sigma_min", "valid")}}
+            for i, name in enumerate(("best", "reference"))}
+    return out
+
+
+def derive(out: Path) -> dict:
+    """The run ``derived``: numbers that follow from the shipped configs (and, for the Monospinner designs, the
+    committed re-evaluation runs beside ``out``) by a formula, a linearization or a closed form (no simulation),
+    written to ``out/derived.json``."""
+    numbers = {"quadrotor": _quadrotor_derived(), "hexarotor": _hexarotor_derived(),
+               "optimize": _optimize_derived(out.parent)}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "derived.json").write_text(json.dumps(numbers, indent=1) + "\n")
+    return numbers
+
+
 # --------------------------------------------------------------------------------------------------- collect
 #: The extractors: each reads one run folder and returns {key: text as quoted}.
 EXTRACTORS: dict[str, Callable[[Path], dict[str, str]]] = {}
@@ -179,7 +282,7 @@ def _dim(ds, path: str) -> str:
     raise KeyError(f"no dimension for {path} in {list(ds.dims)}")
 
 
-def _counts(da) -> "np.ndarray":
+def _counts(da):
     """A count variable as floats with NaN where no Monte Carlo ran (missing values, or the -1 marker)."""
     import numpy as np
     a = np.asarray(da.values, dtype=float)
@@ -226,7 +329,19 @@ def _paper_analyze(folder: Path) -> dict[str, str]:
         "v_bar_y": f"{eq['v_bar_C'][1]:.4f}",
         "p_sat": _g(10 ** sat["log10_p_sat"]),
         "std_u": f"{sat['std_u']:.4f}",
+        "eigenvalues": _eigenvalues(r["eigenvalues"], 3),
+        "controllable": "yes" if r["controllable"] else "no",
+        "full_system_stabilizable": "yes" if r["full_system_stabilizable"] else "no",
+        "A_c_max_difference": f"{_published_difference(r['A_c']):.4f}",
     }
+
+
+def _published_difference(A_c) -> float:
+    """The largest entrywise difference of ``A_c`` from (56) as ``mcdesign/data/monospinner.yaml`` prints it."""
+    import numpy as np
+    import yaml
+    data = yaml.safe_load((ROOT / "mcdesign" / "data" / "monospinner.yaml").read_text())
+    return float(np.abs(np.asarray(A_c, float) - np.asarray(data["published"]["A_c_eq56"], float)).max())
 
 
 @extractor("default")
@@ -367,6 +482,194 @@ for _name in ("reevaluate_4d_principal", "reevaluate_4d_entries", "reevaluate_2d
     extractor(_name)(_comparison)
 
 
+def _eigenvalues(pairs, digits: int = 2) -> str:
+    """Eigenvalues given as ``[re, im]`` pairs as the docs write them: conjugate pairs as ``a ± bi``, repeated
+    ones with ``(×n)``, ascending real parts, positive ones with a ``+`` ("-21.33 ± 3.40i (×2), -2.31, +9.03")."""
+    counts: dict[tuple[float, float], int] = {}
+    for re_, im in pairs:
+        if im < 0:
+            continue  # counted with its conjugate
+        key = (round(re_, digits) + 0.0, round(im, digits) + 0.0)
+        counts[key] = counts.get(key, 0) + 1
+    parts = []
+    for (re_, im), n in sorted(counts.items()):
+        text = f"{re_:+.{digits}f}" if re_ > 0 else f"{re_:.{digits}f}"
+        if im > 0:
+            text += f" ± {im:.{digits}f}i"
+        parts.append(text + (f" (×{n})" if n > 1 else ""))
+    return ", ".join(parts)
+
+
+def _seq(values, fmt: str = "{:.2f}") -> str:
+    """A vector as "(a, b, c)"."""
+    return "(" + ", ".join(fmt.format(float(v)) for v in values) + ")"
+
+
+def _range(values, fmt: str = "{:.0f}") -> str:
+    """The smallest and the largest of ``values`` as "a-b" (one number when they print alike)."""
+    lo, hi = fmt.format(float(min(values))), fmt.format(float(max(values)))
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+@extractor("quadrotor_simulate")
+def _quadrotor_simulate(folder: Path) -> dict[str, str]:
+    s = _json(folder, "quadrotor_summary.json")
+    lin, mc, und = s["linearization"], s["montecarlo"], s["undesired_equilibrium"]
+    ident = s["error_identity"]["max_abs_difference"]
+    pct = mc["settle_time_percentiles"]
+    out = {"eig_desired": _eigenvalues(lin["eig_desired"]), "eig_undesired": _eigenvalues(lin["eig_undesired"]),
+           "unstable_undesired": f"{lin['n_unstable_undesired']}",
+           "stable_undesired": f"{sum(e[0] < 0 for e in lin['eig_undesired'])}",
+           "identity.cone": _g(ident["cone"]), "identity.lissajous": _g(ident["lissajous"]),
+           "mc.vehicles": f"{mc['vehicles']}", "mc.failures": f"{mc['failures']}",
+           "mc.settle": " / ".join(f"{pct[q]:.2f}" for q in ("50", "90", "99", "100")),
+           "mc.max_V_increase": _g(mc["max_V_increase"], 1),
+           "mc.excess_xy": _g(mc["max_excess_tau_tilde_xy"]), "mc.excess_z": _g(mc["max_excess_tau_tilde_z"]),
+           "setpoint.max_V_increase": _g(s["setpoint"]["max_V_increase"]), "setpoint.V0": f"{s['setpoint']['V0']:.1f}",
+           "setpoint.settle": f"{s['setpoint']['settle_time']:.3f}",
+           "setpoint.time_optimal": f"{s['setpoint']['time_optimal_bound']:.3f}",
+           "undesired.exact_final_phi": f"{und['exact']['final_phi_deg']:g}",
+           "undesired.leave": f"{und['offset_1e-6']['time_to_leave_0.1rad']:.3f}"}
+    for name in ("cone", "lissajous"):
+        out[f"{name}.settle"] = f"{s[name]['settle_time']:.2f}"
+        out[f"{name}.final_phi_deg"] = _g(s[name]["final_phi_deg"], 1)
+    out["max_tau_z"] = f"{max(s[n]['max_tau_z'] for n in ('setpoint', 'cone', 'lissajous')):.3f}"
+    return out
+
+
+@extractor("quadrotor_sweep")
+def _quadrotor_sweep(folder: Path) -> dict[str, str]:
+    import numpy as np
+    ds = _results(folder)
+    x, y = _dim(ds, "c_phi"), _dim(ds, "delta_phi")
+    ff = ds["failure_fraction"].transpose(x, y)
+    pct = ds["settle_time_percentile"].transpose(x, y, "percentile")
+    p50, p90 = pct.sel(percentile=50.0).values, pct.sel(percentile=90.0).values
+    deltas = [float(v) for v in ds[y].values]
+    clean = [d for d in deltas if all(float(ff.sel({y: e}).max()) == 0 for e in deltas if e >= d)]
+    i, j = np.unravel_index(np.lexsort((p50.ravel(), p90.ravel()))[0], p90.shape)
+    lightest, heaviest = min(deltas), max(deltas)
+    excess = max(float(ds["excess_tau_tilde_xy"].max()), float(ds["excess_tau_tilde_z"].max()))
+    return {"vehicles": f"{ds.sizes['vehicle']}", "all_converge_from": _key(min(clean)),
+            "fastest.c_phi": _key(ds[x].values[i]), "fastest.delta_phi": _key(ds[y].values[j]),
+            "fastest.p50": f"{p50[i, j]:.2f}", "fastest.p90": f"{p90[i, j]:.2f}",
+            "lightest.delta_phi": _key(lightest), "heaviest.delta_phi": _key(heaviest),
+            "lightest.failure_percent": _range(100 * ff.sel({y: lightest}).values),
+            "heaviest.p90": _range(pct.sel({y: heaviest, "percentile": 90.0}).values, "{:.2g}"),
+            "max_excess": _g(excess)}
+
+
+@extractor("hexarotor_simulate")
+def _hexarotor_simulate(folder: Path) -> dict[str, str]:
+    s = _json(folder, "summary.json")
+    a = s["analysis"]
+    r2 = a["hover_rates_phase2_hz"]
+    slow = [r2[0], r2[3]]
+    out = {"rank_F": f"{a['rank_F']}", "rank_M": f"{a['rank_M']}",
+           "sv_MFbar": ", ".join(_g(v, 3) for v in a["singular_values_M_Fbar"]),
+           "u_bar_phase1": _range(a["u_bar_phase1"]), "hover_phase1": _range(a["hover_rates_phase1_hz"], "{:.2f}"),
+           "d_star_phase2": _seq(a["d_star_phase2"], "{:.4f}").replace("0.0000", "0"),
+           "u_bar_phase2": _seq(a["u_bar_phase2"], "{:.0f}"), "hover_phase2": _seq(r2),
+           "hover_phase2.rotors14": _range(slow, "{:.1f}"), "zero_moment_dim": f"{a['zero_moment_directions_dim']}",
+           "hover_phase2.others": _range([r2[i] for i in (1, 2, 4, 5)], "{:.1f}")}
+    for tag in ("ideal", "realistic"):
+        t = s[f"three_phase_{tag}"]
+        out.update({f"{tag}.min_height": f"{t['phase1_min_height_m']:.3f}",
+                    f"{tag}.takeoff": f"{t['phase1_takeoff_s']:.2f}",
+                    f"{tag}.p1_settle": f"{t['phase1_position_settle_s']:.2f}",
+                    f"{tag}.f_end": f"{t['phase1_f_end']:.4f}",
+                    f"{tag}.f_rel_err_percent": _pct(t["phase1_f_rel_err_end"], 2),
+                    f"{tag}.roll_settle": f"{t['phase2_roll_settle_s']:.2f}",
+                    f"{tag}.p2_settle": f"{t['phase2_position_settle_s']:.2f}",
+                    f"{tag}.p3_settle": f"{t['phase3_orientation_settle_s']:.2f}",
+                    f"{tag}.p3_err_end": f"{t['phase3_orientation_err_end_deg']:.2f}",
+                    f"{tag}.p3_position_err_mm": f"{1000 * t['phase3_position_err_max_m']:.1f}",
+                    f"{tag}.rates_change": _g(t["rates_change_phase2_to_3_hz"], 1),
+                    f"{tag}.thrust_reaches_mg": f"{t['phase1_thrust_reaches_mg_s']:.2f}"})
+        f5 = s[f"fig5_{tag}"]
+        out[f"{tag}.fig5_worst_settle"] = f"{f5['max_settle_s']:.2f}"
+        out[f"{tag}.fig5_max_sat_percent"] = _pct(max(c["sat_fraction"] for c in f5["cases"]))
+        out[f"{tag}.fig5_min_rate"] = f"{min(c['min_rate_cmd_hz'] for c in f5['cases']):.0f}"
+    t = s["three_phase_ideal"]
+    out["mg"] = f"{t['mg']:.3f}"
+    out["ideal.sink_cm"] = f"{-100 * t['phase1_min_height_m']:.0f}"
+    cases = s["fig5_ideal"]["cases"] + s["fig5_realistic"]["cases"]
+    out["fig5_max_position_err"] = f"{max(c['max_position_err_m'] for c in cases):.1f}"
+    out["fig5_max_rate_cmd"] = f"{max(c['max_rate_cmd_hz'] for c in cases):.0f}"
+    return out
+
+
+@extractor("hexarotor_tilt")
+def _hexarotor_tilt(folder: Path) -> dict[str, str]:
+    import numpy as np
+    ds = _results(folder)
+    a, b = _dim(ds, "alpha"), _dim(ds, "beta")
+    n = ds.sizes["vehicle"]
+
+    def at(name, lo=None, hi=None):
+        """The finite values of ``name`` over the cells with lo <= |alpha| <= hi."""
+        alpha = np.abs(ds[a].values)
+        keep = np.ones(alpha.shape, bool) if lo is None else (alpha >= lo) & (alpha <= (np.inf if hi is None else hi))
+        v = ds[name].transpose(a, b).values[keep].ravel()
+        return v[np.isfinite(v)]
+
+    lost = at("failures", 0, 15)
+    nominal = ds["nominal_min_hover_rate_hz"].transpose(a, b)
+    above = [float(v) for v in ds[a].values if np.all(nominal.sel({a: v}).values >= 60)]
+    first = min(above)
+    design = {a: ds.attrs["design_alpha_deg"], b: ds.attrs["design_beta_deg"]}
+    cell = lambda name: float(ds[name].sel(design, method="nearest").item())  # noqa: E731
+    feasible = ds["median_position_error_m"].where(ds["hover_feasible"]).values
+    return {"vehicles": f"{n}", "lost": _range(lost), "lost_saturated_percent": _range(100 * at("saturation_fraction", 0, 15)),
+            "a20.nominal_min": _range(at("nominal_min_hover_rate_hz", 20, 20)),
+            "a20.saturated_percent": _range(100 * at("saturation_fraction", 20, 20)),
+            "a20.failures": f"{int(at('failures', 20, 20).sum())}", "a20.vehicles": f"{at('failures', 20, 20).size * n}",
+            "a25up.failures": f"{int(at('failures', 25).sum())}",
+            "a25up.max_saturated_percent": _pct(at("saturation_fraction", 25).max()),
+            "a25.worst": _range(at("worst_steady_rate_hz", 25, 30)),
+            "a45.worst": _range(at("worst_steady_rate_hz", 45, 45)),
+            "a25.lowest": _range(at("lowest_steady_rate_hz", 25, 25)),
+            "a45.lowest": _range(at("lowest_steady_rate_hz", 45, 45)),
+            "design.rates": f"{cell('lowest_steady_rate_hz'):.0f}-{cell('worst_steady_rate_hz'):.0f}",
+            "nominal60_from": _key(first),
+            "nominal60_at_beta0": f"{float(nominal.sel({a: first, b: 0.0}).item()):.1f}",
+            "feasible_median_error": _range(feasible[np.isfinite(feasible)], "{:.2f}")}
+
+
+@extractor("derived")
+def _derived(folder: Path) -> dict[str, str]:
+    d = _json(folder, "derived.json")
+    q, h = d["quadrotor"], d["hexarotor"]
+    opp = h["hover_rates_opposite_hz"]
+    out = {"quadrotor.spring_torque": f"{q['spring_torque_Nm']:.3f}",
+            "quadrotor.lightest_decay_rate": f"{q['lightest_decay_rate']:.1f}",
+            "quadrotor.leave_time_linear": f"{q['leave_time_linear_s']:.3f}",
+            "hexarotor.opposite.rotors14": _range([opp[0], opp[3]], "{:.1f}"),
+            "hexarotor.opposite.others": _range([opp[i] for i in (1, 2, 4, 5)], "{:.1f}"),
+            "hexarotor.box1_unstable": " and ".join(f"{e:+.3f}" for e in h["unstable_eig_box1"]),
+            "hexarotor.box1_unstable_count": f"{len(h['unstable_eig_box1'])}",
+            "hexarotor.k_eff": f"{h['k_eff']:.2f}", "hexarotor.mass_offset": f"{h['mass_offset_5pct_m']:.2f}"}
+    for which, designs in d["optimize"].items():
+        for name, t in designs.items():
+            key = f"optimize.{which}.{name}"
+            out.update({f"{key}.log10_p": f"{t['log10_p_sat']:.3f}", f"{key}.thrust_percent": _pct(t["thrust_fraction"]),
+                        f"{key}.mass": f"{t['mass']:.4f}", f"{key}.sigma_min": _g(t["hover_sigma_min"]),
+                        f"{key}.design": _seq(t["design"], "{:g}")})
+            for i, v in enumerate(t["design"]):
+                out[f"{key}.design.{i}"] = f"{v:g}"
+    return out
+
+
+def _binomial_examples() -> dict[str, str]:
+    """The worked examples of docs/optimize.md ("Judging a design claim"), from ``mcdesign.binomial``: the 95 %
+    Clopper-Pearson interval of a 15 % failure fraction at 200 and at 2000 vehicles, and Fisher's two-sided test
+    of 300 against 240 failures of 2000 (computed by ``collect``, no run)."""
+    from mcdesign.binomial import clopper_pearson
+    lo, hi = clopper_pearson(300, 2000)
+    return {"ci_15pct_200": _ci(30, 200), "halfwidth_15pct_2000": _pct((float(hi) - float(lo)) / 2),
+            "fisher_300_240_of_2000": _fisher(300, 240, 2000)}
+
+
 def _summarized(fn):
     """An extractor of a run whose results file is too large to commit: computed from ``results.nc`` when it is
     there (and kept in ``summary.json``), else read from ``summary.json``."""
@@ -424,6 +727,10 @@ FIGURES = {
     "sensitivity_actuator.png": "sensitivity_actuator/grid_failure_fraction.png",
     "quadrotor_sweep.png": "quadrotor_sweep/quadrotor_sweep.png",
     "hexarotor_tilt_heatmaps.png": "hexarotor_tilt/hexarotor_tilt_heatmaps.png",
+    **{f"quadrotor_{n}.png": f"quadrotor_simulate/quadrotor_{n}.png"
+       for n in ("setpoint", "tracking", "error_identity", "montecarlo")},
+    **{f"hexarotor_{n}_{tag}.png": f"hexarotor_simulate/hexarotor_{n}_{tag}.png"
+       for n in ("three_phase", "fig5") for tag in ("ideal", "realistic")},
 }
 
 
@@ -447,6 +754,9 @@ def collect(runs: Path = RUNS_DIR, write: bool = False) -> dict[str, str]:
             found = fn(folder, write) if getattr(fn, "summarized", False) else fn(folder)
             for key, text in found.items():
                 numbers[f"{name}.{key}"] = text
+        if (folder / "run.json").is_file():
+            numbers[f"{name}.wall_s"] = f"{_json(folder, 'run.json')['wall_s']:.0f}"
+    numbers.update({f"binomial.{key}": text for key, text in _binomial_examples().items()})
     quoted = {key for _, key, _ in quotes()}
     return dict(sorted((k, v) for k, v in numbers.items() if k in quoted))
 
@@ -484,11 +794,16 @@ def main(argv=None) -> int:
     r.add_argument("--timeout", type=float, default=None, help="seconds after which a run is stopped")
     c = sub.add_parser("collect")
     c.add_argument("--runs", type=Path, default=RUNS_DIR)
+    d = sub.add_parser("derive", help="the run 'derived': numbers computed from the shipped configs")
+    d.add_argument("out", type=Path)
     sub.add_parser("check")
     sub.add_parser("fill", help="rewrite every marked number of the docs from docs/numbers.json")
     args = p.parse_args(argv)
     if args.command == "run":
         return cmd_run(args.names, args.runs, args.jobs, args.timeout)
+    if args.command == "derive":
+        derive(args.out)
+        return 0
     if args.command == "collect":
         numbers = collect(args.runs, write=True)
         NUMBERS.write_text(json.dumps(numbers, indent=1) + "\n")
