@@ -1,14 +1,17 @@
 """Every number and figure that README.md and docs/ quote, regenerated from runs of the shipped configs.
 
-Three steps:
+The steps:
 
 ``python docs/regenerate.py run [NAME ...] [--jobs N] [--runs DIR]``
     runs the shipped configs through the CLI, each into ``DIR/NAME`` (default ``docs/runs``): the results files,
     JSON reports and figures that the docs describe. ``NAME`` picks runs (default: every run of :data:`RUNS`
     marked ``cpu``; ``gpu`` names the GPU-sized ones, ``all`` both). Runs go in parallel, ``--jobs`` at a time.
+    The run ``derived`` is ``python docs/regenerate.py derive DIR/derived``: numbers that follow from the shipped
+    configs by a formula, a linearization or a closed form (no simulation), in ``derived.json``.
 ``python docs/regenerate.py collect [--runs DIR]``
-    reads those runs (no JAX), writes ``docs/numbers.json`` (every quoted number as the text the docs show) and
-    copies the figures the docs show into ``docs/img``.
+    reads those runs (no JAX), writes ``docs/numbers.json`` (every quoted number as the text the docs show, the
+    wall time of a run as ``NAME.wall_s`` from its ``run.json``, and the worked binomial examples ``binomial.*``)
+    and copies the figures the docs show (:data:`FIGURES`) into ``docs/img``.
 ``python docs/regenerate.py fill``
     rewrites every marked number of the docs from ``docs/numbers.json``.
 ``python docs/regenerate.py check``
@@ -17,7 +20,9 @@ Three steps:
 
 A quoted number is marked in the Markdown source as ``<!--n:KEY-->TEXT<!--/n-->`` (the comments do not render):
 ``check`` fails when TEXT differs from ``numbers.json[KEY]``, when KEY is unknown, or when a key of
-``numbers.json`` is quoted nowhere. The small runs are committed under ``docs/runs``; the paper-resolution
+``numbers.json`` is quoted nowhere. A number the docs state as a bound that a test asserts names that test instead
+of a marker. The small runs are committed under ``docs/runs``; the optimizer runs (``optimize_2d``, ``optimize_4d``)
+are not, and the docs quote none of their numbers; the paper-resolution
 Fig. 6 and Fig. 7 runs are GPU jobs whose results files are too large to commit, so their run folder keeps
 ``summary.json`` (written by ``collect`` from the results file when it is there) and the figures.
 """
@@ -126,7 +131,7 @@ def cmd_run(names: list[str], runs: Path, jobs: int, timeout: float | None = Non
               if (not names and r.where == "cpu") or "all" in names or n in names or r.where in names]
     unknown = [n for n in names if n not in RUNS and n not in ("all", "cpu", "gpu")]
     if unknown:
-        print(f"numbers.py: unknown run {unknown[0]!r} (known: {', '.join(RUNS)})", file=sys.stderr)
+        print(f"docs/regenerate.py: unknown run {unknown[0]!r} (known: {', '.join(RUNS)})", file=sys.stderr)
         return 2
     # GPU runs one at a time (one device); CPU runs beside them.
     gpu = [n for n in picked if RUNS[n].where == "gpu"]
@@ -331,6 +336,7 @@ def _paper_analyze(folder: Path) -> dict[str, str]:
         "std_u": f"{sat['std_u']:.4f}",
         "eigenvalues": _eigenvalues(r["eigenvalues"], 3),
         "controllable": "yes" if r["controllable"] else "no",
+        "thrust_headroom": f"{h['f_bar'] / h['thrust_fraction_of_max'] - h['f_bar']:.1f}",
         "full_system_stabilizable": "yes" if r["full_system_stabilizable"] else "no",
         "A_c_max_difference": f"{_published_difference(r['A_c']):.4f}",
     }
@@ -661,12 +667,15 @@ def _derived(folder: Path) -> dict[str, str]:
 
 
 def _binomial_examples() -> dict[str, str]:
-    """The worked examples of docs/optimize.md ("Judging a design claim"), from ``mcdesign.binomial``: the 95 %
-    Clopper-Pearson interval of a 15 % failure fraction at 200 and at 2000 vehicles, and Fisher's two-sided test
-    of 300 against 240 failures of 2000 (computed by ``collect``, no run)."""
+    """The worked examples of docs/optimize.md ("Judging a design claim") and docs/sensitivity.md, from
+    ``mcdesign.binomial``: the 95 % Clopper-Pearson interval of a 15 % failure fraction at 200 and at 2000 vehicles
+    and of 1 failure of 12, and Fisher's two-sided test of 300 against 240 failures of 2000 (computed by
+    ``collect``, no run)."""
     from mcdesign.binomial import clopper_pearson
     lo, hi = clopper_pearson(300, 2000)
+    lo12, hi12 = clopper_pearson(1, 12)
     return {"ci_15pct_200": _ci(30, 200), "halfwidth_15pct_2000": _pct((float(hi) - float(lo)) / 2),
+            "ci_1_of_12": f"{100 * float(lo12):.1f}-{100 * float(hi12):.0f} %",
             "fisher_300_240_of_2000": _fisher(300, 240, 2000)}
 
 

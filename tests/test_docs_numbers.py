@@ -7,6 +7,7 @@ number, or a run, without regenerating the other fails here.
 
 import importlib.util
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -44,6 +45,19 @@ def test_an_edited_quote_is_caught(tmp_path):
     stored = json.loads((ROOT / "docs" / "numbers.json").read_text())
     problems = numbers_py.check(stored, paths=[edited])
     assert any(key in p and "quoted as" in p for p in problems)
+
+
+def test_every_figure_the_docs_show_is_a_run_figure_and_every_image_is_shown():
+    """The images of docs/img are exactly those the docs show, each a copy of its run's file (``FIGURES``)."""
+    shown = set()
+    for path in numbers_py.QUOTING:
+        shown |= set(re.findall(r"img/([A-Za-z0-9_.-]+\.png)", path.read_text()))
+    images = {p.name for p in (ROOT / "docs" / "img").iterdir()}
+    assert shown - set(numbers_py.FIGURES) == set(), "shown but made by no run"
+    assert images == shown, (sorted(images - shown), sorted(shown - images))
+    for name in shown:
+        source = ROOT / "docs" / "runs" / numbers_py.FIGURES[name]
+        assert (ROOT / "docs" / "img" / name).read_bytes() == source.read_bytes(), name
 
 
 @pytest.mark.parametrize("x, digits, text", [(2.2e-4, 2, "2.2e-4"), (0.058, 2, "0.058"), (4.2e-5, 1, "4e-5"),
