@@ -104,7 +104,8 @@ def run_one(name: str, runs: Path, env: dict | None = None, timeout: float | Non
     out = runs / name
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
-    argv = [a.replace("{out}", str(out)) for a in run.argv]
+    where = os.path.relpath(out, ROOT) if out.resolve().is_relative_to(ROOT) else str(out)  # as a user types it
+    argv = [a.replace("{out}", where) for a in run.argv]
     env = dict(os.environ if env is None else env)
     if run.where == "cpu":
         env.setdefault("JAX_PLATFORMS", "cpu")
