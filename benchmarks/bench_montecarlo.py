@@ -29,7 +29,8 @@ import jax.numpy as jnp
 from mcdesign.monospinner.analysis import design
 from mcdesign.config import load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.monospinner.loop import build, nominal_closed_loop
+from mcdesign.monospinner.controller import nominal_closed_loop
+from mcdesign.monospinner.scenarios import build
 from mcdesign.monospinner.schema import MonospinnerConfig, MonteCarloConfig
 from mcdesign.monospinner.analyze import Setup
 
@@ -50,7 +51,7 @@ def setup_loop(steps: int, substeps: int):
 import dataclasses
 
 from mcdesign.monospinner.dynamics import inertial_dynamics
-from mcdesign.monospinner.loop import MonospinnerPlant
+from mcdesign.monospinner.plant import MonospinnerPlant
 
 
 @dataclasses.dataclass(frozen=True)

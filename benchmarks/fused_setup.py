@@ -12,7 +12,8 @@ import jax.numpy as jnp
 from mcdesign.config import load_yaml, validate_config
 from mcdesign.monospinner.analysis import design
 from mcdesign.monospinner.analyze import Setup
-from mcdesign.monospinner.loop import build, nominal_closed_loop
+from mcdesign.monospinner.controller import nominal_closed_loop
+from mcdesign.monospinner.scenarios import build
 from mcdesign.monospinner.schema import MonospinnerConfig, MonteCarloConfig
 
 ROOT = Path(__file__).resolve().parents[1]

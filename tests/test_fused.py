@@ -20,7 +20,7 @@ import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
 from mcdesign.monospinner.fused import _normals, fused_advance, fused_monte_carlo, fused_start
-from mcdesign.monospinner.loop import build
+from mcdesign.monospinner.scenarios import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
 from tests.conftest import FOUR_DEVICES_XLA_FLAGS, RUNTIME_BOUND, parse_montecarlo, run_sweep

@@ -12,18 +12,13 @@ from ..models import ModelSpec
 from .analysis import NominalDesign, design, report
 from .analyze import Setup, analyze_config, format_report
 from .dynamics import DEFAULT_OPTIONS, ModelOptions
+from .controller import LQGController, nominal_closed_loop
 from .hover import equilibrium, solve_hover
-from .loop import (
-                     LQGController,
-                     MonospinnerPerturbation,
-                     MonospinnerPlant,
-                     MonospinnerScenario,
-                     build,
-                     nominal_closed_loop,
-)
 from .optimize import Compiled, Problem, make_problem
 from .optimize_report import run_optimize
+from .plant import MonospinnerPerturbation, MonospinnerPlant
 from .plots import plot_results
+from .scenarios import MonospinnerScenario, build
 from .schema import (
                      ComponentsConfig,
                      ControlConfig,

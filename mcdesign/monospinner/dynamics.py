@@ -24,14 +24,16 @@ State layouts (flat vectors, for speed in large vmapped batches):
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..rotations import (
     euler_rates_matrix,
     euler_ypr_to_rotmat,
-    quat_derivative,
+    inv3,
     quat_normalize,
     quat_to_rotmat,
     rot_z,
@@ -39,7 +41,9 @@ from ..rotations import (
 )
 from .vehicle import VehicleParams
 
-__all__ = ["ModelOptions", "drag_torque", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
+__all__ = ["ModelOptions", "DEFAULT_OPTIONS", "BodyTerms", "body_terms", "unstack_terms", "cross", "sym_matvec",
+           "quat_rotation", "symmetric_entries", "unstack", "tiny", "drag_terms", "angular_acceleration",
+           "inertial_derivative", "drag_torque", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
            "cl_dynamics_thrust_input", "cl_to_inertial", "inertial_to_cl", "propeller_speed", "thrust_from_speed"]
 
 
@@ -64,13 +68,128 @@ class ModelOptions:
 DEFAULT_OPTIONS = ModelOptions()
 
 
-def drag_torque(p: VehicleParams, omega_B: Float[Array, "3"], opts: ModelOptions = DEFAULT_OPTIONS):
-    """(7)-(8): airframe drag torque in B."""
+# ------------------------------------------------------------------------------------------------------------
+# struct-of-arrays form: every quantity a scalar-or-lane-vector, vectors as lists of 3, matrices as lists of rows
+# ------------------------------------------------------------------------------------------------------------
+
+def cross(a, b) -> list:
+    """``a x b`` of two 3-lists."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def sym_matvec(S, x) -> list:
+    """``S x`` for a symmetric 3x3 matrix stored as ``(xx, yy, zz, xy, xz, yz)``."""
+    xx, yy, zz, xy, xz, yz = S
+    return [xx * x[0] + xy * x[1] + xz * x[2], xy * x[0] + yy * x[1] + yz * x[2], xz * x[0] + yz * x[1] + zz * x[2]]
+
+
+def quat_rotation(w, x, y, z) -> list:
+    """``R^EB`` (rows of 3) of the unit quaternion ``q_EB = (w, x, y, z)`` (scalar first)."""
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+
+
+def symmetric_entries(m: Float[Array, "... 3 3"]) -> Float[Array, "... 6"]:
+    """``(xx, yy, zz, xy, xz, yz)`` of the symmetric part of ``m``."""
+    return jnp.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], 0.5 * (m[..., 0, 1] + m[..., 1, 0]),
+                      0.5 * (m[..., 0, 2] + m[..., 2, 0]), 0.5 * (m[..., 1, 2] + m[..., 2, 1])], axis=-1)
+
+
+def unstack(a):
+    """An array as nested lists of its scalars along every axis (a ``(3, 3)`` matrix: 3 rows of 3 scalars)."""
+    a = jnp.asarray(a)
+    return a if a.ndim == 0 else [unstack(a[i]) for i in range(a.shape[0])]
+
+
+def tiny(dtype) -> float:
+    """The smallest positive normal number of ``dtype``: keeps square roots and their derivatives finite."""
+    return float(jnp.finfo(dtype).tiny)
+
+
+class BodyTerms(NamedTuple):
+    """The numbers of (1)-(8) + (42) of one vehicle as the struct-of-arrays dynamics read them (derived once
+    from :class:`~mcdesign.monospinner.vehicle.VehicleParams` by :func:`body_terms`; leaves may carry leading
+    batch axes). Symmetric matrices are stored as ``(xx, yy, zz, xy, xz, yz)``."""
+
+    inv_mass: Float[Array, ""]  # 1 / m [1/kg]
+    inertia: Float[Array, "6"]  # I_B^B [kg m^2]
+    inertia_inv: Float[Array, "6"]  # (I_B^B)^-1 [1/(kg m^2)]
+    drag: Float[Array, "3"]  # diagonal of K_d^B in (7) [N m s^2]
+    thrust_direction: Float[Array, "3"]  # n_P^B
+    arm: Float[Array, "3"]  # r_P^B x n_P^B: the thrust's moment arm [m]
+    torque_to_thrust: Float[Array, ""]  # kappa of (6) [m]
+    thrust_coefficient: Float[Array, ""]  # kappa_f of (5) [N s^2]
+    inv_thrust_coefficient: Float[Array, ""]  # 1 / kappa_f
+    propeller_inertia: Float[Array, ""]  # I_P [kg m^2]
+    inv_motor_time_constant: Float[Array, ""]  # 1 / tau_mot of (42) [1/s]
+    gravity: Float[Array, ""]  # |g| [m/s^2]
+
+
+def body_terms(p: VehicleParams, inertia_inv=None) -> BodyTerms:
+    """:class:`BodyTerms` of ``p``; ``inertia_inv`` (optional) is ``I_B^-1`` when the caller holds it."""
+    inertia_inv = inv3(p.inertia_B) if inertia_inv is None else inertia_inv
+    return BodyTerms(1.0 / p.mass, symmetric_entries(p.inertia_B), symmetric_entries(inertia_inv), p.drag_B,
+                     p.n_P_B, jnp.cross(p.r_P_B, p.n_P_B), p.torque_to_thrust, p.thrust_coefficient,
+                     1.0 / p.thrust_coefficient, p.propeller_inertia, 1.0 / p.motor_time_constant, p.gravity)
+
+
+def drag_terms(drag, w, opts: ModelOptions, eps: float) -> list:
+    """(7)-(8) in struct-of-arrays form: the airframe drag torque in B (``eps`` keeps ``|omega|``
+    differentiable at 0)."""
     if opts.drag == "norm":
-        # sqrt(|w|^2 + tiny) keeps the derivative finite at omega = 0.
-        nrm = jnp.sqrt(omega_B @ omega_B + jnp.finfo(omega_B.dtype).tiny)
-        return -nrm * p.drag_B * omega_B
-    return -p.drag_B * omega_B * jnp.abs(omega_B)
+        nrm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + eps)
+        return [-(nrm * drag[i] * w[i]) for i in range(3)]
+    return [-(drag[i] * w[i] * jnp.abs(w[i])) for i in range(3)]
+
+
+def angular_acceleration(b: BodyTerms, w, f, f_dot, opts: ModelOptions, eps: float) -> list:
+    """The Euler equation (2) solved for ``omega_dot_BE^B`` (struct-of-arrays): thrust moment, propeller
+    torque (6), drag (7), gyroscopic term of the total angular momentum ``I_B w + I_P w_PE`` and, with
+    ``opts.spinup_torque``, the spin-up reaction. The spin rate is ``(f / kappa_f)^(1/2) = kappa_f f /
+    (kappa_f sqrt(kappa_f f))`` and the spin-up factor ``1 / (2 sqrt(kappa_f f))``: one reciprocal square root."""
+    n = b.thrust_direction
+    kff = jnp.maximum(b.thrust_coefficient * f, eps)
+    ir = jax.lax.rsqrt(kff)
+    spin = kff * ir * b.inv_thrust_coefficient
+    Iw = sym_matvec(b.inertia, w)
+    h = [Iw[i] - b.propeller_inertia * spin * n[i] for i in range(3)]
+    wxh = cross(w, h)
+    drag = drag_terms(b.drag, w, opts, eps)
+    rhs = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) + drag[i] - wxh[i] for i in range(3)]
+    if opts.spinup_torque:
+        spinup = b.propeller_inertia * f_dot * (0.5 * ir)
+        rhs = [rhs[i] + n[i] * spinup for i in range(3)]
+    return sym_matvec(b.inertia_inv, rhs)
+
+
+def inertial_derivative(b: BodyTerms, x: list, f_com, opts: ModelOptions, eps: float) -> list:
+    """(1)-(8) + (42) in struct-of-arrays form: the time derivative of the inertial state ``x`` (14 entries:
+    ``s^E, v^E, q_EB, omega_BE^B, f_P``) under the thrust command ``f_com`` (N). The quaternion derivative
+    carries the drift correction ``0.5 (1 - |q|^2) q`` that keeps ``|q| = 1``."""
+    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13]
+    n = b.thrust_direction
+    R = quat_rotation(*q)
+    f_dot = (f_com - f) * b.inv_motor_time_constant
+    fm = f * b.inv_mass
+    a = [(R[i][0] * n[0] + R[i][1] * n[1] + R[i][2] * n[2]) * fm for i in range(3)]
+    a[2] = a[2] - b.gravity
+    w_dot = angular_acceleration(b, w, f, f_dot, opts, eps)
+    qw, qx, qy, qz = q
+    corr = 0.5 * (1.0 - (qw * qw + qx * qx + qy * qy + qz * qz))
+    pxw = cross([qx, qy, qz], w)
+    q_dot = [-0.5 * (qx * w[0] + qy * w[1] + qz * w[2]) + corr * qw] + \
+            [0.5 * (qw * w[i] + pxw[i]) + corr * q[1 + i] for i in range(3)]
+    return list(v) + a + q_dot + w_dot + [f_dot]
+
+
+# ------------------------------------------------------------------------------------------------------------
+# array form (one vehicle): the functions above on arrays
+# ------------------------------------------------------------------------------------------------------------
+
+def drag_torque(p: VehicleParams, omega_B: Float[Array, "3"], opts: ModelOptions = DEFAULT_OPTIONS):
+    """(7)-(8): airframe drag torque in B (:func:`drag_terms`)."""
+    return jnp.stack(drag_terms(unstack(p.drag_B), unstack(omega_B), opts, tiny(omega_B.dtype)))
 
 
 def thrust_from_speed(p: VehicleParams, Omega, omega_B):
@@ -86,41 +205,28 @@ def propeller_speed(p: VehicleParams, f, omega_B):
 
 def angular_acceleration_B(p: VehicleParams, omega_B, f, f_dot=0.0, opts: ModelOptions = DEFAULT_OPTIONS,
                            inertia_inv=None):
-    """Solve the Euler equation (2) for ``omega_dot_BE^B`` given the thrust ``f`` (and its rate ``f_dot``).
+    """The Euler equation (2) solved for ``omega_dot_BE^B`` given the thrust ``f`` (and its rate ``f_dot``)
+    (:func:`angular_acceleration`); ``inertia_inv`` (optional) is ``I_B^-1``."""
+    b = unstack_terms(body_terms(p, inertia_inv))
+    return jnp.stack(angular_acceleration(b, unstack(omega_B), f, f_dot, opts, tiny(omega_B.dtype)))
 
-    ``inertia_inv`` (optional, ``I_B^-1``) replaces the linear solve by a product (Monte Carlo fast path)."""
-    n = p.n_P_B
-    spin = jnp.sqrt(jnp.maximum(f, 0.0) / p.thrust_coefficient)  # = -(n_P . omega_PE) >= 0
-    h = p.inertia_B @ omega_B - p.propeller_inertia * spin * n  # total angular momentum I_B w + I_P w_PE (along n)
-    torque = jnp.cross(p.r_P_B, n) * f + n * (p.torque_to_thrust * f) + drag_torque(p, omega_B, opts)
-    rhs = torque - jnp.cross(omega_B, h)
-    if opts.spinup_torque:
-        safe = jnp.sqrt(jnp.maximum(p.thrust_coefficient * f, jnp.finfo(omega_B.dtype).tiny))
-        rhs = rhs + p.propeller_inertia * n * (f_dot / (2.0 * safe))
-    if inertia_inv is not None:
-        return inertia_inv @ rhs
-    return jnp.linalg.solve(p.inertia_B, rhs)
+
+def unstack_terms(b: BodyTerms) -> BodyTerms:
+    """:class:`BodyTerms` with every leaf as nested lists of scalars (:func:`unstack`)."""
+    return BodyTerms(*(unstack(a) for a in b))
+
+
+def inertial_dynamics(p: VehicleParams, x: Float[Array, "14"], f_com, opts: ModelOptions = DEFAULT_OPTIONS,
+                      inertia_inv=None) -> Float[Array, "14"]:
+    """(1)-(8) + (42): time derivative of the inertial state ``(s^E, v^E, q_EB, omega_BE^B, f_P)``
+    (:func:`inertial_derivative`) under the thrust command ``f_com``; ``inertia_inv`` (optional) is ``I_B^-1``."""
+    b = unstack_terms(body_terms(p, inertia_inv))
+    return jnp.stack(inertial_derivative(b, unstack(x), f_com, opts, tiny(x.dtype)))
 
 
 def _gravity_E(p: VehicleParams):
     z = jnp.zeros_like(p.gravity)
     return jnp.array([z, z, -p.gravity])
-
-
-def inertial_dynamics(p: VehicleParams, x: Float[Array, "14"], f_com, opts: ModelOptions = DEFAULT_OPTIONS,
-                      inertia_inv=None):
-    """(1)-(8) + (42): time derivative of the inertial state ``(s^E, v^E, q_EB, omega_BE^B, f_P)``.
-
-    The commanded thrust ``f_com`` drives the first-order motor; the quaternion derivative includes a
-    small normalization drift correction.
-    """
-    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13]
-    R_EB = quat_to_rotmat(q)
-    f_dot = (f_com - f) / p.motor_time_constant
-    a = R_EB @ p.n_P_B * (f / p.mass) + _gravity_E(p)
-    w_dot = angular_acceleration_B(p, w, f, f_dot, opts, inertia_inv)
-    q_dot = quat_derivative(q, w) + 0.5 * (1.0 - q @ q) * q  # keeps |q| = 1 against drift
-    return jnp.concatenate([v, a, q_dot, w_dot, f_dot[None]])
 
 
 def _cl_kinematics(p, x12, f, R_CB, omega_bar, w_dot_C):

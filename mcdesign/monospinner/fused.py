@@ -44,93 +44,136 @@ import functools
 from typing import NamedTuple
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 
 from ..engine import RolloutResult
-from .saturation import MEASURED
+from .controller import ControllerParams, controller_params_like, deviation, lqg_init, lqg_step, multiply_add
+from .dynamics import inertial_derivative, tiny
+from .plant import PlantTerms, actuation, measurement, plant_params_like, plant_terms
+from .scenarios import thrust_stats, within_bounds
 
-__all__ = ["pack", "FusedRun", "fused_start", "fused_advance", "fused_result", "fused_monte_carlo", "default_impl"]
+__all__ = ["Layout", "layout", "pack", "normals", "FusedRun", "fused_start", "fused_advance", "fused_result",
+           "fused_monte_carlo", "default_impl"]
 
 # ------------------------------------------------------------------------------------------------------------
-# packing: per-cell constants (scalars inside the kernel) and per-lane values (vectors)
+# packing: per-cell constants (scalars inside the kernel) and per-lane values (vectors), generated from the
+# controller's and the plant's parameter pytrees
 # ------------------------------------------------------------------------------------------------------------
 
-# (name, shape) of the per-cell constants, in the order of the packed vector.
-# n_stages: the RK4 stage loop's bound (4), read inside the kernel so that it is not a compile-time constant.
 N_DRAWS = 10  # normals per control step: 9 measurement (47)-(48) + 1 actuator
-CELL_LAYOUT = (("M", (12, 12)), ("N", (12,)), ("Kf", (12, 9)), ("K", (12,)), ("f_bar", ()), ("f_max", ()),
-               ("s_bar", (3,)), ("R_CB", (3, 3)), ("x_bar", (6,)), ("meas_std", (9,)), ("act_std", ()),
-               ("n", (3,)), ("rxn", (3,)), ("kappa", ()), ("kf", ()), ("inv_kf", ()), ("Ip", ()), ("inv_tau", ()),
-               ("g", ()), ("n_stages", ()))
-# per-lane values: 1/m, I_B and I_B^-1 (symmetric: xx yy zz xy xz yz), drag, initial state (14)
-LANE_LAYOUT = (("inv_m", ()), ("I", (6,)), ("Iinv", (6,)), ("drag", (3,)), ("x0", (14,)))
+N_STAGES = "n_stages"  # the RK4 stage loop's bound (4), read inside the kernel so that it is not a compile-time constant
 
 
 def _size(shape):
     return int(np.prod(shape)) if shape else 1
 
 
-def _width(layout):
-    return sum(_size(s) for _, s in layout)
-
-
-def _offset(layout, name):
-    """Flat position of the first scalar of ``name`` in a packed layout."""
-    i = 0
-    for n, shape in layout:
-        if n == name:
-            return i
-        i += _size(shape)
-    raise KeyError(name)
-
-
 def _pow2(n):
     return 1 << int(np.ceil(np.log2(max(n, 1))))
 
 
-CELL_WIDTH, LANE_WIDTH = _pow2(_width(CELL_LAYOUT)), _pow2(_width(LANE_LAYOUT))
+def _leaves(tree, prefix: str):
+    """``(name, shape)`` of the leaves of a pytree of ``ShapeDtypeStruct``, in tree order."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return [(prefix + jax.tree_util.keystr(path), tuple(leaf.shape)) for path, leaf in flat]
 
 
-def _unpack(get, layout):
-    """Nested lists of scalars ``get(i)`` (i = flat position) shaped as ``layout``."""
+def _depends_on_last_input(closed) -> list[bool]:
+    """For each output of a closed jaxpr: whether it depends on its last input (a forward walk; an equation
+    with a sub-program counts as depending on all its inputs)."""
+    jaxpr = closed.jaxpr
+    dep = {jaxpr.invars[-1]}
+    is_var = lambda v: not isinstance(v, jax.extend.core.Literal)  # noqa: E731
+    for eqn in jaxpr.eqns:
+        if any(is_var(v) and v in dep for v in eqn.invars):
+            dep.update(eqn.outvars)
+    return [is_var(v) and v in dep for v in jaxpr.outvars]
+
+
+class Layout(NamedTuple):
+    """Where each number of the closed loop sits in the packed arrays (static): ``cell`` the ``(name, shape)``
+    of the per-cell vector (the :class:`~mcdesign.monospinner.controller.ControllerParams` leaves, the
+    :class:`~mcdesign.monospinner.plant.PlantTerms` leaves that no perturbation changes, the RK4 stage bound),
+    ``lane`` those of the per-lane rows (the PlantTerms leaves that ``plant.perturb`` changes), ``lane_terms``
+    for each PlantTerms leaf (tree order) whether it is a lane row."""
+
+    cell: tuple
+    lane: tuple
+    lane_terms: tuple
+
+    @property
+    def cell_width(self) -> int:
+        return _pow2(sum(_size(s) for _, s in self.cell))
+
+    @property
+    def lane_width(self) -> int:
+        return _pow2(sum(_size(s) for _, s in self.lane))
+
+    def offset(self, name: str) -> int:
+        """Flat position of the first scalar of the per-cell entry ``name``."""
+        i = 0
+        for n, shape in self.cell:
+            if n == name:
+                return i
+            i += _size(shape)
+        raise KeyError(name)
+
+
+def layout(plant) -> Layout:
+    """The :class:`Layout` of a plant: a PlantTerms leaf is a lane row exactly when it depends on the
+    perturbation key of ``plant.perturb`` (found by tracing ``plant_terms(plant.perturb(pp, key))``), so every
+    field that a perturbation draws reaches the kernel per vehicle, and the others are read once per cell."""
+    like = plant_params_like(jnp.float32)
+    closed = jax.make_jaxpr(lambda pp, key: plant_terms(plant.perturb(pp, key)))(
+        like, jax.ShapeDtypeStruct((2,), jnp.uint32))
+    lane_terms = tuple(_depends_on_last_input(closed))
+    terms = _leaves(jax.eval_shape(plant_terms, like), "plant")
+    cell = _leaves(controller_params_like(jnp.float32), "controller")
+    cell += [t for t, lane in zip(terms, lane_terms) if not lane] + [(N_STAGES, ())]
+    return Layout(tuple(cell), tuple(t for t, lane in zip(terms, lane_terms) if lane), lane_terms)
+
+
+def _read(get, shape, i):
+    """The entry of ``shape`` at flat position ``i`` as nested lists of scalars ``get(j)``."""
+    if not shape:
+        return get(i)
+    step = _size(shape[1:])
+    return [_read(get, shape[1:], i + a * step) for a in range(shape[0])]
+
+
+def _read_all(get, entries) -> dict:
     out, i = {}, 0
-    for name, shape in layout:
-        if not shape:
-            out[name] = get(i)
-        elif len(shape) == 1:
-            out[name] = [get(i + a) for a in range(shape[0])]
-        else:
-            out[name] = [[get(i + a * shape[1] + b) for b in range(shape[1])] for a in range(shape[0])]
+    for name, shape in entries:
+        out[name] = _read(get, shape, i)
         i += _size(shape)
     return out
 
 
-def _sym(m):
-    return jnp.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], 0.5 * (m[..., 0, 1] + m[..., 1, 0]),
-                      0.5 * (m[..., 0, 2] + m[..., 2, 0]), 0.5 * (m[..., 1, 2] + m[..., 2, 1])], axis=-1)
+def _assemble(lay: Layout, cell: dict, lane: dict):
+    """``(PlantTerms, ControllerParams, n_stages)`` with struct-of-arrays leaves from the read entries."""
+    terms = jax.eval_shape(plant_terms, plant_params_like(jnp.float32))
+    names = [n for n, _ in _leaves(terms, "plant")]
+    pt = jax.tree.unflatten(jax.tree.structure(terms), [(lane if m else cell)[n] for n, m in zip(names, lay.lane_terms)])
+    ctrl = controller_params_like(jnp.float32)
+    cp = jax.tree.unflatten(jax.tree.structure(ctrl), [cell[n] for n, _ in _leaves(ctrl, "controller")])
+    return pt, cp, cell[N_STAGES]
 
 
-def pack(pp, cp, lane_pp, x0, dtype):
-    """Packed arrays of one cell: ``(cell (CELL_WIDTH,), lanes (LANE_WIDTH, V))``.
+def pack(lay: Layout, pt: PlantTerms, cp: ControllerParams, lane_pt: PlantTerms, dtype):
+    """Packed arrays of one cell: ``(cell (lay.cell_width,), lanes (lay.lane_width, V))``.
 
-    ``pp``, ``cp``: the nominal :class:`~mcdesign.monospinner.loop.PlantParams` / ``ControllerParams`` of the cell
-    (float64 preferred: the products ``(I - K_f C) A_d`` are formed before the cast to ``dtype``);
-    ``lane_pp``: the perturbed PlantParams with a leading vehicle axis; ``x0``: initial states ``(V, 14)``.
-    """
-    v = pp.vehicle
-    C = cp.C_d
-    IKC = jnp.eye(12, dtype=C.dtype) - cp.K_f @ C
-    kf = v.thrust_coefficient
-    cell = [IKC @ cp.A_d, IKC @ cp.B_d, cp.K_f, cp.K_d, cp.f_bar, cp.max_thrust, cp.s_bar_C, pp.R_CB, pp.x_bar[6:12],
-            pp.meas_std, pp.act_std, v.n_P_B, jnp.cross(v.r_P_B, v.n_P_B), v.torque_to_thrust, kf, 1.0 / kf,
-            v.propeller_inertia, 1.0 / v.motor_time_constant, v.gravity, 4.0]
-    flat = jnp.concatenate([jnp.ravel(jnp.asarray(a, C.dtype)) for a in cell])
-    flat = jnp.pad(flat, (0, CELL_WIDTH - flat.size)).astype(dtype)
-    lv = lane_pp.vehicle
-    lanes = jnp.concatenate([(1.0 / lv.mass)[:, None], _sym(lv.inertia_B), _sym(lane_pp.inertia_inv), lv.drag_B, x0],
-                            axis=1).astype(dtype)
-    lanes = jnp.pad(lanes, ((0, 0), (0, LANE_WIDTH - lanes.shape[1]))).T
+    ``pt``, ``cp``: the nominal :class:`~mcdesign.monospinner.plant.PlantTerms` / ``ControllerParams`` of the
+    cell; ``lane_pt``: the perturbed vehicles' PlantTerms with a leading vehicle axis (float64 preferred: the
+    terms are formed before the cast to ``dtype``)."""
+    cell_leaves = jax.tree.leaves(cp) + [a for a, m in zip(jax.tree.leaves(pt), lay.lane_terms) if not m]
+    flat = jnp.concatenate([jnp.ravel(a).astype(cp.K_d.dtype) for a in cell_leaves] + [jnp.array([4.0], cp.K_d.dtype)])
+    flat = jnp.pad(flat, (0, lay.cell_width - flat.size)).astype(dtype)
+    V = jax.tree.leaves(lane_pt)[0].shape[0]
+    rows = [a.reshape(V, -1) for a, m in zip(jax.tree.leaves(lane_pt), lay.lane_terms) if m]
+    lanes = jnp.concatenate(rows, axis=1) if rows else jnp.zeros((V, 0), cp.K_d.dtype)
+    lanes = jnp.pad(lanes.astype(dtype), ((0, 0), (0, lay.lane_width - lanes.shape[1]))).T
     return flat, lanes
 
 
@@ -195,9 +238,9 @@ def _pair(seed, p, dtype):
     return r * c_a, r * s_a
 
 
-def _normals(k0, k1, step, n, dtype):
+def normals(k0, k1, step, n: int, dtype) -> list:
     """The first ``n`` standard normals of control step ``step`` (0: the initial measurement) of the lanes with
-    keys ``(k0, k1)``."""
+    keys ``(k0, k1)`` (uint32 words): the kernel's counter-based noise."""
     seed = _step_hash(k0, k1, step)
     out = []
     for p in range((n + 1) // 2):
@@ -205,65 +248,9 @@ def _normals(k0, k1, step, n, dtype):
     return out[:n]
 
 
-def _rotmat(w, x, y, z):
-    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
-
-
-def _symv(S, x):
-    xx, yy, zz, xy, xz, yz = S
-    return [xx * x[0] + xy * x[1] + xz * x[2], xy * x[0] + yy * x[1] + yz * x[2], xz * x[0] + yz * x[1] + zz * x[2]]
-
-
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _dynamics(c, lane, x, u, tiny):
-    """(1)-(8) + (42), as :func:`mcdesign.monospinner.dynamics.inertial_dynamics` (norm drag, spin-up torque)."""
-    v, q, w, f = x[3:6], x[6:10], x[10:13], x[13]
-    n = c["n"]
-    R = _rotmat(*q)
-    f_dot = (u - f) * c["inv_tau"]
-    fm = f * lane["inv_m"]
-    a = [(R[i][0] * n[0] + R[i][1] * n[1] + R[i][2] * n[2]) * fm for i in range(3)]
-    a[2] = a[2] - c["g"]
-    kff = jnp.maximum(c["kf"] * f, tiny)
-    ir = jax.lax.rsqrt(kff)  # 1 / sqrt(k_f f): spin rate (f / k_f)^(1/2) = k_f f ir / k_f, spin-up 1 / (2 sqrt(k_f f))
-    spin = kff * ir * c["inv_kf"]
-    Iw = _symv(lane["I"], w)
-    h = [Iw[i] - c["Ip"] * spin * n[i] for i in range(3)]
-    nrm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + tiny)
-    wxh = _cross(w, h)
-    spinup = c["Ip"] * f_dot * (0.5 * ir)
-    rhs = [c["rxn"][i] * f + n[i] * (c["kappa"] * f) - nrm * lane["drag"][i] * w[i] - wxh[i] + n[i] * spinup
-           for i in range(3)]
-    w_dot = _symv(lane["Iinv"], rhs)
-    qw, qx, qy, qz = q
-    corr = 0.5 * (1.0 - (qw * qw + qx * qx + qy * qy + qz * qz))
-    pxw = _cross([qx, qy, qz], w)
-    q_dot = [-0.5 * (qx * w[0] + qy * w[1] + qz * w[2]) + corr * qw] + \
-            [0.5 * (qw * w[i] + pxw[i]) + corr * q[1 + i] for i in range(3)]
-    return list(v) + a + q_dot + w_dot + [f_dot]
-
-
-def _z(c, x, ref):
-    """Measurement deviation z of (47)-(48) in the nominal C frame (9 values), before noise."""
-    s, q, w, f = x[0:3], x[6:10], x[10:13], x[13]
-    inv = jax.lax.rsqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    R = _rotmat(*[a * inv for a in q])  # R^EB
-    Rc = c["R_CB"]
-    R_CE = [[Rc[i][0] * R[j][0] + Rc[i][1] * R[j][1] + Rc[i][2] * R[j][2] for j in range(3)] for i in range(3)]
-    d = [s[j] - ref[j] for j in range(3)] if ref is not None else s
-    s_C = [R_CE[i][0] * d[0] + R_CE[i][1] * d[1] + R_CE[i][2] * d[2] for i in range(3)]
-    theta = -jnp.arcsin(jnp.clip(R_CE[0][2], -1.0, 1.0))
-    phi = jnp.arctan2(R_CE[1][2], R_CE[2][2])
-    w_C = [Rc[i][0] * w[0] + Rc[i][1] * w[1] + Rc[i][2] * w[2] for i in range(3)]
-    xb = c["x_bar"]
-    return [s_C[i] - c["s_bar"][i] for i in range(3)] + [phi - xb[0], theta - xb[1]] + \
-        [w_C[i] - xb[2 + i] for i in range(3)] + [f - xb[5]]
-
+# ------------------------------------------------------------------------------------------------------------
+# the closed loop of the drivers: the struct-of-arrays step functions of plant, controller and scenario
+# ------------------------------------------------------------------------------------------------------------
 
 def _finite(vals):
     tot = vals[0]
@@ -277,45 +264,32 @@ class _Static(NamedTuple):
     substeps: int
     dt: float
     noise: bool
-    kind: str
-    step_time: float
-    step_size: tuple
-    step_ramp_s: float
+    opts: object
+    scenario: object
 
 
 def _static(plant, scen) -> _Static:
     if scen.kind not in ("hover", "step", "launch"):
         raise ValueError(f"fused rollout: unknown scenario kind {scen.kind!r}")
-    if plant.opts.drag != "norm" or not plant.opts.spinup_torque:
-        raise ValueError("fused rollout: only the default ModelOptions (norm drag, spin-up torque) are fused; "
-                         "use the engine for other model options")
-    return _Static(scen.n_steps, scen.substeps, scen.dt, plant.noise, scen.kind, float(scen.step_time),
-                   tuple(float(a) for a in scen.step_size), float(scen.step_ramp_s))
+    return _Static(scen.n_steps, scen.substeps, scen.dt, plant.noise, plant.opts, scen)
 
 
-def _reference(st: _Static, t, like):
-    if st.kind != "step":
-        return None
-    if st.step_ramp_s > 0:
-        on = jnp.clip((t - st.step_time) / st.step_ramp_s, 0.0, 1.0)
-    else:
-        on = (t >= st.step_time).astype(t.dtype)
-    return [jnp.zeros_like(like) + a * on for a in st.step_size]
+class _View(NamedTuple):
+    """What the loops read of a cell: ``terms()`` the (PlantTerms, ControllerParams, RK4 stage bound) with
+    struct-of-arrays leaves, ``products`` how the Kalman update's matrix-vector products are evaluated
+    (:data:`mcdesign.monospinner.controller.Products`)."""
+    terms: object
+    products: object = multiply_add
 
 
-def _init(st, ld, lane, k0, k1, dtype):
+def _init(st: _Static, view: _View, x: list, k0, k1, dtype):
     """Initial carry: the state, the estimate from the first (noisy) measurement, ``u_prev = 0``, alive, sums."""
-    c = ld.consts()
-    x = list(lane["x0"])
-    z = _z(c, x, _reference(st, jnp.asarray(0.0, dtype), x[0]))
-    if st.noise:
-        nz = _normals(k0, k1, jnp.int32(0), 9, dtype)
-        z = [z[i] + c["meas_std"][i] * nz[i] for i in range(9)]
+    pt, cp, _ = view.terms()
+    nz = normals(k0, k1, jnp.int32(0), 9, dtype) if st.noise else None
+    z = deviation(cp, measurement(pt, x, nz), st.scenario.reference_components(jnp.asarray(0.0, dtype)))
+    xh, up = lqg_init(z)
     zero = jnp.zeros_like(x[0])
-    xh = [zero for _ in range(12)]
-    for i, m in enumerate(MEASURED):
-        xh[m] = z[i] + zero
-    return tuple(x) + tuple(xh) + (zero, zero + 1.0, zero, zero, zero)
+    return tuple(x) + tuple(xh) + (up, zero + 1.0, zero, zero, zero)
 
 
 def _rk4(f, x, h, n_stages):
@@ -334,72 +308,43 @@ def _rk4(f, x, h, n_stages):
     return [xi + ai for xi, ai in zip(x, acc)]
 
 
-def _step(st, ld, lane, seed0, k, carry, dtype):
+def _step(st: _Static, view: _View, k0, k1, k, carry, dtype):
     """One control step of the closed loop (the engine's ``one_step`` for the Monospinner LQG pair): measurement
-    (47)-(48), Kalman filter (49), LQR (50), actuator noise and clipping, RK4 of (1)-(8) + (42)."""
-    c = ld.consts()
+    (47)-(48), Kalman filter (49), LQR (50), actuator noise and clipping, RK4 of (1)-(8) + (42), the failure
+    test and the step statistics."""
+    pt, cp, n_stages = view.terms()
     x, xh, up = list(carry[0:14]), list(carry[14:26]), carry[26]
     alive, sat, su, su2 = carry[27:31]
-    tiny = float(jnp.finfo(dtype).tiny)
+    eps = tiny(dtype)
     t = k.astype(dtype) * st.dt
-    z = _z(c, x, _reference(st, t, x[0]))
-    if st.noise:
-        nz = _normals(seed0[0], seed0[1], k + 1, N_DRAWS, dtype)
-        z = [z[i] + c["meas_std"][i] * nz[i] for i in range(9)]
-        n_act = nz[9]
-    K = c["K"]
-    xh_new = ld.estimate(c, xh, z, up)
-    u = -(K[0] * xh_new[0])
-    for i in range(1, 12):
-        u = u - K[i] * xh_new[i]
-    f_max = c["f_max"]
-    command = c["f_bar"] + u
-    up_new = jnp.clip(command, 0.0, f_max) - c["f_bar"]
-    applied = command + c["act_std"] * n_act if st.noise else command
-    applied = jnp.clip(applied, 0.0, f_max)
+    nz = normals(k0, k1, k + 1, N_DRAWS, dtype) if st.noise else None
+    z = deviation(cp, measurement(pt, x, nz[:9] if st.noise else None), st.scenario.reference_components(t))
+    xh_new, up_new, command = lqg_step(cp, xh, up, z, view.products)
+    applied = actuation(pt, command, nz[9] if st.noise else None)
     h = st.dt / st.substeps
-    xn = jax.lax.fori_loop(0, st.substeps, lambda _, s: _rk4(lambda y: _dynamics(c, lane, y, applied, tiny), s, h,
-                                                              ld.n_stages), x)
-    s2 = xn[0] * xn[0] + xn[1] * xn[1] + xn[2] * xn[2]
-    w2 = xn[10] * xn[10] + xn[11] * xn[11] + xn[12] * xn[12]
-    ok = (alive > 0.5) & _finite(xn + xh_new + [up_new]) & (s2 <= 1e8) & (w2 <= 1e8)
+    xn = jax.lax.fori_loop(0, st.substeps, lambda _, s: _rk4(
+        lambda y: inertial_derivative(pt.body, y, applied, st.opts, eps), s, h, n_stages), x)
+    ok = (alive > 0.5) & _finite(xn + xh_new + [up_new]) & within_bounds(xn)
     new = [jnp.where(ok, a, b) for a, b in zip(xn + xh_new + [up_new], x + xh + [up])]
     live = alive > 0.5
-    du = applied - c["x_bar"][5]
-    satd = ((applied >= f_max) | (applied <= 0.0)).astype(dtype)
-    sat = sat + jnp.where(live, satd, 0.0)
+    saturated, du = thrust_stats(pt, applied)
+    sat = sat + jnp.where(live, saturated.astype(dtype), 0.0)
     su = su + jnp.where(live, du, 0.0)
     su2 = su2 + jnp.where(live, du * du, 0.0)
     return tuple(new) + (ok.astype(dtype), sat, su, su2)
 
 
-def _estimate_scalar(c, xh, z, up):
-    """The Kalman update (49) ``x_hat' = M x_hat + N u_prev + K_f z`` (``M = (I - K_f C) A_d``,
-    ``N = (I - K_f C) B_d``) written out entry by entry: 12 x 21 multiply-adds on scalars-or-vectors (the kernel)."""
-    M, N, Kf = c["M"], c["N"], c["Kf"]
-    xh_new = []
-    for i in range(12):
-        acc = N[i] * up
-        for j in range(12):
-            acc = acc + M[i][j] * xh[j]
-        for j in range(9):
-            acc = acc + Kf[i][j] * z[j]
-        xh_new.append(acc)
-    return xh_new
-
-
-def _estimate_stacked(M, Kf):
-    """The same update as :func:`_estimate_scalar` as two batched matrix products, for the ``lax.scan`` driver:
-    ``M (C, 12, 12)`` and ``Kf (C, 12, 9)`` are the cells' matrices, the states ``(C, V)`` arrays. XLA compiles
-    the 252 scalar multiply-adds into a dozen large fusions that each recompute the measurement; two dots keep
-    the program about a third smaller (shorter compile) and give the same numbers up to rounding."""
-    def estimate(c, xh, z, up):
-        like = xh[0]
-        zs = jnp.stack([zi + jnp.zeros_like(like) for zi in z], axis=1)  # (C, 9, V)
-        out = jnp.einsum("cij,cjv->civ", M, jnp.stack(xh, axis=1)) + jnp.einsum("cij,cjv->civ", Kf, zs)
-        return [out[:, i] + c["N"][i] * up for i in range(12)]
-
-    return estimate
+def _stacked(pairs, offset):
+    """:data:`~mcdesign.monospinner.controller.Products` of the ``lax.scan`` driver: the cells' matrices as
+    ``(C, rows, cols)`` arrays, the vectors ``(C, V)`` arrays, one batched product per matrix. XLA compiles the
+    252 scalar multiply-adds of (49) into a dozen large fusions that each recompute the measurement; two dots
+    keep the program about a third smaller (shorter compile) and give the same numbers up to rounding."""
+    like = offset[0]
+    out = None
+    for A, v in pairs:
+        term = jnp.einsum("cij,cjv->civ", A, jnp.stack([vi + jnp.zeros_like(like) for vi in v], axis=1))
+        out = term if out is None else out + term
+    return [out[:, i] + offset[i] for i in range(len(offset))]
 
 
 CARRY_ROWS = 31  # the loop's carry: state (14), x_hat (12), u_prev, alive, sum saturated, sum du, sum du^2
@@ -414,64 +359,62 @@ def _outputs(carry):
 # drivers
 # ------------------------------------------------------------------------------------------------------------
 
-class _Loader(NamedTuple):
-    """Access to the per-cell constants inside the loops: ``consts()`` the named scalars (:data:`CELL_LAYOUT`),
-    ``n_stages`` the RK4 stage loop's bound, ``estimate(c, x_hat, z, u_prev)`` the Kalman update (49)."""
-    consts: object
-    n_stages: object
-    estimate: object = _estimate_scalar
-
-
-def _xla_views(cell, lanes):
-    """The per-cell constants (``(C, 1)`` columns), per-lane values (``(C, V)`` rows) and loader of the
-    ``lax.scan`` driver (and of the initial carry): ``cell (C, CELL_WIDTH)``, ``lanes (C, LANE_WIDTH, V)``."""
-    c = _unpack(lambda i: cell[:, i:i + 1], CELL_LAYOUT)  # sliced once, outside the loop
-    lane = _unpack(lambda i: lanes[:, i, :], LANE_LAYOUT)
+def _xla_view(lay: Layout, cell, lanes) -> _View:
+    """The view of the ``lax.scan`` driver (and of the initial carry): per-cell constants as ``(C, 1)`` columns,
+    per-lane values as ``(C, V)`` rows (sliced once, outside the loop), the filter's matrices as ``(C, rows,
+    cols)`` arrays for :func:`_stacked`; ``cell (C, cell_width)``, ``lanes (C, lane_width, V)``."""
     n_cells = cell.shape[0]
+    pt, cp, n_stages = _assemble(lay, _read_all(lambda i: cell[:, i:i + 1], lay.cell),
+                                 _read_all(lambda i: lanes[:, i, :], lay.lane))
 
-    def mat(name, shape):
-        i = _offset(CELL_LAYOUT, name)
+    def mat(name):
+        shape = dict(lay.cell)[name]
+        i = lay.offset(name)
         return cell[:, i:i + _size(shape)].reshape(n_cells, *shape)
 
-    return lane, _Loader(lambda: c, 4, _estimate_stacked(mat("M", (12, 12)), mat("Kf", (12, 9))))
+    cp = cp._replace(A_filter=mat("controller.A_filter"), K_f=mat("controller.K_f"))
+    return _View(lambda: (pt, cp, 4), _stacked)
 
 
-def _steps(st, ld, lane, k0, k1, carry, start, stop, dtype):
+def _steps(st, view, k0, k1, carry, start, stop, dtype):
     """The carry after the control steps ``start, ..., stop - 1`` (static or traced bounds)."""
-    return jax.lax.fori_loop(start, stop, lambda k, cr: _step(st, ld, lane, (k0, k1), k, cr, dtype), carry)
+    return jax.lax.fori_loop(start, stop, lambda k, cr: _step(st, view, k0, k1, k, cr, dtype), carry)
 
 
-def _advance_xla(st, run, start, stop, dtype):
+def _advance_xla(st, lay, run, start, stop, dtype):
     """``lax.scan`` driver: the carry of ``run`` advanced over the control steps ``start, ..., stop - 1``."""
-    lane, ld = _xla_views(run.cell, run.lanes)
+    view = _xla_view(lay, run.cell, run.lanes)
     carry = tuple(run.carry[:, i, :] for i in range(CARRY_ROWS))
-    carry = _steps(st, ld, lane, run.keys[:, 0, :], run.keys[:, 1, :], carry, start, stop, dtype)
+    carry = _steps(st, view, run.keys[:, 0, :], run.keys[:, 1, :], carry, start, stop, dtype)
     return run._replace(carry=jnp.stack(carry, axis=1))
 
 
-def _kernel(cell_ref, lane_ref, key_ref, carry_ref, bounds_ref, out_ref, *, st, dtype, consts):
+def _kernel(cell_ref, lane_ref, key_ref, carry_ref, bounds_ref, out_ref, *, st, lay, dtype, consts):
     """One program: ``block`` lanes of one cell, from the carry ``carry_ref`` over the control steps
-    ``bounds_ref[0], ..., bounds_ref[1] - 1``. ``consts="reload"``: the ~330 per-cell scalars are loaded inside
-    the time loop at each step (cached loads, nothing live across the loop); ``"hoist"``: loaded once before it
-    (kept in registers or spilled, as the compiler decides)."""
-    get = lambda i: cell_ref[i]  # noqa: E731
-    bound = lambda name: cell_ref[_offset(CELL_LAYOUT, name)].astype(jnp.int32)  # noqa: E731  (opaque to unrolling)
+    ``bounds_ref[0], ..., bounds_ref[1] - 1``. The per-lane values are loaded once; ``consts="reload"``: the
+    per-cell scalars are loaded inside the time loop at each step (cached loads, nothing live across the loop);
+    ``"hoist"``: loaded once before it (kept in registers or spilled, as the compiler decides)."""
+    lane = _read_all(lambda i: lane_ref[i, :], lay.lane)
+
+    def read_cell():
+        cell = _read_all(lambda i: cell_ref[i], lay.cell)
+        cell[N_STAGES] = cell[N_STAGES].astype(jnp.int32)  # a loaded bound: opaque to unrolling
+        return _assemble(lay, cell, lane)
+
     if consts == "hoist":
-        c = _unpack(get, CELL_LAYOUT)
-        load = lambda: c  # noqa: E731
+        terms = read_cell()
+        view = _View(lambda: terms)
     else:
-        load = lambda: _unpack(get, CELL_LAYOUT)  # noqa: E731
-    ld = _Loader(load, bound("n_stages"))
-    lane = _unpack(lambda i: lane_ref[i, :], LANE_LAYOUT)
+        view = _View(read_cell)
     carry = tuple(carry_ref[i, :] for i in range(CARRY_ROWS))
-    carry = _steps(st, ld, lane, key_ref[0, :], key_ref[1, :], carry, bounds_ref[0], bounds_ref[1], dtype)
+    carry = _steps(st, view, key_ref[0, :], key_ref[1, :], carry, bounds_ref[0], bounds_ref[1], dtype)
     for i, a in enumerate(carry):
         out_ref[i, :] = a
     for i in range(len(carry), CARRY_WIDTH):
         out_ref[i, :] = jnp.zeros_like(carry[0])
 
 
-def _advance_pallas(st, run, start, stop, dtype, block: int, num_warps: int, interpret: bool, consts: str):
+def _advance_pallas(st, lay, run, start, stop, dtype, block: int, num_warps: int, interpret: bool, consts: str):
     """Pallas (Triton) driver, grid ``(cells, vehicle blocks)``: as :func:`_advance_xla`. Vehicles are padded to
     a multiple of ``block`` (repeating the last) for the call and cut back after it."""
     from jax.experimental import pallas as pl
@@ -481,7 +424,7 @@ def _advance_pallas(st, run, start, stop, dtype, block: int, num_warps: int, int
     pad = ((0, 0), (0, 0), (0, Vp - V))
     carry = jnp.pad(run.carry, ((0, 0), (0, CARRY_WIDTH - CARRY_ROWS), (0, 0)))
     bounds = jnp.stack([jnp.asarray(start, jnp.int32), jnp.asarray(stop, jnp.int32)])
-    kern = functools.partial(_kernel, st=st, dtype=dtype, consts=consts)
+    kern = functools.partial(_kernel, st=st, lay=lay, dtype=dtype, consts=consts)
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as plt
@@ -491,8 +434,8 @@ def _advance_pallas(st, run, start, stop, dtype, block: int, num_warps: int, int
         kern,
         out_shape=jax.ShapeDtypeStruct((n_cells, CARRY_WIDTH, Vp), dtype),
         grid=(n_cells, Vp // block),
-        in_specs=[pl.BlockSpec((None, CELL_WIDTH), lambda i, j: (i, 0)),
-                  pl.BlockSpec((None, LANE_WIDTH, block), lambda i, j: (i, 0, j)),
+        in_specs=[pl.BlockSpec((None, lay.cell_width), lambda i, j: (i, 0)),
+                  pl.BlockSpec((None, lay.lane_width, block), lambda i, j: (i, 0, j)),
                   pl.BlockSpec((None, 2, block), lambda i, j: (i, 0, j)),
                   pl.BlockSpec((None, CARRY_WIDTH, block), lambda i, j: (i, 0, j)),
                   pl.BlockSpec((2,), lambda i, j: (0,))],
@@ -515,9 +458,10 @@ def _lane_keys(key):
 
 
 class FusedRun(NamedTuple):
-    """A fused Monte Carlo between two control steps: ``cell (C, CELL_WIDTH)`` the packed per-cell constants,
-    ``lanes (C, LANE_WIDTH, V)`` the packed per-lane values, ``keys (C, 2, V)`` the lanes' noise keys (uint32),
-    ``carry (C, CARRY_ROWS, V)`` the loop's carry (state, estimate, last command, alive, sums)."""
+    """A fused Monte Carlo between two control steps: ``cell (C, cell_width)`` the packed per-cell constants,
+    ``lanes (C, lane_width, V)`` the packed per-lane values (:class:`Layout`), ``keys (C, 2, V)`` the lanes'
+    noise keys (uint32), ``carry (C, CARRY_ROWS, V)`` the loop's carry (state, estimate, last command, alive,
+    sums)."""
     cell: jax.Array
     lanes: jax.Array
     keys: jax.Array
@@ -526,25 +470,25 @@ class FusedRun(NamedTuple):
 
 def fused_start(plant, scenario, pp, cp, keys, dtype=jnp.float32) -> FusedRun:
     """The fused Monte Carlo of ``C`` nominal cells before its first control step: the perturbed vehicles and
-    initial states (the engine's functions and key splits), packed (:func:`pack`), and the initial carry (the
-    estimate from the first noisy measurement, ``u_prev = 0``, alive, zero sums).
+    initial states (the engine's functions and key splits), packed (:func:`pack`, :func:`layout`), and the
+    initial carry (the estimate from the first noisy measurement, ``u_prev = 0``, alive, zero sums).
 
     ``pp``, ``cp``: nominal PlantParams / ControllerParams with a leading cell axis ``C``; ``keys``: ``(C, V, 2)``
     vehicle keys (:func:`mcdesign.engine.vehicle_keys`), split as the engine does into a perturbation key and a
     rollout key."""
     st = _static(plant, scenario)
+    lay = layout(plant)
 
     def per_cell(ppc, cpc, kc):
         kp, kr = jnp.moveaxis(jax.vmap(jax.random.split)(kc), 1, 0)
         lane_pp = jax.vmap(plant.perturb, in_axes=(None, 0))(ppc, kp)
         init_key, noise_key = jnp.moveaxis(jax.vmap(jax.random.split)(kr), 1, 0)  # as engine.rollout splits
         x0 = jax.vmap(scenario.initial_state)(lane_pp, init_key)
-        cell, lanes = pack(ppc, cpc, lane_pp, x0, dtype)
-        return cell, lanes, _lane_keys(noise_key).T
+        cell, lanes = pack(lay, plant_terms(ppc), cpc, jax.vmap(plant_terms)(lane_pp), dtype)
+        return cell, lanes, _lane_keys(noise_key).T, x0.astype(dtype)
 
-    cell, lanes, lk = jax.vmap(per_cell)(pp, cp, keys)
-    lane, ld = _xla_views(cell, lanes)
-    carry = _init(st, ld, lane, lk[:, 0, :], lk[:, 1, :], dtype)
+    cell, lanes, lk, x0 = jax.vmap(per_cell)(pp, cp, keys)
+    carry = _init(st, _xla_view(lay, cell, lanes), [x0[:, :, i] for i in range(14)], lk[:, 0, :], lk[:, 1, :], dtype)
     return FusedRun(cell, lanes, lk, jnp.stack(carry, axis=1))
 
 
@@ -558,6 +502,7 @@ def fused_advance(plant, scenario, run: FusedRun, start, stop, dtype=jnp.float32
     in Pallas's interpreter (CPU tests); ``consts``: ``"reload"`` (per-cell constants re-read at each control
     step) or ``"hoist"`` (read once)."""
     st = _static(plant, scenario)
+    lay = layout(plant)
     impl = impl or default_impl()
     if impl not in ("pallas", "xla"):
         raise ValueError(f"fused rollout: impl must be 'pallas' or 'xla', got {impl!r}")
@@ -566,22 +511,23 @@ def fused_advance(plant, scenario, run: FusedRun, start, stop, dtype=jnp.float32
     if block < 1 or block & (block - 1):
         raise ValueError(f"fused rollout: block must be a power of two, got {block}")
     if impl == "pallas":
-        return _advance_pallas(st, run, start, stop, dtype, block, num_warps, interpret, consts)
-    return _advance_xla(st, run, start, stop, dtype)
+        return _advance_pallas(st, lay, run, start, stop, dtype, block, num_warps, interpret, consts)
+    return _advance_xla(st, lay, run, start, stop, dtype)
 
 
 def fused_result(scenario, run: FusedRun) -> RolloutResult:
     """The :class:`~mcdesign.engine.RolloutResult` of a run after its last control step: leaves ``(C, V, ...)``
-    (no trajectory), as :func:`mcdesign.monospinner.loop.summarize` accepts."""
+    (no trajectory), as :func:`mcdesign.monospinner.loop.summarize` accepts; the final test is the scenario's
+    own ``final_stats``."""
     out = jnp.stack(_outputs([run.carry[:, i, :] for i in range(CARRY_ROWS)]), axis=2)  # (C, V, 18)
     dtype = run.carry.dtype
     xf = out[..., :14]
     alive = out[..., 14] > 0.5
     ref_f = scenario.reference(scenario.n_steps * scenario.dt).astype(dtype)
-    dist = jnp.linalg.norm(xf[..., 0:3] - ref_f, axis=-1)
-    failed = ~alive | ~(dist <= scenario.failure_distance)
+    final = jax.vmap(jax.vmap(lambda x: scenario.final_stats(None, x, ref_f)))(xf)
+    failed = ~alive | final["failed"]
     stats = {"saturated": out[..., 15], "u": out[..., 16], "u2": out[..., 17]}
-    return RolloutResult(xf, failed, alive, stats, {"failed": failed, "distance": dist}, None)
+    return RolloutResult(xf, failed, alive, stats, final, None)
 
 
 def fused_monte_carlo(plant, scenario, pp, cp, keys, dtype=jnp.float32, *, impl: str | None = None,

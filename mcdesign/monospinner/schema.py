@@ -325,7 +325,7 @@ class NoiseConfig(Block):
         return v
 
     def as_dict(self) -> dict:
-        """The form :mod:`mcdesign.monospinner.saturation` and :mod:`~mcdesign.monospinner.loop` take."""
+        """The form :mod:`mcdesign.monospinner.saturation` and :mod:`~mcdesign.monospinner.controller` take."""
         return {"measurement": np.asarray(self.measurement, np.float64), "actuator": float(self.actuator),
                 "extra_rate_process_noise": float(self.extra_rate_process_noise)}
 
@@ -445,7 +445,7 @@ class PerturbationConfig(Block):
     draws counted) or ``rotated`` (the nominal principal moments, the axes turned by exactly
     ``inertia_axes_deg`` [deg] about a uniformly random axis; ``inertia`` must be 0); ``inertia_axes_deg`` [deg]
     turns the axes of ``principal`` by ``U(0, inertia_axes_deg)``; see
-    :class:`mcdesign.monospinner.loop.MonospinnerPerturbation` and ``docs/sensitivity.md``."""
+    :class:`mcdesign.monospinner.plant.MonospinnerPerturbation` and ``docs/sensitivity.md``."""
 
     inertia: Annotated[float, Field(ge=0, le=0.5)] = described(
         "relative half-range of the uniform inertia perturbation",
@@ -529,7 +529,7 @@ class MonteCarloConfig(Block):
         "n/a", "auto")
 
     def settings(self) -> dict:
-        """The flat settings :func:`mcdesign.monospinner.loop.build` takes (and the sweep records)."""
+        """The flat settings :func:`mcdesign.monospinner.scenarios.build` takes (and the sweep records)."""
         return {
             "implementation": self.implementation, "vehicles": self.vehicles, "duration_s": float(self.duration_s),
             "substeps": self.substeps, "failure_distance": float(self.failure_distance), "scenario": self.scenario,

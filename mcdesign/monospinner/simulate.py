@@ -2,13 +2,13 @@
 
 * ``"step"`` (Fig. 8): the vehicle hovers at the nominal equilibrium; at ``montecarlo.step.time_s`` the position
   reference ``s_ref^E`` moves by ``montecarlo.step.size_m`` (m, E frame, z up; default 1 m in y) as a linear
-  ramp over ``montecarlo.step.ramp_s`` seconds (:class:`mcdesign.monospinner.loop.MonospinnerScenario`);
+  ramp over ``montecarlo.step.ramp_s`` seconds (:class:`mcdesign.monospinner.MonospinnerScenario`);
 * ``"launch"`` (Fig. 9, hand launch): each vehicle starts at rest at the hover position with its body rates
   off by ``montecarlo.launch.rate_fraction`` of |omega_bar| (random direction) and roll/pitch off by
   ``montecarlo.launch.roll_pitch_deg`` (random direction); the controller is on from ``t = 0``.
 
 Each scenario simulates lane 0, the nominal vehicle without measurement (47)-(48) or actuator noise, plus
-``vehicles`` perturbed vehicles (:class:`mcdesign.monospinner.loop.MonospinnerPerturbation`) with the configured noise,
+``vehicles`` perturbed vehicles (:class:`mcdesign.monospinner.plant.MonospinnerPerturbation`) with the configured noise,
 under the nominal LQG controller (49)-(50) of the unperturbed design, at the control rate, for
 ``montecarlo.duration_s`` seconds, by the engine's :func:`mcdesign.engine.rollout`. The nonlinear plant is
 (1)-(8) with the motor (42).
@@ -36,7 +36,10 @@ from ..metrics import settling_time, to_jsonable
 from ..plots import save_figure
 from ..results import atomic_write_bytes
 from ..sweeps import check_limit, check_memory
-from . import analyze, loop
+from . import analyze
+from .controller import LQGController, nominal_closed_loop
+from .plant import MonospinnerPlant
+from .scenarios import MonospinnerScenario, build
 from .analysis import design
 from .plots import plot_time_history
 from .schema import MonospinnerConfig
@@ -54,13 +57,13 @@ def _nominal_design(setup: analyze.Setup, dtype):
     d = jax.jit(design, static_argnums=(2,))(setup.params(dtype), setup.control["lqr_costs"], setup.opts)
     if not bool(d.hover.ok):
         raise ConfigError("vehicle", "the vehicle has no hover solution (11)-(12); nothing to simulate")
-    pp, cp, ok = loop.nominal_closed_loop(d, setup.noise, setup.control)
+    pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
     if not bool(ok):
         raise ConfigError("control", "the discrete LQR/Kalman design (49)-(50) failed for this vehicle")
     return pp, cp
 
 
-def _batch_runner(plant: loop.MonospinnerPlant, ctrl: loop.LQGController, scen: loop.MonospinnerScenario,
+def _batch_runner(plant: MonospinnerPlant, ctrl: LQGController, scen: MonospinnerScenario,
                   perturb: bool):
     """Jitted ``(pp, cp, keys (n, 2)) -> RolloutResult`` with a leading lane axis; lane 0 is the nominal
     vehicle without noise (its ``meas_std``/``act_std`` set to zero, no perturbation), so one compiled program
@@ -87,7 +90,7 @@ def run_scenarios(setup: analyze.Setup, mc_base: dict, *, vehicles: int = 20, se
     """Recorded closed loops of the Fig. 8 step and the Fig. 9 hand launch (numpy arrays).
 
     ``setup``: the resolved :class:`mcdesign.monospinner.analyze.Setup` (``.params()``, ``.opts``, ``.control``,
-    ``.noise``); ``mc_base``: the flat ``montecarlo`` settings that :func:`mcdesign.monospinner.loop.build` takes
+    ``.noise``); ``mc_base``: the flat ``montecarlo`` settings that :func:`mcdesign.monospinner.scenarios.build` takes
     (:meth:`mcdesign.monospinner.schema.MonteCarloConfig.settings`: duration, step, launch, perturbation, failure distance,
     record interval, noise on/off); ``vehicles``: perturbed vehicles per scenario (lanes 1..vehicles; lane 0 is
     the noise-free nominal vehicle); ``seed``: the lane keys are ``vehicle_keys(seed, [scenario index], n)``
@@ -111,7 +114,7 @@ def run_scenarios(setup: analyze.Setup, mc_base: dict, *, vehicles: int = 20, se
             mc["noise"] = bool(noise)
         if duration_s is not None:
             mc["duration_s"] = float(duration_s)
-        plant, ctrl, scen = loop.build(mc, setup.control, setup.opts)
+        plant, ctrl, scen = build(mc, setup.control, setup.opts)
         # noise on in the compiled plant; lane 0 (and every lane when noise is off) gets zero noise std
         plant = dataclasses.replace(plant, noise=True)
         pp_s = pp if mc["noise"] else pp._replace(meas_std=jnp.zeros_like(pp.meas_std),

@@ -25,7 +25,7 @@ import pytest
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.monospinner.loop import build
+from mcdesign.monospinner.scenarios import build
 from tests.conftest import parse_montecarlo
 
 N_VEHICLES = 6

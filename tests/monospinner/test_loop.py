@@ -14,7 +14,8 @@ import pytest
 import mcdesign  # noqa: F401
 from mcdesign.config import load_yaml
 from mcdesign.engine import vehicle_keys
-from mcdesign.monospinner.loop import build, cell_montecarlo
+from mcdesign.monospinner.loop import cell_montecarlo
+from mcdesign.monospinner.scenarios import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
 from tests.conftest import RUNTIME_BOUND, parse_montecarlo, run_sweep

@@ -17,7 +17,8 @@ import pytest
 import mcdesign
 from mcdesign.config import ConfigError
 from mcdesign.engine import vehicle_keys
-from mcdesign.monospinner.loop import MonospinnerPerturbation, MonospinnerPlant, nonphysical_count
+from mcdesign.monospinner.loop import nonphysical_count
+from mcdesign.monospinner.plant import MonospinnerPerturbation, MonospinnerPlant
 from mcdesign.monospinner.schema import PerturbationConfig
 
 ROOT = Path(__file__).resolve().parents[2]
