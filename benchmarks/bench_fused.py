@@ -28,7 +28,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import fused_baseline  # noqa: E402
-from fused_setup import cells, paper_loop  # noqa: E402
+from fused_setup import baseline_controller, cells, paper_loop, step_ops  # noqa: E402
 from mcdesign.engine import monte_carlo, vehicle_keys  # noqa: E402
 from mcdesign.monospinner import fused  # noqa: E402
 
@@ -53,48 +53,10 @@ def timed(fn, keys, repeats):
     return first, float(np.median(runs[1:])) if repeats else np.nan
 
 
-def count_ops(mod, pp, cp, triple, dtype):
-    """(float ops, int ops) of one control step of one lane (scan/fori bodies times their lengths)."""
-    plant, _, scen = triple
-    st = mod._static(plant, scen)
-    x0 = scen.initial_state(pp, jax.random.PRNGKey(0))[None]
-    cell, lanes = mod.pack(pp, cp, jax.tree.map(lambda a: a[None], pp), x0, dtype)
-    cell2 = cell[None]
-    c = mod._unpack(lambda i: cell2[:, i:i + 1], mod.CELL_LAYOUT)
-    lane = mod._unpack(lambda i: lanes[None, i], mod.LANE_LAYOUT)
-    k = jnp.ones((1, 1), jnp.uint32)
-    if mod is fused:
-        ld = fused._Loader(lambda: c, 4)
-        carry = fused._init(st, ld, lane, k, k, dtype)
-        f = lambda cr: fused._step(st, ld, lane, (k, k), jnp.int32(1), cr, dtype)  # noqa: E731
-    else:
-        carry = mod._init(st, c, lane, k, k, dtype)
-        f = lambda cr: mod._step(st, c, lane, k, k, jnp.int32(1), cr, dtype)  # noqa: E731
-    jp = jax.make_jaxpr(f)(carry)
-    skip = {"convert_element_type", "broadcast_in_dim", "reshape", "squeeze", "dynamic_slice", "concatenate", "slice"}
-
-    def walk(jaxpr, mult):
-        fl = it = 0
-        for e in jaxpr.eqns:
-            subs = [v for v in e.params.values() if hasattr(v, "jaxpr")]
-            if subs:
-                m = mult * int(e.params.get("length", 1)) if e.primitive.name == "scan" else mult
-                for sj in subs:
-                    a, b = walk(sj.jaxpr, m)
-                    fl, it = fl + a, it + b
-                continue
-            if e.primitive.name in skip:
-                continue
-            if jnp.issubdtype(e.outvars[0].aval.dtype, jnp.floating):
-                fl += mult
-            else:
-                it += mult
-        return fl, it
-    return walk(jp.jaxpr, 1)
-
-
 def make_fn(kind, dtype, block, warps, consts, pp, cp, triple, lanes):
     plant, ctrl, scen = triple
+    if kind == "base":
+        cp = baseline_controller()
     if kind == "engine":
         cast = lambda t: jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)  # noqa: E731
         ppc, cpc = cast(pp), cast(cp)
@@ -144,9 +106,9 @@ def main():
     if args.check:
         out["check"] = check(paper_loop(200)[2], pp, cp)
     ops = {}
-    for name, mod in (("base", fused_baseline), ("new", fused)):
+    for name, mod, c in (("base", fused_baseline, baseline_controller()), ("new", fused, cp)):
         for dt in ("f32", "f64"):
-            ops[name, dt] = count_ops(mod, pp, cp, triple, DTYPES[dt])
+            ops[name, dt] = step_ops(mod, pp, c, triple, DTYPES[dt])
     print("ops per vehicle-step (float, int):", {f"{k[0]}/{k[1]}": v for k, v in ops.items()}, flush=True)
     print(f"{'variant':24} {'first_s':>8} {'run_s':>8} {'veh-steps/s':>12} {'ops':>6} {'%peak':>6}", flush=True)
     for v in args.variants:

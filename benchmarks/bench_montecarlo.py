@@ -5,8 +5,7 @@ Usage: python benchmarks/bench_montecarlo.py [--lanes 1000 45000] [--steps 2000]
 Variants, measured in the same run:
   engine   mcdesign.engine.monte_carlo with the project's MonospinnerPlant (I_B^-1 precomputed per vehicle, so
            each RK4 stage is elementwise work that XLA fuses)
-  plain    the same vmap + lax.scan rollout with the straightforward dynamics (a batched 3x3 linear solve
-           in every RK4 stage), the baseline
+  plain    the same vmap + lax.scan rollout with I_B^-1 formed again in every RK4 stage, the baseline
   fused    mcdesign.monospinner.fused (the same closed loop in one Pallas/Triton kernel, state in registers for all steps;
            "fused-xla": the same struct-of-arrays step under lax.scan); lanes = cells x vehicles (200 per cell)
   numpy    a per-vehicle numpy loop of the same closed loop (CPU baseline, a few vehicles)
@@ -17,6 +16,7 @@ fraction of the device's peak FP32 rate (H100 SXM: 67 TFLOP/s non-tensor) reache
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -35,6 +35,7 @@ from mcdesign.monospinner.schema import MonospinnerConfig, MonteCarloConfig
 from mcdesign.monospinner.analyze import Setup
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
 PEAK_FP32 = {"H100": 67e12, "H200": 67e12}
 
 
@@ -126,38 +127,13 @@ def flops_per_step(pp, cp, triple, dtype):
 
 
 def fused_flops_per_step(pp, cp, triple, dtype):
-    """Floating-point operations of one fused control step of one lane, counted on its jaxpr (every float
-    add/sub/mul/div/min/max/compare/select and every transcendental counts 1; XLA's cost analysis of this
-    scalar-unrolled code is not meaningful). The hash RNG's integer ops are counted separately."""
-    from mcdesign.monospinner import fused as F
+    """(float ops, int ops) of one fused control step of one lane, counted on its jaxpr
+    (:func:`fused_setup.step_ops`; XLA's cost analysis of this scalar-unrolled code is not meaningful)."""
+    from fused_setup import step_ops
 
-    plant, _, scen = triple
-    st = F._static(plant, scen)
-    x0 = scen.initial_state(pp, jax.random.PRNGKey(0))[None]
-    cell, lanes = F.pack(pp, cp, jax.tree.map(lambda a: a[None], pp), x0, dtype)
-    c = F._unpack(lambda i: cell[i], F.CELL_LAYOUT)
-    lane = F._unpack(lambda i: lanes[i], F.LANE_LAYOUT)
-    k = jnp.ones(1, jnp.uint32)
-    loader = lambda c: F._Loader(lambda: c, 4)  # noqa: E731
-    carry = F._init(st, loader(c), lane, k, k, dtype)
-    jp = jax.make_jaxpr(lambda cr, c, lane: F._step(st, loader(c), lane, (k, k), jnp.int32(1), cr, dtype))(
-        carry, c, lane)
-    counts = {"float": 0, "int": 0}
+    from mcdesign.monospinner import fused
 
-    def walk(jaxpr):
-        for e in jaxpr.eqns:
-            subs = [v for v in e.params.values() if hasattr(v, "jaxpr")]
-            if subs:
-                for sj in subs:
-                    walk(sj.jaxpr)
-                continue
-            if e.primitive.name in ("convert_element_type", "broadcast_in_dim", "reshape", "squeeze"):
-                continue
-            aval = e.outvars[0].aval
-            kind = "float" if jnp.issubdtype(aval.dtype, jnp.floating) else "int"
-            counts[kind] += 1
-    walk(jp.jaxpr)
-    return float(counts["float"]), counts["int"]
+    return step_ops(fused, pp, cp, triple, dtype)
 
 
 def numpy_loop(pp, cp, triple, n_vehicles: int, steps: int):
@@ -165,7 +141,7 @@ def numpy_loop(pp, cp, triple, n_vehicles: int, steps: int):
     plant, ctrl, scen = triple
     dyn = jax.jit(lambda x, u: plant.dynamics(pp, x, u))  # one jitted call per RK4 stage: a typical 'loop' user
     meas = jax.jit(lambda x, k: plant.measure(pp, x, k))
-    A, B, C, K, Kf = (np.asarray(a) for a in (cp.A_d, cp.B_d, cp.C_d, cp.K_d, cp.K_f))
+    A, B, K, Kf = (np.asarray(a) for a in (cp.A_filter, cp.B_filter, cp.K_d, cp.K_f))
     f_bar, fmax, sbar = float(cp.f_bar), float(cp.max_thrust), np.asarray(cp.s_bar_C)
     rng = np.random.default_rng(0)
     h = scen.dt / scen.substeps
@@ -176,9 +152,8 @@ def numpy_loop(pp, cp, triple, n_vehicles: int, steps: int):
         up = 0.0
         for k in range(steps):
             y = meas(x, jax.random.PRNGKey(k))
-            z = np.concatenate([np.asarray(y["s_C"]) - sbar, np.asarray(y["rest"])])
-            pred = A @ xh + B * up
-            xh = pred + Kf @ (z - C @ pred)
+            z = np.concatenate([np.asarray(y.s_C) - sbar, np.asarray(y.rest)]) + np.asarray(y.noise)
+            xh = A @ xh + B * up + Kf @ z
             u = -K @ xh
             fc = np.clip(f_bar + u + float(pp.act_std) * rng.standard_normal(), 0, fmax)
             up = float(np.clip(f_bar + u, 0, fmax) - f_bar)

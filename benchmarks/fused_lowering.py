@@ -22,13 +22,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from fused_setup import cells, paper_loop  # noqa: E402
+from fused_setup import baseline_controller, cells, paper_loop  # noqa: E402
 from mcdesign.engine import vehicle_keys  # noqa: E402
 
 
 def lowered(module: str, dtype, steps: int = 100, kw: dict | None = None):
     F = importlib.import_module(module)
     pp, cp, (plant, _, scen) = paper_loop(steps)
+    if module.endswith("fused_baseline"):
+        cp = baseline_controller()
     n = 2
     keys = vehicle_keys(0, jnp.arange(n), 64)
     fn = jax.jit(lambda k: F.fused_monte_carlo(plant, scen, cells(pp, n), cells(cp, n), k, dtype, impl="pallas",

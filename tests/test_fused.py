@@ -19,7 +19,7 @@ import scipy.stats
 import mcdesign  # noqa: F401
 from mcdesign.config import ConfigError, load_yaml
 from mcdesign.engine import monte_carlo, vehicle_keys
-from mcdesign.monospinner.fused import _normals, fused_advance, fused_monte_carlo, fused_start
+from mcdesign.monospinner.fused import fused_advance, fused_monte_carlo, fused_start, normals
 from mcdesign.monospinner.scenarios import build
 from mcdesign.results import read_dataset
 from mcdesign.monospinner.saturation import saturation_of_design
@@ -105,7 +105,7 @@ def test_noise_is_standard_normal_and_independent():
     of one step, between consecutive steps or between neighbouring lanes."""
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(4000))
     k0, k1 = keys[:, 0].astype(jnp.uint32), keys[:, 1].astype(jnp.uint32)
-    draw = jax.jit(lambda k: jnp.stack(_normals(k0, k1, k, 10, jnp.float64)))
+    draw = jax.jit(lambda k: jnp.stack(normals(k0, k1, k, 10, jnp.float64)))
     a = np.stack([np.asarray(draw(jnp.int32(k))) for k in range(3)])  # (steps, draws, lanes)
     flat = a.ravel()
     assert abs(flat.mean()) < 4 / np.sqrt(flat.size)
