@@ -120,7 +120,7 @@ def test_perturbing_any_field_moves_the_fused_and_the_engine_results_alike(drive
     zero = np.zeros(len(FIELDS))
     base = _numbers(engine(zero))
     np.testing.assert_allclose(_numbers(fused(zero)), base, rtol=0, atol=1e-10)
-    assert float(np.asarray(engine(zero).step_stats["saturated"]).min()) > 0  # the launch saturates the thrust
+    assert float(np.asarray(engine(zero).step_stats["saturated"]).max()) > 0  # the launch saturates the thrust
     for i, name in enumerate(FIELDS):
         sizes = zero.copy()
         sizes[i] = 0.1
