@@ -11,8 +11,8 @@ from __future__ import annotations
 from ..models import ModelSpec
 from .analysis import NominalDesign, design, report
 from .analyze import Setup, analyze_config, format_report
-from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .controller import LQGController, nominal_closed_loop
+from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .hover import equilibrium, solve_hover
 from .optimize import Compiled, Problem, make_problem
 from .optimize_report import run_optimize

@@ -112,7 +112,7 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool) -> s
     return "fused" if native and opts == DEFAULT_OPTIONS else "engine"
 
 
-def _nominal_fn(opts: ModelOptions, vary: str | None, dtype, estimator_input: str):
+def _nominal_fn(opts: ModelOptions, vary: str | None, dtype):
     """``(numbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design of one cell (the
     varied point at ``xy``, m; with ``vary=None`` the explicit vehicle ``numbers["params"]``, ``xy`` unused) and
     its discrete controller (46), (49), (50) at ``numbers["rate_hz"]``."""
@@ -123,18 +123,17 @@ def _nominal_fn(opts: ModelOptions, vary: str | None, dtype, estimator_input: st
             z = jnp.asarray(numbers["z"], xy.dtype)
             p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
         d = design(p, numbers["lqr_costs"], opts, omega_guess=guess)
-        control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"],
-                   "estimator_input": estimator_input}
+        control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"]}
         pp, cp, ok = nominal_closed_loop(d, numbers["noise"], control)
         return pp, cp, ok & d.hover.ok
 
     return nominal
 
 
-def _nominal_program(opts: ModelOptions, vary: str | None, dtype, estimator_input: str):
+def _nominal_program(opts: ModelOptions, vary: str | None, dtype):
     """:func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``; every number, the
     control rate included, is an argument (traced inside :func:`_chunk_program`)."""
-    nominal = _nominal_fn(opts, vary, dtype, estimator_input)
+    nominal = _nominal_fn(opts, vary, dtype)
 
     def nominal_cells(numbers, xy, guess):
         return jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
@@ -167,13 +166,13 @@ def _draw_outputs(plant_n: MonospinnerPlant, pp: PlantParams, ok, keys, mc_dtype
     return s
 
 
-def _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle) -> str:
-    return (f"{opts!r}-{vary}-{dtype.name}-{estimator_input}-{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-"
-            f"{per_vehicle}")
+def _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle) -> str:
+    """The compile key of the Monte Carlo programs: exactly the static structure their traces read."""
+    return f"{opts!r}-{vary}-{dtype.name}-{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-{per_vehicle}"
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input: str, plant: MonospinnerPlant,
+def _chunk_program(opts: ModelOptions, vary: str | None, dtype, plant: MonospinnerPlant,
                    scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool, simulate=None):
     """The engine's Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and the
     rollouts of their vehicles (``simulate``, default :func:`cell_montecarlo`),
@@ -182,7 +181,7 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input:
     (``mc_numbers["root_key"]``) are arguments, so sweeps and grid groups that differ only in them share one
     compilation. With the native plant it is an :func:`mcdesign.cache.exported_program` (a later run skips
     tracing it)."""
-    nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
+    nominal_cells = _nominal_program(opts, vary, dtype)
     ctrl = LQGController()
 
     def montecarlo_chunk(design_numbers, mc_numbers, xy, guess, cells):
@@ -204,8 +203,8 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input:
     program = jax.jit(montecarlo_chunk)
     if simulate is not None:
         return program
-    return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, estimator_input, plant,
-                                                                           scen, nveh, mc_dtype, per_vehicle))
+    return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, plant, scen, nveh,
+                                                                           mc_dtype, per_vehicle))
 
 
 class _FusedPrograms(NamedTuple):
@@ -225,11 +224,11 @@ class _FusedPrograms(NamedTuple):
 
 
 @functools.lru_cache(maxsize=32)
-def _fused_programs(opts: ModelOptions, vary: str | None, dtype, estimator_input: str, plant: MonospinnerPlant,
+def _fused_programs(opts: ModelOptions, vary: str | None, dtype, plant: MonospinnerPlant,
                     scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool) -> _FusedPrograms:
     """The :class:`_FusedPrograms` of one static structure (arguments as :func:`_chunk_program`'s)."""
-    nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
-    key = _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle)
+    nominal_cells = _nominal_program(opts, vary, dtype)
+    key = _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle)
 
     def montecarlo_start(design_numbers, mc_numbers, xy, guess, cells):
         pp, cp, ok = nominal_cells(design_numbers, xy, guess)
@@ -306,7 +305,6 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nveh = mc.vehicles
     sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
-    estimator_input = str(setup.control.get("estimator_input", "true"))
     if dcfg is None:
         vary, vehicle_numbers, chosen = None, {"params": setup.params()}, np.zeros(2)
     else:
@@ -318,10 +316,9 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
                       "rate_hz": jnp.asarray(float(setup.control["rate_hz"]))}
     mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
-    nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype, estimator_input), design_numbers)
+    nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype), design_numbers)
 
-    statics = (setup.opts, vary, jnp.dtype(dtype), estimator_input, structure, scen, nveh, jnp.dtype(mc_dtype),
-               bool(per_vehicle))
+    statics = (setup.opts, vary, jnp.dtype(dtype), structure, scen, nveh, jnp.dtype(mc_dtype), bool(per_vehicle))
 
     def simulate_recorded(pp, cp, keys):
         if simulate is not None:

@@ -49,11 +49,11 @@ from ..config import ConfigError
 from ..engine import monte_carlo, vehicle_keys
 from .analysis import design
 from .analyze import Setup
-from .hover import hover_residual
 from .controller import nominal_closed_loop
+from .hover import hover_residual
 from .loop import cell_montecarlo
-from .scenarios import build
 from .saturation import saturation_of_design
+from .scenarios import build
 from .schema import EvaluateConfig, MonospinnerConfig, MonteCarloConfig, OptimizeConfig, VariableConfig
 from .vehicle import vehicle_from_components
 

@@ -37,11 +37,11 @@ from ..plots import save_figure
 from ..results import atomic_write_bytes
 from ..sweeps import check_limit, check_memory
 from . import analyze
+from .analysis import design
 from .controller import LQGController, nominal_closed_loop
 from .plant import MonospinnerPlant
-from .scenarios import MonospinnerScenario, build
-from .analysis import design
 from .plots import plot_time_history
+from .scenarios import MonospinnerScenario, build
 from .schema import MonospinnerConfig
 
 __all__ = ["simulate", "resolve", "run_scenarios", "summarize_scenario", "plot_scenario", "SCENARIOS"]
