@@ -124,13 +124,14 @@ class LQGController:
     """Steady-state Kalman filter (49) + discrete LQR (50) (:func:`lqg_step`). State ``(x_hat (12), u_prev ())``."""
 
     def init(self, p: ControllerParams, y0: Measurement, ref0):
-        x_hat, u_prev = lqg_init(deviation(_lane(p), y0, unstack(ref0)))
+        x_hat, u_prev = lqg_init(deviation(_lane(p), y0, unstack(jnp.asarray(ref0, y0.s_C[0].dtype))))
         return jnp.stack(x_hat), u_prev
 
     def step(self, p: ControllerParams, state, y: Measurement, ref, t):
         x_hat, u_prev = state
         lane = _lane(p)
-        x_hat, u_prev, command = lqg_step(lane, unstack(x_hat), u_prev, deviation(lane, y, unstack(ref)), dense)
+        ref = unstack(jnp.asarray(ref, y.s_C[0].dtype))
+        x_hat, u_prev, command = lqg_step(lane, unstack(x_hat), u_prev, deviation(lane, y, ref), dense)
         return (jnp.stack(x_hat), u_prev), command
 
 

@@ -135,12 +135,13 @@ def body_terms(p: VehicleParams, inertia_inv=None) -> BodyTerms:
 
 
 def drag_terms(drag, w, opts: ModelOptions, eps: float) -> list:
-    """(7)-(8) in struct-of-arrays form: the airframe drag torque in B (``eps`` keeps ``|omega|``
+    """(7)-(8) in struct-of-arrays form: ``K_d |omega| omega`` (``"norm"``) or ``K_i omega_i |omega_i|``
+    (``"axis"``), the airframe drag torque in B with the sign reversed (``eps`` keeps ``|omega|``
     differentiable at 0)."""
     if opts.drag == "norm":
         nrm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2] + eps)
-        return [-(nrm * drag[i] * w[i]) for i in range(3)]
-    return [-(drag[i] * w[i] * jnp.abs(w[i])) for i in range(3)]
+        return [nrm * drag[i] * w[i] for i in range(3)]
+    return [drag[i] * w[i] * jnp.abs(w[i]) for i in range(3)]
 
 
 def angular_acceleration(b: BodyTerms, w, f, f_dot, opts: ModelOptions, eps: float) -> list:
@@ -156,7 +157,7 @@ def angular_acceleration(b: BodyTerms, w, f, f_dot, opts: ModelOptions, eps: flo
     h = [Iw[i] - b.propeller_inertia * spin * n[i] for i in range(3)]
     wxh = cross(w, h)
     drag = drag_terms(b.drag, w, opts, eps)
-    rhs = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) + drag[i] - wxh[i] for i in range(3)]
+    rhs = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) - drag[i] - wxh[i] for i in range(3)]
     if opts.spinup_torque:
         spinup = b.propeller_inertia * f_dot * (0.5 * ir)
         rhs = [rhs[i] + n[i] * spinup for i in range(3)]
@@ -189,7 +190,7 @@ def inertial_derivative(b: BodyTerms, x: list, f_com, opts: ModelOptions, eps: f
 
 def drag_torque(p: VehicleParams, omega_B: Float[Array, "3"], opts: ModelOptions = DEFAULT_OPTIONS):
     """(7)-(8): airframe drag torque in B (:func:`drag_terms`)."""
-    return jnp.stack(drag_terms(unstack(p.drag_B), unstack(omega_B), opts, tiny(omega_B.dtype)))
+    return -jnp.stack(drag_terms(unstack(p.drag_B), unstack(omega_B), opts, tiny(omega_B.dtype)))
 
 
 def thrust_from_speed(p: VehicleParams, Omega, omega_B):

@@ -395,10 +395,11 @@ def _kernel(cell_ref, lane_ref, key_ref, carry_ref, bounds_ref, out_ref, *, st, 
     per-cell scalars are loaded inside the time loop at each step (cached loads, nothing live across the loop);
     ``"hoist"``: loaded once before it (kept in registers or spilled, as the compiler decides)."""
     lane = _read_all(lambda i: lane_ref[i, :], lay.lane)
+    n_stages = cell_ref[lay.offset(N_STAGES)].astype(jnp.int32)  # a loaded bound: opaque to unrolling
 
     def read_cell():
-        cell = _read_all(lambda i: cell_ref[i], lay.cell)
-        cell[N_STAGES] = cell[N_STAGES].astype(jnp.int32)  # a loaded bound: opaque to unrolling
+        cell = _read_all(lambda i: cell_ref[i], lay.cell[:-1])  # all but the stage bound, the last entry
+        cell[N_STAGES] = n_stages
         return _assemble(lay, cell, lane)
 
     if consts == "hoist":

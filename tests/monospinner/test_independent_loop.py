@@ -4,7 +4,7 @@ and checked against the package's JAX Monte Carlo engine (:func:`mcdesign.engine
 What is shared with the package, on purpose, and what is not:
 
 * shared (inputs, not what is checked): the nominal design's numbers (``PlantParams``, ``ControllerParams``:
-  equilibrium, C frame, A_d, B_d, C_d, K_d, K_f), the perturbed vehicles (``plant.perturb`` with the engine's
+  equilibrium, C frame, K_d, K_f; A_d, B_d, C_d of (46)-(48) from the design's discrete controller), the perturbed vehicles (``plant.perturb`` with the engine's
   perturbation keys) and the noise draws (``jax.random`` from the engine's keys, reproduced here step by step);
 * written here in numpy, calling no package dynamics, measurement, controller, integrator or scenario code: the
   rigid-body + propeller + motor dynamics (1)-(8), (42) (norm drag (7), gyroscopic and spin-up torque of the
@@ -25,6 +25,7 @@ import pytest
 
 import mcdesign  # noqa: F401  (float64)
 from mcdesign.engine import monte_carlo, vehicle_keys
+from mcdesign.monospinner.saturation import discrete_controller
 from mcdesign.monospinner.scenarios import build
 from tests.conftest import parse_montecarlo
 
@@ -191,7 +192,7 @@ def _engine_noise(keys, n_steps):
 
 @pytest.fixture(scope="module")
 def case(paper_loop):
-    s, _, pp, cp = paper_loop
+    s, d, pp, cp = paper_loop
     mc = parse_montecarlo({"vehicles": N_VEHICLES, "duration_s": DURATION_S, "substeps": 1, "record_every": 1,
                            "failure_distance": FAILURE_DISTANCE, "perturbation": PERTURBATION, "noise": True,
                            "implementation": "engine"})
@@ -212,7 +213,12 @@ def case(paper_loop):
     for name, field in (("r_P", "r_P_B"), ("n_P", "n_P_B"), ("kf", "thrust_coefficient"), ("I_P", "propeller_inertia")):
         assert np.all(a(getattr(vehicles, field)) == V[name])
     nominal = {"R_CB": a(pp.R_CB), "x_bar": a(pp.x_bar), "meas_std": a(pp.meas_std), "act_std": a(pp.act_std)}
-    ctrl_np = {k: a(getattr(cp, k)) for k in ("A_d", "B_d", "C_d", "K_d", "K_f", "f_bar", "max_thrust", "s_bar_C")}
+    dc = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / s.control["rate_hz"], s.control["lqr_costs"],
+                             jnp.asarray(s.noise["measurement"]), jnp.asarray(s.noise["actuator"]),
+                             s.noise["extra_rate_process_noise"])  # the discrete model (46)-(48) as printed
+    ctrl_np = {k: a(getattr(dc, k)) for k in ("A_d", "B_d", "C_d")}
+    ctrl_np.update({k: a(getattr(cp, k)) for k in ("K_d", "K_f", "f_bar", "max_thrust", "s_bar_C")})
+    np.testing.assert_array_equal(ctrl_np["K_f"], a(dc.K_f))  # the engine's gains are the ones of this model
     meas_noise, act_noise = _engine_noise(keys, scen.n_steps)
     x_np, failed_np = numpy_closed_loop(V, nominal, ctrl_np, meas_noise, act_noise, scen.dt, scen.substeps,
                                         scen.failure_distance)
