@@ -19,6 +19,12 @@ State layouts (flat vectors, for speed in large vmapped batches):
 * inertial (14): ``s^E (3), v^E (3), q_EB (4, scalar first), omega_BE^B (3), f_P (1)``
 * C/L with motor (13): ``s^C, v^C, (phi, theta, psi), omega_CE^C = (p, q, r), f_P`` — order (32) plus f_P
 * C/L thrust-input (12): order (32), the thrust is the input (the linearization model of (33)-(34))
+
+The equations are written once in struct-of-arrays form (:func:`inertial_derivative`,
+:func:`angular_acceleration`, :func:`drag_terms` on :class:`BodyTerms`: every quantity a scalar or a vector over
+lanes, 3-vectors as lists): the engine evaluates them on one vmapped lane (:func:`inertial_dynamics`, the array
+form), the fused kernel (:mod:`mcdesign.monospinner.fused`) on a block of lanes, and the C/L-frame model of the
+linearization through :func:`angular_acceleration_B`.
 """
 
 from __future__ import annotations

@@ -3,10 +3,13 @@
 The engine (:mod:`mcdesign.engine`) is the general seam: ``vmap`` + ``lax.scan`` over any plant/controller pair.
 On a GPU that formulation runs several kernels per control step and moves every lane's state through HBM at each
 step; at 1e5 lanes it reaches ~1.6e8 vehicle-steps/s on an H100 (benchmarks/RESULTS.md), far from the arithmetic
-rate. This module specializes the one workload that sweeps spend their time on, the Monospinner with its LQG
-controller (:class:`mcdesign.monospinner.loop.MonospinnerPlant`, ``LQGController``, ``MonospinnerScenario``), and
-writes one control step in *struct-of-arrays* form: every scalar of the state is a vector over lanes, so a step
-is pure elementwise arithmetic. Two drivers run that same step function:
+rate. This module is a second driver of the same closed loop for the one workload that sweeps spend their time
+on, the Monospinner with its LQG controller: the step functions of :mod:`~mcdesign.monospinner.plant`,
+:mod:`~mcdesign.monospinner.controller` and :mod:`~mcdesign.monospinner.scenarios` are written in
+*struct-of-arrays* form (every scalar of the state a scalar on one engine lane, a vector over lanes here), so a
+step is pure elementwise arithmetic. This module holds what is the driver's own: the packing of the numbers
+into per-cell constants and per-lane rows (:func:`layout`, generated from the parameter pytrees), the
+counter-based noise, the RK4 stage loop, and two loops over the step:
 
 * ``"pallas"``: a Pallas (Triton) kernel, grid ``(cells, vehicle blocks)``. The per-cell constants (controller
   matrices, nominal frame, geometry) are scalar loads shared by a block; each lane's state stays in registers for
@@ -20,10 +23,9 @@ carry, in XLA for both drivers), :func:`fused_advance` (the loop over a range of
 driver; the horizon may be split into consecutive calls, which give the same carry as one call, so a sweep
 can report progress between them) and :func:`fused_result`; :func:`fused_monte_carlo` runs all three.
 
-Same closed loop as the engine (measurement (47)-(48) in the nominal C frame, Kalman filter (49) with
-``x_hat' = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z``, LQR (50), actuator noise, clipping, first-order motor
-(42), nonlinear plant (1)-(8) with ``substeps`` RK4 steps per period, frozen and failed lanes on divergence).
-Perturbed vehicles and initial states come from the engine's own functions with the same keys, so the same
+Same closed loop as the engine (measurement (47)-(48) in the nominal C frame, Kalman filter (49), LQR (50),
+actuator noise, clipping, first-order motor (42), nonlinear plant (1)-(8) with ``substeps`` RK4 steps per
+period, frozen and failed lanes on divergence), from the same functions. Perturbed vehicles and initial states come from the engine's own functions with the same keys, so the same
 seeds give the same vehicles. The one difference is the noise stream: the kernel draws its Gaussian noise from
 a counter-based hash (murmur3's 32-bit finalizer: one per lane and step on ``(lane key, step)``, then one per
 draw) and Box-Muller, because ``jax.random`` cannot run inside a Triton kernel. The noise has the same
