@@ -71,7 +71,7 @@ def dense(pairs, offset) -> list:
     """:data:`Products` as dense matrix-vector products (matrices as arrays; one lane of the engine)."""
     acc = jnp.stack(offset)
     for A, v in pairs:
-        acc = acc + A @ jnp.stack(v)
+        acc = acc + jnp.asarray(A) @ jnp.stack(v)
     return unstack(acc)
 
 
@@ -93,12 +93,9 @@ def filter_update(p: ControllerParams, x_hat: list, z: list, u_prev, products: P
     return products([(p.A_filter, x_hat), (p.K_f, z)], [p.B_filter[i] * u_prev for i in range(12)])
 
 
-def lqr(p: ControllerParams, x_hat: list):
+def lqr(p: ControllerParams, x_hat: list, products: Products = multiply_add):
     """(50): ``u = -K_d x_hat`` [N]."""
-    u = -(p.K_d[0] * x_hat[0])
-    for i in range(1, 12):
-        u = u - p.K_d[i] * x_hat[i]
-    return u
+    return -products([([p.K_d], x_hat)], [jnp.zeros_like(x_hat[0])])[0]
 
 
 def lqg_init(z: list) -> tuple[list, object]:
@@ -111,11 +108,13 @@ def lqg_init(z: list) -> tuple[list, object]:
     return x_hat, zero
 
 
-def lqg_step(p: ControllerParams, x_hat: list, u_prev, z: list, products: Products = multiply_add):
+def lqg_step(p: ControllerParams, x_hat: list, u_prev, z: list, products: Products = multiply_add,
+             gain_products: Products = multiply_add):
     """One control step of (49)-(50): ``(x_hat', u_prev', command)`` with ``command = f_bar + u`` (N, before the
-    actuator's clipping) and ``u_prev'`` the clipped command's deviation."""
+    actuator's clipping) and ``u_prev'`` the clipped command's deviation; ``products``, ``gain_products``: how
+    the filter's and the gain's matrix-vector products are evaluated."""
     x_hat = filter_update(p, x_hat, z, u_prev, products)
-    command = p.f_bar + lqr(p, x_hat)
+    command = p.f_bar + lqr(p, x_hat, gain_products)
     return x_hat, jnp.clip(command, 0.0, p.max_thrust) - p.f_bar, command
 
 
@@ -131,14 +130,14 @@ class LQGController:
         x_hat, u_prev = state
         lane = _lane(p)
         ref = unstack(jnp.asarray(ref, y.s_C[0].dtype))
-        x_hat, u_prev, command = lqg_step(lane, unstack(x_hat), u_prev, deviation(lane, y, ref), dense)
+        x_hat, u_prev, command = lqg_step(lane, unstack(x_hat), u_prev, deviation(lane, y, ref), dense, dense)
         return (jnp.stack(x_hat), u_prev), command
 
 
 def _lane(p: ControllerParams) -> ControllerParams:
-    """``p`` as :func:`lqg_step` reads it on one lane with :func:`dense`: vectors as lists, the filter's
-    matrices as arrays."""
-    return ControllerParams(*(unstack(a) for a in p))._replace(A_filter=p.A_filter, K_f=p.K_f)
+    """``p`` as :func:`lqg_step` reads it on one lane with :func:`dense`: the filter's input vector and the
+    nominal position as lists, the matrices and the gain as arrays."""
+    return p._replace(B_filter=unstack(p.B_filter), s_bar_C=unstack(p.s_bar_C))
 
 
 def nominal_closed_loop(d, noise: dict, control: dict):
