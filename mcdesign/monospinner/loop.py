@@ -1,19 +1,8 @@
-"""The Monospinner behind the engine seam (Section 5.2.2): nonlinear plant (1)-(8) + motor (42), the nominal
-discrete LQG controller (49)-(50), scenarios (hover, Fig. 7; reference step, Fig. 8; hand launch, Fig. 9),
-perturbations, and the per-cell Monte Carlo evaluation used by sweeps.
-
-Closed loop at the control rate (zero-order hold, ``substeps`` RK4 steps per period):
-
-* measurement (47)-(48): the true inertial state is mapped to the nominal C/L coordinates of (58) (the C frame
-  of the *nominal* design; the L frame's yaw only moves psi, which is not measured, so the mapping needs no
-  clock), deviations from the nominal equilibrium, plus Gaussian noise ``diag(sigma_meas)``. The position error
-  is taken relative to the reference ``s_ref^E``: ``s^C = R^CE (s^E - s_ref^E)``;
-* estimator (49): ``x_hat = (I - K_f C)(A_d x_hat + B_d u_prev) + K_f z`` with ``u_prev`` the command the
-  controller sent (after clipping): the physically realizable variant (the estimator cannot know the actuator
-  noise; eq. (52) as printed feeds it the true input, the difference in std(u) is ~1e-5 N);
-* control (50): ``u = -K_d x_hat``; the plant receives ``f_com = clip(f_bar + u + w_act, 0, max_thrust)``;
-* failure: the final distance to the reference exceeds ``failure_distance`` (5 m), or the lane diverged or
-  became non-finite (frozen in its lane by the engine).
+"""The Monospinner's Monte Carlo sweep stage (Section 5.2.2): the per-cell summaries of a batch of rollouts and
+the chunk programs that design each cell (hover, linear model, LQG controller) and fly its perturbed vehicles
+with the engine (:func:`mcdesign.engine.monte_carlo`) or the fused driver (:mod:`mcdesign.monospinner.fused`),
+both on the step functions of :mod:`~mcdesign.monospinner.plant`, :mod:`~mcdesign.monospinner.controller` and
+:mod:`~mcdesign.monospinner.scenarios`.
 """
 
 from __future__ import annotations
@@ -30,281 +19,18 @@ from jax.sharding import Mesh, PartitionSpec
 from ..cache import exported_program
 from ..config import SEED_MAX, ConfigError
 from ..engine import monte_carlo, vehicle_keys
-from ..rotations import inv3, quat_to_rotmat
 from ..sweeps import Stage, shard
 from .analysis import design
-from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
+from .controller import ControllerParams, LQGController, nominal_closed_loop
+from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .fused import FusedRun, fused_advance, fused_result, fused_start
-from .saturation import MEASURED, DiscreteController, discrete_controller
-from .schema import ControlConfig, DesignConfig, MonteCarloConfig
-from .vehicle import VehicleParams, vehicle_with_point
+from .plant import MonospinnerPerturbation, MonospinnerPlant, PlantParams, inertia_nonphysical
+from .scenarios import MonospinnerScenario, build
+from .schema import DesignConfig, MonteCarloConfig
+from .vehicle import vehicle_with_point
 
-__all__ = ["choose_implementation", "PlantParams", "ControllerParams", "MonospinnerPlant", "LQGController", "MonospinnerScenario",
-           "MonospinnerPerturbation", "inertia_nonphysical", "nonphysical_count", "nominal_closed_loop", "build", "summarize", "vehicle_outcomes", "perturbation_draws", "cell_montecarlo",
-           "montecarlo_stage"]
-
-
-class PlantParams(NamedTuple):
-    vehicle: VehicleParams
-    R_CB: jax.Array  # nominal C frame (13)-(14)
-    x_bar: jax.Array  # (12,) nominal equilibrium in state order (58) (s, v, phi, theta, p, q, r, f)
-    meas_std: jax.Array  # (9,)
-    act_std: jax.Array  # ()
-    inertia_inv: jax.Array  # (3, 3) I_B^-1 of ``vehicle`` (kept consistent by ``perturb``)
-
-
-class ControllerParams(NamedTuple):
-    A_d: jax.Array
-    B_d: jax.Array
-    C_d: jax.Array
-    K_d: jax.Array
-    K_f: jax.Array
-    f_bar: jax.Array
-    max_thrust: jax.Array
-    s_bar_C: jax.Array
-
-
-def _mask():
-    return np.array(MEASURED)
-
-
-#: Relative tolerance of :func:`inertia_nonphysical` (times the trace of I_B): absorbs the rounding of a planar body
-#: that sits on the triangle bound (float32 eigenvalues are good to a few 1e-7 of the trace).
-NONPHYSICAL_RTOL = 1e-5
-
-
-def inertia_nonphysical(inertia_B) -> jax.Array:
-    """Whether an inertia matrix I_B (kg m^2, B frame, symmetrized) is not that of a rigid body: not positive
-    definite (smallest eigenvalue <= 0) or its principal moments break the triangle inequality
-    ``lam_3 <= lam_1 + lam_2`` (ascending; a planar body has equality) by more than :data:`NONPHYSICAL_RTOL`
-    times the trace."""
-    lam = jnp.linalg.eigvalsh(0.5 * (inertia_B + inertia_B.T))
-    tol = NONPHYSICAL_RTOL * jnp.sum(jnp.abs(lam))
-    return (lam[0] <= 0) | (lam[2] - lam[0] - lam[1] > tol)
-
-
-@dataclasses.dataclass(frozen=True)
-class MonospinnerPerturbation:
-    """Relative half-ranges of the uniform perturbations of Section 5.2.2 (a documented choice, not the paper's),
-    and the model of the inertia perturbation (``inertia_model``; ``a = inertia``, ``U`` uniform draws):
-
-    * ``principal``: each principal moment of I_B times ``1 + U(-a, a)``, the largest capped at the sum of the
-      other two (a planar body sits on that bound), so the perturbed inertia stays symmetric positive definite
-      and physical; ``inertia_axes_deg``: the principal axes turned by a random rotation (axis uniform on the
-      sphere, angle ``U(0, inertia_axes_deg)``);
-    * ``entries``: each independent entry of I_B (Ixx, Iyy, Izz, Ixy, Ixz, Iyz, in the B frame; in that order
-      from one ``(6,)`` uniform draw) times ``1 + a U(-1, 1)``; zero entries stay zero. The draw is simulated
-      *as drawn*, as studies that perturb entries do: a draw that breaks the triangle inequality (about half of
-      them for this nearly planar body, whose Izz is Ixx + Iyy) still flies with positive moments, a draw that
-      is not positive definite has a body axis with negative or zero inertia and typically diverges, which
-      counts as a failure. :func:`inertia_nonphysical` flags both; the Monte Carlo stage counts them per cell
-      (``inertia_draws_nonphysical``);
-    * ``rotated``: an axis error of exactly ``inertia_axes_deg`` degrees: ``I_B' = R I_B R^T`` with ``R`` the
-      rotation by the angle ``inertia_axes_deg`` about an axis drawn uniformly on the sphere (Rodrigues), so the
-      principal moments stay the nominal ones and the principal frame is turned by exactly that angle; 0 gives
-      the nominal I_B bit for bit. ``inertia`` is not used (the config requires 0).
-
-    ``mass``, ``drag``: ``1 + U(-a, a)`` factors (drag per axis). Keys: ``split(key, 5)`` gives the inertia
-    draw (k1), mass (k2), drag (k3), the rotation angle of ``principal`` (k4), the rotation axis (k5).
-    """
-
-    inertia: float = 0.03
-    inertia_axes_deg: float = 0.0
-    mass: float = 0.05
-    drag: float = 0.2
-    inertia_model: str = "principal"
-
-    def apply(self, v: VehicleParams, key) -> VehicleParams:
-        dt = v.inertia_B.dtype
-        k1, k2, k3, k4, k5 = jax.random.split(key, 5)
-        u = lambda k, shape, a: 1.0 + jnp.asarray(a, dt) * jax.random.uniform(k, shape, dt, -1.0, 1.0)  # noqa: E731
-        mass, drag = v.mass * u(k2, (), self.mass), v.drag_B * u(k3, (3,), self.drag)
-        if self.inertia_model == "entries":
-            f = u(k1, (6,), self.inertia)
-            I = v.inertia_B
-            d = jnp.diag(I) * f[0:3]
-            xy, xz, yz = I[0, 1] * f[3], I[0, 2] * f[4], I[1, 2] * f[5]
-            inertia = jnp.stack([jnp.stack([d[0], xy, xz]), jnp.stack([xy, d[1], yz]), jnp.stack([xz, yz, d[2]])])
-            return v._replace(inertia_B=inertia, mass=mass, drag_B=drag)
-        if self.inertia_model not in ("principal", "rotated"):
-            raise ValueError(f"inertia_model must be principal, entries or rotated, got {self.inertia_model!r}")
-        axis = jax.random.normal(k5, (3,), dt)
-        axis = axis / jnp.linalg.norm(axis)
-        K = jnp.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        ang = jnp.deg2rad(jnp.asarray(self.inertia_axes_deg, dt))
-        if self.inertia_model == "principal":  # a turn by U(0, inertia_axes_deg)
-            ang = ang * jax.random.uniform(k4, (), dt)
-        # exactly the identity at angle 0 (sin 0 = 1 - cos 0 = 0)
-        Rr = jnp.eye(3, dtype=dt) + jnp.sin(ang) * K + (1 - jnp.cos(ang)) * K @ K
-        if self.inertia_model == "rotated":
-            inertia = Rr @ v.inertia_B @ Rr.T
-            return v._replace(inertia_B=0.5 * (inertia + inertia.T), mass=mass, drag_B=drag)
-        lam, Q = jnp.linalg.eigh(v.inertia_B)
-        lam = lam * u(k1, (3,), self.inertia)
-        lam = jnp.sort(lam)
-        lam = lam.at[2].set(jnp.minimum(lam[2], lam[0] + lam[1]))
-        Q = Rr @ Q
-        inertia = (Q * lam) @ Q.T
-        inertia = 0.5 * (inertia + inertia.T)
-        return v._replace(inertia_B=inertia, mass=mass, drag_B=drag)
-
-
-@dataclasses.dataclass(frozen=True)
-class MonospinnerPlant:
-    """Nonlinear plant (1)-(8) + motor (42); state: inertial 14-vector of :mod:`mcdesign.monospinner.dynamics`."""
-
-    opts: ModelOptions = DEFAULT_OPTIONS
-    perturbation: MonospinnerPerturbation = MonospinnerPerturbation()
-    noise: bool = True
-
-    def dynamics(self, params: PlantParams, x, u):
-        return inertial_dynamics(params.vehicle, x, u, self.opts, params.inertia_inv)
-
-    def actuate(self, params: PlantParams, command, key):
-        w = params.act_std * jax.random.normal(key, (), command.dtype) if self.noise else 0.0
-        return jnp.clip(command + w, 0.0, params.vehicle.max_thrust)
-
-    def measure(self, params: PlantParams, x, key):
-        """``(z_rest, s_C, R_CE)``: noisy (phi, theta, p, q, r, f) deviations, noisy CoM position in the nominal C
-        frame (before subtracting the reference) and the attitude needed to express the reference there."""
-        cl = inertial_to_cl(x, params.R_CB, jnp.zeros((), x.dtype))
-        R_CE = params.R_CB @ quat_to_rotmat(x[6:10]).T
-        n = params.meas_std * jax.random.normal(key, (9,), x.dtype) if self.noise else jnp.zeros(9, x.dtype)
-        rest = jnp.concatenate([cl[6:8], cl[9:12], cl[12:13]]) - params.x_bar[6:12]
-        return {"s_C": cl[0:3] + n[0:3], "rest": rest + n[3:9], "R_CE": R_CE}
-
-    def perturb(self, params: PlantParams, key):
-        v = self.perturbation.apply(params.vehicle, key)
-        return params._replace(vehicle=v, inertia_inv=inv3(v.inertia_B))
-
-
-@dataclasses.dataclass(frozen=True)
-class LQGController:
-    """Steady-state Kalman filter (49) + discrete LQR (50). State ``(x_hat (12), u_prev ())``."""
-
-    def _z(self, p: ControllerParams, y, ref):
-        ds = y["s_C"] - y["R_CE"] @ jnp.asarray(ref, y["s_C"].dtype) - p.s_bar_C
-        return jnp.concatenate([ds, y["rest"]])
-
-    def init(self, p: ControllerParams, y0, ref0):
-        z = self._z(p, y0, ref0)
-        return (p.C_d.T @ z, jnp.zeros((), z.dtype))
-
-    def step(self, p: ControllerParams, state, y, ref, t):
-        x_hat, u_prev = state
-        z = self._z(p, y, ref)
-        pred = p.A_d @ x_hat + p.B_d * u_prev
-        x_hat = pred + p.K_f @ (z - p.C_d @ pred)
-        u = -p.K_d @ x_hat
-        f_com = jnp.clip(p.f_bar + u, 0.0, p.max_thrust)
-        return (x_hat, f_com - p.f_bar), p.f_bar + u
-
-
-@dataclasses.dataclass(frozen=True)
-class MonospinnerScenario:
-    """``kind``: ``"hover"`` (Fig. 7), ``"step"`` (reference change of ``step_size`` m at ``step_time`` s, Fig. 8,
-    as a ramp over ``step_ramp_s`` seconds: with 0.7 N of thrust headroom an instantaneous 1 m step saturates
-    the LQR's thrust command for seconds and the loop does not recover)
-    or ``"launch"`` (hand launch, Fig. 9: body rates off by ``launch_rate_fraction`` of |omega_bar| in a random
-    direction, roll/pitch off by ``launch_roll_pitch_deg`` in a random direction, zero velocity)."""
-
-    dt: float = 1e-3
-    n_steps: int = 10_000
-    substeps: int = 1
-    record_every: int = 10
-    kind: str = "hover"
-    failure_distance: float = 5.0
-    step_time: float = 1.0
-    step_size: tuple = (0.0, 1.0, 0.0)
-    step_ramp_s: float = 0.0
-    launch_rate_fraction: float = 0.3
-    launch_roll_pitch_deg: float = 20.0
-
-    def initial_state(self, params: PlantParams, key):
-        """The nominal hover equilibrium (the unperturbed design's, as the paper prescribes), or a launch."""
-        x_bar = params.x_bar
-        dt = x_bar.dtype
-        cl = jnp.concatenate([x_bar[0:6], jnp.zeros(3, dt), x_bar[8:11], x_bar[11:12]])
-        x0 = cl_to_inertial(cl, params.R_CB, jnp.zeros((), dt))
-        if self.kind != "launch":
-            return x0
-        k1, k2 = jax.random.split(key)
-        d = jax.random.normal(k1, (3,), dt)
-        d = d / jnp.linalg.norm(d)
-        w_bar = jnp.linalg.norm(x_bar[8:11])
-        ang = jax.random.uniform(k2, (), dt, 0, 2 * jnp.pi)
-        a = jnp.deg2rad(self.launch_roll_pitch_deg)
-        cl = cl.at[6].set(a * jnp.cos(ang)).at[7].set(a * jnp.sin(ang))
-        cl = cl.at[9:12].add(self.launch_rate_fraction * w_bar * d)
-        cl = cl.at[3:6].set(0.0)
-        return cl_to_inertial(cl, params.R_CB, jnp.zeros((), dt))
-
-    def reference(self, t):
-        if self.kind == "step":
-            t = jnp.asarray(t)
-            if self.step_ramp_s > 0:
-                on = jnp.clip((t - self.step_time) / self.step_ramp_s, 0.0, 1.0)
-            else:
-                on = (t >= self.step_time).astype(jnp.result_type(float))
-            return jnp.asarray(self.step_size) * on
-        return jnp.zeros(3)
-
-    def step_stats(self, params: PlantParams, x, command, u, t):
-        sat = (u >= params.vehicle.max_thrust) | (u <= 0)  # the applied thrust command was clipped
-        du = u - params.x_bar[11]  # u_true of (50), N
-        return {"saturated": sat.astype(x.dtype), "u": du, "u2": du * du}
-
-    def final_stats(self, params: PlantParams, x, ref):
-        dist = jnp.linalg.norm(x[0:3] - ref)
-        return {"failed": ~(dist <= self.failure_distance), "distance": dist}
-
-    def diverged(self, params: PlantParams, x):
-        return (jnp.linalg.norm(x[0:3]) > 1e4) | (jnp.linalg.norm(x[10:13]) > 1e4)
-
-    def record(self, params: PlantParams, x, command, t):
-        R = quat_to_rotmat(x[6:10])  # R^EB
-        roll = jnp.arctan2(-R[1, 2], R[2, 2])  # Euler (1,2,3) angles from E to B (Fig. 8)
-        pitch = jnp.arcsin(jnp.clip(R[0, 2], -1, 1))
-        return {"s_E": x[0:3], "roll_pitch": jnp.stack([roll, pitch]), "omega_B": x[10:13], "f": x[13],
-                "f_com": command}
-
-
-def nominal_closed_loop(d, noise: dict, control: dict):
-    """Plant and controller parameters of a :class:`mcdesign.monospinner.analysis.NominalDesign` (jittable)."""
-    dtype = d.lin.A_c.dtype
-    dc: DiscreteController = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / control["rate_hz"], control["lqr_costs"],
-                                                 jnp.asarray(noise["measurement"], dtype),
-                                                 jnp.asarray(noise["actuator"], dtype),
-                                                 noise.get("extra_rate_process_noise", 0.0))
-    eq = d.eq
-    x_bar = jnp.concatenate([eq.x[0:8], eq.x[9:12], jnp.atleast_1d(eq.f)])
-    pp = PlantParams(d.params, eq.R_CB, x_bar, jnp.asarray(noise["measurement"], dtype),
-                     jnp.asarray(noise["actuator"], dtype), inv3(d.params.inertia_B))
-    cp = ControllerParams(dc.A_d, dc.B_d, dc.C_d, dc.K_d, dc.K_f, eq.f, d.params.max_thrust, eq.s_C)
-    return pp, cp, dc.ok
-
-
-# ------------------------------------------------------------------------------------------------------------
-# config and sweep stage
-# ------------------------------------------------------------------------------------------------------------
-
-def build(mc: MonteCarloConfig | dict, control: ControlConfig | dict, opts: ModelOptions = DEFAULT_OPTIONS):
-    """The static (plant, controller, scenario) triple of a ``montecarlo:`` block (or its
-    :meth:`~mcdesign.monospinner.schema.MonteCarloConfig.settings`) at the control rate of ``control``."""
-    if isinstance(mc, MonteCarloConfig):
-        mc = mc.settings()
-    if isinstance(control, ControlConfig):
-        control = control.as_dict()
-    dt = 1.0 / control["rate_hz"]
-    n_steps = int(round(mc["duration_s"] / dt))
-    every = mc["record_every"]
-    n_steps = max(every, (n_steps // every) * every)
-    plant = MonospinnerPlant(opts, MonospinnerPerturbation(**mc["perturbation"]), mc["noise"])
-    scen = MonospinnerScenario(dt=dt, n_steps=n_steps, substeps=mc["substeps"], record_every=every,
-                               kind=mc["scenario"], failure_distance=mc["failure_distance"], step_time=mc["step_time"],
-                               step_size=mc["step_size"], step_ramp_s=mc["step_ramp_s"], launch_rate_fraction=mc["launch_rate_fraction"],
-                               launch_roll_pitch_deg=mc["launch_roll_pitch_deg"])
-    return plant, LQGController(), scen
+__all__ = ["choose_implementation", "nonphysical_count", "summarize", "vehicle_outcomes", "perturbation_draws",
+           "cell_montecarlo", "montecarlo_stage"]
 
 
 def summarize(res, n_steps: int) -> dict:
@@ -386,7 +112,7 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool) -> s
     return "fused" if native and opts == DEFAULT_OPTIONS else "engine"
 
 
-def _nominal_fn(opts: ModelOptions, vary: str | None, dtype, estimator_input: str):
+def _nominal_fn(opts: ModelOptions, vary: str | None, dtype):
     """``(numbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design of one cell (the
     varied point at ``xy``, m; with ``vary=None`` the explicit vehicle ``numbers["params"]``, ``xy`` unused) and
     its discrete controller (46), (49), (50) at ``numbers["rate_hz"]``."""
@@ -397,18 +123,17 @@ def _nominal_fn(opts: ModelOptions, vary: str | None, dtype, estimator_input: st
             z = jnp.asarray(numbers["z"], xy.dtype)
             p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
         d = design(p, numbers["lqr_costs"], opts, omega_guess=guess)
-        control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"],
-                   "estimator_input": estimator_input}
+        control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"]}
         pp, cp, ok = nominal_closed_loop(d, numbers["noise"], control)
         return pp, cp, ok & d.hover.ok
 
     return nominal
 
 
-def _nominal_program(opts: ModelOptions, vary: str | None, dtype, estimator_input: str):
+def _nominal_program(opts: ModelOptions, vary: str | None, dtype):
     """:func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``; every number, the
     control rate included, is an argument (traced inside :func:`_chunk_program`)."""
-    nominal = _nominal_fn(opts, vary, dtype, estimator_input)
+    nominal = _nominal_fn(opts, vary, dtype)
 
     def nominal_cells(numbers, xy, guess):
         return jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
@@ -441,13 +166,13 @@ def _draw_outputs(plant_n: MonospinnerPlant, pp: PlantParams, ok, keys, mc_dtype
     return s
 
 
-def _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle) -> str:
-    return (f"{opts!r}-{vary}-{dtype.name}-{estimator_input}-{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-"
-            f"{per_vehicle}")
+def _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle) -> str:
+    """The compile key of the Monte Carlo programs: exactly the static structure their traces read."""
+    return f"{opts!r}-{vary}-{dtype.name}-{plant!r}-{scen!r}-{nveh}-{mc_dtype.name}-{per_vehicle}"
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input: str, plant: MonospinnerPlant,
+def _chunk_program(opts: ModelOptions, vary: str | None, dtype, plant: MonospinnerPlant,
                    scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool, simulate=None):
     """The engine's Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and the
     rollouts of their vehicles (``simulate``, default :func:`cell_montecarlo`),
@@ -456,7 +181,7 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input:
     (``mc_numbers["root_key"]``) are arguments, so sweeps and grid groups that differ only in them share one
     compilation. With the native plant it is an :func:`mcdesign.cache.exported_program` (a later run skips
     tracing it)."""
-    nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
+    nominal_cells = _nominal_program(opts, vary, dtype)
     ctrl = LQGController()
 
     def montecarlo_chunk(design_numbers, mc_numbers, xy, guess, cells):
@@ -478,8 +203,8 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, estimator_input:
     program = jax.jit(montecarlo_chunk)
     if simulate is not None:
         return program
-    return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, estimator_input, plant,
-                                                                           scen, nveh, mc_dtype, per_vehicle))
+    return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, plant, scen, nveh,
+                                                                           mc_dtype, per_vehicle))
 
 
 class _FusedPrograms(NamedTuple):
@@ -499,11 +224,11 @@ class _FusedPrograms(NamedTuple):
 
 
 @functools.lru_cache(maxsize=32)
-def _fused_programs(opts: ModelOptions, vary: str | None, dtype, estimator_input: str, plant: MonospinnerPlant,
+def _fused_programs(opts: ModelOptions, vary: str | None, dtype, plant: MonospinnerPlant,
                     scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool) -> _FusedPrograms:
     """The :class:`_FusedPrograms` of one static structure (arguments as :func:`_chunk_program`'s)."""
-    nominal_cells = _nominal_program(opts, vary, dtype, estimator_input)
-    key = _static_key(opts, vary, dtype, estimator_input, plant, scen, nveh, mc_dtype, per_vehicle)
+    nominal_cells = _nominal_program(opts, vary, dtype)
+    key = _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle)
 
     def montecarlo_start(design_numbers, mc_numbers, xy, guess, cells):
         pp, cp, ok = nominal_cells(design_numbers, xy, guess)
@@ -580,7 +305,6 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nveh = mc.vehicles
     sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
-    estimator_input = str(setup.control.get("estimator_input", "true"))
     if dcfg is None:
         vary, vehicle_numbers, chosen = None, {"params": setup.params()}, np.zeros(2)
     else:
@@ -592,10 +316,9 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
                       "rate_hz": jnp.asarray(float(setup.control["rate_hz"]))}
     mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
-    nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype, estimator_input), design_numbers)
+    nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype), design_numbers)
 
-    statics = (setup.opts, vary, jnp.dtype(dtype), estimator_input, structure, scen, nveh, jnp.dtype(mc_dtype),
-               bool(per_vehicle))
+    statics = (setup.opts, vary, jnp.dtype(dtype), structure, scen, nveh, jnp.dtype(mc_dtype), bool(per_vehicle))
 
     def simulate_recorded(pp, cp, keys):
         if simulate is not None:
