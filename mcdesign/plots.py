@@ -10,11 +10,16 @@ import numpy as np
 
 from .config import ConfigError
 
-__all__ = ["new_figure", "save_figure", "cell_edges", "axis_positions", "draw_no_hover", "legend_outside", "heatmap",
-           "line_plot", "NO_HOVER_LABEL"]
+__all__ = ["new_figure", "save_figure", "cell_edges", "axis_positions", "cell_mesh", "cell_rectangles", "draw_cells",
+           "draw_no_hover", "legend_outside", "heatmap", "line_plot", "NO_HOVER_LABEL", "RASTER_CELLS"]
 
 #: The legend text of the cells without a hover solution, drawn by :func:`draw_no_hover` on every map.
 NO_HOVER_LABEL = "no hover solution"
+
+RASTER_CELLS = 10_000
+"""Maps of more cells than this are drawn as an image in vector files (``rasterized``: an SVG embeds them as one
+picture at the figure's dpi); smaller maps stay vector cells. A vector 0.001 m Fig. 6 (145,000 cells) is a 38 MB
+SVG."""
 
 
 def new_figure(ax=None, **subplots_kw):
@@ -27,15 +32,16 @@ def new_figure(ax=None, **subplots_kw):
 
 
 def save_figure(fig, stem: str | Path, *, dpi: int = 110, close: bool = True) -> list[Path]:
-    """Write ``stem``.png (at ``dpi``) and ``stem``.svg, cropped to everything drawn (no clipped label or legend);
-    close the figure unless ``close=False``."""
+    """Write ``stem``.png and ``stem``.svg, cropped to everything drawn (no clipped label or legend); close the
+    figure unless ``close=False``. ``dpi`` [1/in] is the PNG's resolution and that of the SVG's rasterized parts
+    (large maps, :data:`RASTER_CELLS`); the SVG's other parts are vector."""
     stem = Path(stem)
     paths = []
     try:
         stem.parent.mkdir(parents=True, exist_ok=True)
         for ext in ("png", "svg"):
             p = stem.with_name(f"{stem.name}.{ext}")
-            fig.savefig(p, dpi=dpi if ext == "png" else None, bbox_inches="tight", pad_inches=0.08)
+            fig.savefig(p, dpi=dpi, bbox_inches="tight", pad_inches=0.08)
             paths.append(p)
     except (IsADirectoryError, NotADirectoryError, PermissionError, FileExistsError) as e:
         raise ConfigError(str(e.filename or stem), f"cannot write the figure there ({e.strerror}); move what is "
@@ -65,21 +71,63 @@ def axis_positions(values) -> tuple[np.ndarray, list[str] | None]:
     return np.arange(v.size, dtype=float), [str(a) for a in v]
 
 
+def cell_mesh(ax, x_edges: np.ndarray, y_edges: np.ndarray, values: np.ndarray, **pcolormesh_kw):
+    """``ax.pcolormesh`` of the cell values ``values`` (ny, nx) (NaN: not drawn) between the cell boundaries
+    ``x_edges`` (nx + 1,) and ``y_edges`` (ny + 1,), rasterized in vector files when the map has more than
+    :data:`RASTER_CELLS` cells. Returns the QuadMesh (for a colour bar)."""
+    z = np.ma.masked_invalid(np.asarray(values, dtype=float))
+    return ax.pcolormesh(x_edges, y_edges, z, shading="flat", rasterized=z.size > RASTER_CELLS, **pcolormesh_kw)
+
+
+def cell_rectangles(mask: np.ndarray) -> np.ndarray:
+    """Cover the True cells of ``mask`` (ny, nx) by disjoint rectangles of cells: ``(k, 4)`` rows ``(row0,
+    row1, col0, col1)``, each the cells ``row0 <= j < row1``, ``col0 <= i < col1``. Each row's runs of
+    consecutive True cells, joined with the same run of the rows above and below; a region of ``ny`` rows needs
+    about as many rectangles as its outline has steps, not as it has cells."""
+    m = np.asarray(mask, bool)
+    if m.ndim != 2:
+        raise ValueError(f"a mask of cells is 2-D (ny, nx), got shape {m.shape}")
+    step = np.diff(np.pad(m, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+    row, col0 = np.nonzero(step == 1)
+    col1 = np.nonzero(step == -1)[1]  # the same rows, in the same order: each run's end after its start
+    if row.size == 0:
+        return np.zeros((0, 4), np.int64)
+    order = np.lexsort((row, col1, col0))  # runs of one extent together, by row
+    row, col0, col1 = row[order], col0[order], col1[order]
+    starts = np.ones(row.size, bool)  # a run that does not continue the one before it starts a rectangle
+    starts[1:] = (col0[1:] != col0[:-1]) | (col1[1:] != col1[:-1]) | (row[1:] != row[:-1] + 1)
+    first = np.flatnonzero(starts)
+    last = np.append(first[1:], row.size) - 1
+    return np.stack([row[first], row[last] + 1, col0[first], col1[first]], axis=1).astype(np.int64)
+
+
+def draw_cells(ax, x_edges: np.ndarray, y_edges: np.ndarray, mask: np.ndarray, **patch_kw):
+    """Draw the True cells of ``mask`` (ny, nx) of a map with cell boundaries ``x_edges`` (nx + 1,) and
+    ``y_edges`` (ny + 1,) as one patch (``matplotlib.patches.PathPatch`` keywords: ``facecolor``, ``hatch``,
+    ...) whose outline follows the cell boundaries exactly: a few rectangles (:func:`cell_rectangles`), so
+    a vector file stays small at any grid size. Returns the patch, or None when no cell is True."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+
+    rect = cell_rectangles(mask)
+    if rect.size == 0:
+        return None
+    xe, ye = np.asarray(x_edges, float), np.asarray(y_edges, float)
+    x0, x1, y0, y1 = xe[rect[:, 2]], xe[rect[:, 3]], ye[rect[:, 0]], ye[rect[:, 1]]
+    corners = np.stack([np.stack(c, axis=1) for c in ((x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0))], axis=1)
+    codes = np.tile([MplPath.MOVETO, MplPath.LINETO, MplPath.LINETO, MplPath.LINETO, MplPath.CLOSEPOLY], len(rect))
+    return ax.add_patch(PathPatch(MplPath(corners.reshape(-1, 2), codes), **patch_kw))
+
+
 def draw_no_hover(ax, x_edges: np.ndarray, y_edges: np.ndarray, no_hover: np.ndarray):
     """Draw the cells without a hover solution (``no_hover`` (ny, nx), True where none) hatched grey over a
-    map with cell boundaries ``x_edges`` (nx + 1,) and ``y_edges`` (ny + 1,). Every map draws them this one way;
-    returns the legend handle, or None when every cell hovers."""
-    from matplotlib import colors
+    map with cell boundaries ``x_edges`` (nx + 1,) and ``y_edges`` (ny + 1,) (:func:`draw_cells`). Every map
+    draws them this one way; returns the legend handle, or None when every cell hovers."""
     from matplotlib.patches import Patch
 
-    no = np.asarray(no_hover, bool)
-    if not no.any():
+    if draw_cells(ax, x_edges, y_edges, no_hover, facecolor="0.88", edgecolor="0.55", linewidth=0.0,
+                  hatch="////") is None:
         return None
-    grey = ax.pcolor(x_edges, y_edges, np.ma.masked_where(~no, no.astype(float)), cmap=colors.ListedColormap(["0.88"]),
-                     shading="flat")
-    grey.set_hatch("////")
-    grey.set_edgecolor("0.55")
-    grey.set_linewidth(0.0)
     return Patch(facecolor="0.88", hatch="////", edgecolor="0.3", label=NO_HOVER_LABEL)
 
 
@@ -165,8 +213,8 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
     for a, i in zip(axes, facets):
         sel = (lambda t: t) if i is None else (lambda t, i=i: t.isel({facet: i}))
         z = _values(ds, sel(da).transpose(y, x), var)
-        mesh = a.pcolormesh(xe, ye, np.ma.masked_invalid(z), vmin=lo, vmax=hi if hi > lo else lo + 1,
-                            cmap="magma_r" if "fail" in var else "viridis", shading="flat")
+        mesh = cell_mesh(a, xe, ye, z, vmin=lo, vmax=hi if hi > lo else lo + 1,
+                         cmap="magma_r" if "fail" in var else "viridis")
         if hover is not None:
             h = draw_no_hover(a, xe, ye, ~np.asarray(sel(hover).transpose(y, x).values, bool))
             if h is not None and not handles:

@@ -519,12 +519,9 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
     if cells.size == 0:
         return {}
     chunk = padded_chunk_size(max(1, min(stage.chunk_size, cells.size)))
-    have = {}
-    for rec in store.load_stage(stage.name):
-        for j, c in enumerate(rec["_cells"]):
-            have[int(c)] = (rec, j)
+    held, _ = _checkpointed_rows(store.load_stage(stage.name))
     _barrier(f"stage-{stage.name}-listed")
-    todo_cells = np.array([c for c in cells if int(c) not in have], dtype=np.int64)
+    todo_cells = cells[~np.isin(cells, held)]
     if todo_cells.size < cells.size:
         _log(f"{stage.name}: resuming, {cells.size - todo_cells.size}/{cells.size} cells already done")
     n_chunks = int(np.ceil(todo_cells.size / chunk))
@@ -541,8 +538,9 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
             bar.update(size * fraction - shown[0])
             shown[0] = max(shown[0], size * fraction)
 
-        res = _evaluate(stage.compute, pad_rows(part, chunk), done, report)
-        store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
+        res = jax.device_get(_evaluate(stage.compute, pad_rows(part, chunk), done, report))  # one transfer
+        with timer.section("checkpoint"):
+            store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
         report(1.0)
     bar.close()
     _barrier(f"stage-{stage.name}")
@@ -563,19 +561,32 @@ def _evaluate(compute, cells: np.ndarray, done: Arrays, report: Callable[[float]
         report(min(1.0, float(fraction)))
 
 
+def _checkpointed_rows(records: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """``(cells, rows)``: the distinct global cells that ``records`` (checkpoints, in load order) hold, sorted,
+    and for each the row of the records' concatenation that holds it (the last record holding a cell wins)."""
+    if not records:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    held = np.concatenate([np.asarray(r["_cells"], np.int64) for r in records])
+    last_first, first_of_reversed = np.unique(held[::-1], return_index=True)
+    return last_first, held.size - 1 - first_of_reversed
+
+
 def _gather(stage, grid, cells, store) -> dict:
-    have = {}
-    for rec in store.load_stage(stage.name):
-        for j, c in enumerate(rec["_cells"]):
-            have[int(c)] = (rec, j)
-    missing = [int(c) for c in cells if int(c) not in have]
-    if missing:
-        raise RuntimeError(f"stage {stage.name}: {len(missing)} cells have no checkpoint after the stage "
-                           f"(first: {missing[0]})")
-    first_rec = have[int(cells[0])][0]
+    """The per-cell arrays of ``stage`` over the grid, from its checkpoints: ``cells`` (the stage's) in place,
+    the other cells filled (a limited stage) or zero (a block's stage, overwritten by the other blocks).
+    Vectorized: one concatenation and one take per output, whatever the number of cells."""
+    records = store.load_stage(stage.name)
+    held, rows = _checkpointed_rows(records)
+    where = np.minimum(np.searchsorted(held, cells), max(held.size - 1, 0))
+    found = held[where] == cells if held.size else np.zeros(cells.size, bool)
+    if not found.all():
+        missing = cells[~found]
+        raise RuntimeError(f"stage {stage.name}: {missing.size} cells have no checkpoint after the stage "
+                           f"(first: {int(missing[0])})")
+    take = rows[where]
     out = {}
-    for k in (k for k in first_rec if not k.startswith("_")):
-        got = np.stack([have[int(c)][0][k][have[int(c)][1]] for c in cells])
+    for k in (k for k in records[0] if not k.startswith("_")):
+        got = np.concatenate([r[k] for r in records])[take] if len(records) > 1 else records[0][k][take]
         if cells.size == grid.n and stage.select is None:
             out[k] = got
             continue

@@ -43,13 +43,18 @@ def _union_length(intervals: list[tuple[float, float]]) -> float:
 jax.monitoring.register_event_duration_secs_listener(_on_event)
 
 
-def process_age_s() -> float:
-    """Seconds since this process started (Linux; NaN elsewhere): startup and imports before ``main``."""
+def process_age_s(pid: int | str = "self") -> float:
+    """Seconds since the process ``pid`` (default: this one) started: for this process, its startup and imports
+    before ``main``. Linux: the start time in ``/proc/PID/stat`` (field 22, clock ticks since boot) against
+    ``/proc/uptime``, 10 ms resolution (the ctime of ``/proc/PID`` is not the start: it is set when the entry is
+    first looked up). NaN where they cannot be read."""
     try:
-        start = Path(f"/proc/{os.getpid()}").stat().st_ctime
-    except OSError:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22 of stat(5); fields[0] is field 3
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
         return float("nan")
-    return max(0.0, time.time() - start)
+    return max(0.0, uptime - started)
 
 
 def device_peak_bytes() -> int | None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..binomial import clopper_pearson
-from ..plots import cell_edges, draw_no_hover, legend_outside, new_figure, save_figure
+from ..plots import cell_edges, cell_mesh, draw_cells, draw_no_hover, legend_outside, new_figure, save_figure
 
 __all__ = ["plot_results", "saturation_map", "failure_map", "interval_width_map", "failure_interval", "chosen_cell",
            "plot_time_history"]
@@ -51,17 +51,15 @@ def _subtitle(ds) -> str:
 
 def _decorate(ax, ds, hover, extra_masks=()):
     """No-hover cells by :func:`mcdesign.plots.draw_no_hover`, further masks ``(mask, colour, label)`` drawn
-    flat, the chosen cell marked, axes labelled in the design frame, the legend below the map."""
-    from matplotlib import colors
+    flat (:func:`mcdesign.plots.draw_cells`), the chosen cell marked, axes labelled in the design frame, the
+    legend below the map."""
     from matplotlib.patches import Patch, Rectangle
 
     x, y = ds["x"].values, ds["y"].values
     xe, ye = cell_edges(x), cell_edges(y)
     handles = [h for h in [draw_no_hover(ax, xe, ye, ~hover)] if h is not None]
     for mask, colour, label in extra_masks:
-        if mask.any():
-            ax.pcolormesh(xe, ye, np.ma.masked_where(~mask, mask.astype(float)),
-                          cmap=colors.ListedColormap([colour]), shading="flat")
+        if draw_cells(ax, xe, ye, mask, facecolor=colour, linewidth=0.0) is not None:
             handles.append(Patch(facecolor=colour, edgecolor="0.3", label=label))
     cell = chosen_cell(ds)
     if cell is not None:
@@ -92,8 +90,8 @@ def saturation_map(ds, ax=None):
     lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (-10.0, 0.0)
     if hi - lo < 1e-9:
         lo, hi = lo - 0.5, hi + 0.5
-    m = ax.pcolormesh(cell_edges(ds["x"].values), cell_edges(ds["y"].values), np.ma.masked_invalid(z),
-                      cmap="viridis", norm=colors.Normalize(lo, hi), shading="flat")
+    m = cell_mesh(ax, cell_edges(ds["x"].values), cell_edges(ds["y"].values), z, cmap="viridis",
+                  norm=colors.Normalize(lo, hi))
     cb = fig.colorbar(m, ax=ax, shrink=0.9)
     cb.set_label("P(f_bar + u_true > f_max) per control step")
     if hi - lo >= 2:  # whole decades
@@ -129,8 +127,7 @@ def failure_map(ds, ax=None):
     levels = np.arange(-0.5, nveh + 1.0, max(1, int(np.ceil((nveh + 1) / 64))))  # integer bins
     cmap = matplotlib.colormaps["magma_r"]
     norm = colors.BoundaryNorm(levels, cmap.N)
-    m = ax.pcolormesh(cell_edges(ds["x"].values), cell_edges(ds["y"].values), np.ma.masked_invalid(z), cmap=cmap,
-                      norm=norm, shading="flat")
+    m = cell_mesh(ax, cell_edges(ds["x"].values), cell_edges(ds["y"].values), z, cmap=cmap, norm=norm)
     ticks = [t for t in ticker.MaxNLocator(nbins=8, integer=True).tick_values(0, nveh) if 0 <= t <= nveh]
     cb = fig.colorbar(m, ax=ax, shrink=0.9, ticks=ticks)
     cb.set_label(f"failures of {nveh} vehicles (final distance > {mc.get('failure_distance', 5.0):g} m)")
@@ -164,9 +161,8 @@ def interval_width_map(ds, ax=None):
     hover = np.asarray(ds["hover_ok"].values, bool)
     width = np.where(hover, upper - lower, np.nan)
     skipped = hover & ~np.isfinite(width)
-    m = ax.pcolormesh(cell_edges(ds["x"].values), cell_edges(ds["y"].values), np.ma.masked_invalid(width),
-                      cmap="cividis", vmin=0.0, vmax=float(np.nanmax(width)) if np.isfinite(width).any() else 1.0,
-                      shading="flat")
+    m = cell_mesh(ax, cell_edges(ds["x"].values), cell_edges(ds["y"].values), width, cmap="cividis", vmin=0.0,
+                  vmax=float(np.nanmax(width)) if np.isfinite(width).any() else 1.0)
     cb = fig.colorbar(m, ax=ax, shrink=0.9)
     cb.set_label("width of the 95 % Clopper-Pearson interval of the failure fraction")
     _decorate(ax, ds, hover, [(skipped, "#7fb3d5", "no Monte Carlo (linear model not controllable)")])
