@@ -25,10 +25,8 @@ Parts, each printed as a table:
 * ``parts``: in this process, from the run's ``results.nc``: building the provenance, writing the results
   (:func:`mcdesign.results.write_dataset`), and each figure drawn and saved as PNG and as SVG (seconds, bytes);
 * ``transfers`` (``fig7`` only, whose stages are the ``fig6`` ones plus the Monte Carlo): the sweep run in this
-  process with every device-to-host fetch of a ``jax.Array`` counted per timer section: ``fetched`` values
-  (``np.asarray`` of an array), of which ``blocking`` were not started before by ``copy_to_host_async``
-  (``jax.device_get`` starts them all, then waits once). Counted by wrapping two ``jax.Array`` methods, a
-  measurement device only.
+  process with its device-to-host transfers counted per timer section (:func:`count_transfers`): on a CPU
+  they cost nothing, on a GPU each ``np.asarray`` of a device array waits for one copy.
 
 ``--reuse`` skips a case's ``run`` when ``RUNS/CASE/results.nc`` exists (e.g. a run of the tree before a change:
 the checkpoints and results do not depend on the code that this script measures, only on the config and the
@@ -164,23 +162,24 @@ def measure_parts(results: Path, scratch: Path) -> dict[str, tuple[float, int | 
 
 
 def count_transfers(config: str, overrides: list[str], out: Path) -> dict[str, dict[str, int]]:
-    """``{section: {"fetched", "blocking"}}``: device-to-host fetches of ``jax.Array`` values per timer section
-    of a sweep run in this process (see the module docstring)."""
-    from jax._src import array as jax_array
+    """``{section: {"asarray", "device_get", "arrays"}}``: the device-to-host transfers of a sweep run in this
+    process, per innermost timer section: ``np.asarray`` calls on a ``jax.Array`` (one waiting transfer each),
+    ``jax.device_get`` calls on trees holding ``jax.Array`` leaves (their copies all start, then one wait) and
+    the arrays fetched by either. Counted by wrapping ``numpy.asarray`` and ``jax.device_get`` for the run (the
+    modules call them as attributes; numpy's own C code is not affected): a measurement device only."""
+    import jax
+    import numpy
 
-    from mcdesign import api, timing
+    from mcdesign import api
     from mcdesign.timing import Timer
 
-    impl = jax_array.ArrayImpl
     counts: dict[str, dict[str, int]] = {}
-    started: set[int] = set()
-    timer = Timer()
     names: list[str] = []
+    original_section, original_asarray, original_get = Timer.section, numpy.asarray, jax.device_get
 
-    def section_name() -> str:
-        return names[-1] if names else "(outside sections)"
-
-    original_section = Timer.section
+    def entry() -> dict[str, int]:
+        return counts.setdefault(names[-1] if names else "(outside sections)",
+                                 {"asarray": 0, "device_get": 0, "arrays": 0})
 
     class Named:
         def __init__(self, inner, name):
@@ -197,31 +196,27 @@ def count_transfers(config: str, overrides: list[str], out: Path) -> dict[str, d
     def section(self, name):
         return Named(original_section(self, name), name)
 
-    value_prop = impl._value
-    copy_async = impl.copy_to_host_async
+    def asarray(a, *args, **kw):
+        if isinstance(a, jax.Array):
+            c = entry()
+            c["asarray"] += 1
+            c["arrays"] += 1
+        return original_asarray(a, *args, **kw)
 
-    def counted_value(self):
-        if self._npy_value is None:
-            c = counts.setdefault(section_name(), {"fetched": 0, "blocking": 0})
-            c["fetched"] += 1
-            c["blocking"] += id(self) not in started
-            started.discard(id(self))
-        return value_prop.fget(self)
+    def device_get(tree):
+        n = sum(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(tree))
+        if n:
+            c = entry()
+            c["device_get"] += 1
+            c["arrays"] += n
+        return original_get(tree)
 
-    def counted_copy(self):
-        if self._npy_value is None:
-            started.add(id(self))
-        return copy_async(self)
-
-    impl._value = property(counted_value)
-    impl.copy_to_host_async = counted_copy
-    Timer.section = section
+    Timer.section, numpy.asarray, jax.device_get = section, asarray, device_get
     try:
         shutil.rmtree(out, ignore_errors=True)
-        api.sweep(str(REPO / config), out=out, overrides=overrides, timer=timer, progress=False)
+        api.sweep(str(REPO / config), out=out, overrides=overrides, timer=Timer(), progress=False)
     finally:
-        impl._value, impl.copy_to_host_async, Timer.section = value_prop, copy_async, original_section
-    del timing
+        Timer.section, numpy.asarray, jax.device_get = original_section, original_asarray, original_get
     return counts
 
 
@@ -288,8 +283,9 @@ def main(argv=None) -> int:
             counts = count_transfers(config, overrides, args.runs / f"{case}_transfers")
             rep["transfers"] = counts
             print(f"## {case}: device-to-host fetches per section (in process)\n")
-            print(_fmt_table(["section", "fetched", "blocking"],
-                             [[k, v["fetched"], v["blocking"]] for k, v in counts.items()]) + "\n", flush=True)
+            print(_fmt_table(["section", "np.asarray of a jax.Array", "jax.device_get", "arrays fetched"],
+                             [[k, v["asarray"], v["device_get"], v["arrays"]] for k, v in counts.items()]) + "\n",
+                  flush=True)
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
     return 0

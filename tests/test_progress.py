@@ -1,7 +1,8 @@
 """Progress reports (mcdesign.logs.Progress and the sweep driver): lines off a terminal at every tenth of the
 work, including inside the one chunk of a fused Monte Carlo; a time left measured after the first update, so
 that compilation does not inflate it (checked against the arithmetic of a fake clock); no warning when the
-package is imported in a notebook kernel without ipywidgets; nothing shown with ``progress=False``."""
+package is imported in a notebook kernel without ipywidgets; nothing shown with ``progress=False``; the age of a
+process (the ``startup`` of a sweep's wall-time table) against the clock of the process that started it."""
 
 from __future__ import annotations
 
@@ -10,11 +11,13 @@ import logging
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
 from mcdesign.config import load_yaml
 from mcdesign.logs import Progress, logger
+from mcdesign.timing import process_age_s
 from tests.conftest import REPO, run_sweep
 
 SMOKE = REPO / "tests" / "configs" / "smoke_mc.yaml"
@@ -128,3 +131,19 @@ def test_import_in_a_notebook_without_ipywidgets_does_not_warn():
     assert r.returncode == 0, r.stderr[-3000:]
     assert "Warning" not in r.stderr, r.stderr
     assert "mcdesign: work: 2/2 cells (100 %)" in r.stderr
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process start times are read from /proc")
+def test_process_age_is_the_time_since_it_started():
+    """A child process looked up first 1.2 s after it started (as ``startup`` is read after a sweep's imports)
+    is 1.2 s old by this process's clock, give or take the 10 ms ticks and the start of the child itself."""
+    t0 = time.perf_counter()
+    child = subprocess.Popen(["sleep", "30"])
+    try:
+        time.sleep(1.2)
+        age, elapsed = process_age_s(child.pid), time.perf_counter() - t0
+    finally:
+        child.kill()
+        child.wait()
+    assert elapsed - 0.3 <= age <= elapsed + 0.05, (age, elapsed)
+    assert process_age_s() > 0.0

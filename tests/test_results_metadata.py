@@ -3,7 +3,8 @@ coordinate, checked by the IOOS compliance-checker; cells without a Monte Carlo 
 xarray's reductions are right; decimal grid coordinates; provenance (commit, package versions, the command or
 API call), a plain ``xarray.open_dataset``; the Clopper-Pearson interval of the failure fraction;
 per-vehicle outcomes (``--per-vehicle``); file permissions and stale temporaries; one-line errors for missing
-and corrupt results."""
+and corrupt results; the driver's gather over many cells; maps of many cells drawn as an image in the SVG, with
+the no-hover cells as a hatched region whose outline is the cells' boundaries."""
 
 from __future__ import annotations
 
@@ -233,21 +234,26 @@ def test_plot_without_results_and_with_a_corrupt_file(tmp_path):
 
 
 class _CountingStudy:
-    """A study of plain numpy stages over 6 cells (no JAX program): ``parity`` on every cell, a ``count``
-    (integer) on the even cells only, and ``code`` (integer) from two stages of blocks [0, 4) and [4, 6)."""
+    """A study of plain numpy stages over ``n`` cells (default 6; no JAX program) in chunks of ``chunk``:
+    ``parity`` on every cell, a ``count`` (integer) on the even cells only, and ``code`` (integer) from two
+    stages of blocks [0, 2n/3) and [2n/3, n)."""
 
-    model, config, seed = "toy", {"toy": 1}, 0
+    model, seed = "toy", 0
+
+    def __init__(self, n: int = 6, chunk: int = 4):
+        self.n, self.chunk, self.config = n, chunk, {"toy": n}
 
     def axes(self):
-        return [Axis("i", np.arange(6), {"long_name": "cell", "units": "1"})]
+        return [Axis("i", np.arange(self.n), {"long_name": "cell", "units": "1"})]
 
     def stages(self, grid):
         ints = lambda cells, k: (np.asarray(cells) * k).astype(np.int32)  # noqa: E731
-        return [Stage("parity", "parity", 4, lambda cells, done: {"even": np.asarray(cells) % 2 == 0}),
-                Stage("count", "count", 4, lambda cells, done: {"count": ints(cells, 10), "seen": cells >= 0},
+        split, c = 2 * self.n // 3, self.chunk
+        return [Stage("parity", "parity", c, lambda cells, done: {"even": np.asarray(cells) % 2 == 0}),
+                Stage("count", "count", c, lambda cells, done: {"count": ints(cells, 10), "seen": cells >= 0},
                       select=lambda done: np.flatnonzero(done["even"])),
-                Stage("code_a", "code", 4, lambda cells, done: {"code": ints(cells, 1)}, block=(0, 4)),
-                Stage("code_b", "code", 4, lambda cells, done: {"code": ints(cells, -1)}, block=(4, 6))]
+                Stage("code_a", "code", c, lambda cells, done: {"code": ints(cells, 1)}, block=(0, split)),
+                Stage("code_b", "code", c, lambda cells, done: {"code": ints(cells, -1)}, block=(split, self.n))]
 
     def to_dataset(self, grid, results):
         return xr.Dataset({k: ("i", v) for k, v in results.items()}, coords=grid.coords())
@@ -269,3 +275,68 @@ def test_cells_a_stage_skips_are_missing_values():
     assert float(ds["count"].mean()) == 20.0 and float(ds["count"].sum()) == 60.0
     assert ds["seen"].values.tolist() == [True, False, True, False, True, False]
     assert ds["code"].dtype == np.int32 and ds["code"].values.tolist() == [0, 1, 2, 3, -4, -5]
+
+
+def test_a_large_grid_is_gathered_cell_by_cell_in_place(tmp_path):
+    """200,001 cells in uneven chunks, checkpointed to disk, then resumed with another chunk size after some
+    checkpoints are lost: every output equals its formula of the cell index (a plain numpy expression), the
+    limited stage's cells filled, the blocks joined."""
+    n = 200_001
+    i = np.arange(n)
+    expect = {"even": i % 2 == 0, "count": np.where(i % 2 == 0, 10.0 * i, np.nan), "seen": i % 2 == 0,
+              "code": np.where(i < 2 * n // 3, i, -i).astype(np.int32)}
+    run_sweep(_CountingStudy(n, chunk=30_011), tmp_path, progress=False)
+    for ck in sorted((tmp_path / "checkpoints").glob("*_c*.npz"))[::3]:
+        ck.unlink()
+    ds = run_sweep(_CountingStudy(n, chunk=47_000), tmp_path, progress=False)
+    for k, v in expect.items():
+        assert ds[k].dtype == v.dtype, k
+        np.testing.assert_array_equal(ds[k].values, v, err_msg=k)
+
+
+def _map_dataset(nx: int, ny: int) -> xr.Dataset:
+    """A Fig. 6-like results Dataset of ``ny x nx`` cells over the design frame: no hover outside an ellipse
+    and in a notch, ``log10_p_sat`` a smooth field."""
+    x, y = np.linspace(-0.44, -0.08, nx), np.linspace(-0.24, 0.16, ny)
+    xx, yy = np.meshgrid(x, y)
+    hover = (((xx + 0.26) / 0.2) ** 2 + ((yy + 0.04) / 0.22) ** 2 < 1.0) & ~((xx > -0.2) & (yy > 0.05))
+    attrs = {"units": "m", "long_name": "electronics x (design frame)"}
+    return xr.Dataset({"hover_ok": (("y", "x"), hover),
+                       "log10_p_sat": (("y", "x"), np.where(hover, -7.0 + 3.0 * (xx + 0.44), np.nan))},
+                      coords={"x": ("x", x, attrs), "y": ("y", y, {**attrs, "long_name": "electronics y"})},
+                      attrs={"control_rate_hz": 1000.0, "chosen_x": -0.32, "chosen_y": -0.03})
+
+
+@pytest.mark.parametrize("nx,ny", [(9, 7), (151, 121)], ids=["vector", "image"])
+def test_maps_svg_size_and_no_hover_region(tmp_path, nx, ny):
+    """A map of more than ``RASTER_CELLS`` cells is an image in the SVG (a fifth of the size of the same map as
+    18,000 vector cells), a small one stays vector cells; in both, the hatched grey no-hover patch contains
+    the centre of every no-hover cell and of no other cell, and has its legend entry."""
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.patches import PathPatch
+
+    from mcdesign.monospinner.plots import saturation_map
+    from mcdesign.plots import NO_HOVER_LABEL, RASTER_CELLS, save_figure
+
+    ds = _map_dataset(nx, ny)
+    fig = saturation_map(ds)
+    ax = fig.axes[0]
+    (patch,) = [p for p in ax.patches if isinstance(p, PathPatch)]
+    assert patch.get_hatch() == "////"
+    xx, yy = np.meshgrid(ds["x"].values, ds["y"].values)
+    inside = patch.get_path().contains_points(np.column_stack([xx.ravel(), yy.ravel()])).reshape(xx.shape)
+    np.testing.assert_array_equal(inside, ~ds["hover_ok"].values)
+    assert NO_HOVER_LABEL in [t.get_text() for t in ax.get_legend().get_texts()]
+    (mesh,) = ax.collections
+    assert mesh.get_rasterized() == (nx * ny > RASTER_CELLS)
+    if mesh.get_rasterized():
+        fig.savefig(tmp_path / "image.svg", dpi=150)
+        mesh.set_rasterized(False)
+        fig.savefig(tmp_path / "vector.svg", dpi=150)
+        image, vector = (tmp_path / "image.svg").stat().st_size, (tmp_path / "vector.svg").stat().st_size
+        assert image < vector / 5, (image, vector)
+    save_figure(fig, tmp_path / "map", dpi=150)
+    assert (tmp_path / "map.svg").stat().st_size > 0

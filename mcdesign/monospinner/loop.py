@@ -552,7 +552,7 @@ def _fused_chunk(programs: _FusedPrograms, design_numbers, mc_numbers, n_steps: 
             yield pending[1] / n_steps
         pending = (run, int(stop))
     result = {**programs.finish(run), **out["draws"]}
-    result = jax.tree.map(np.asarray, result)
+    result = jax.device_get(result)  # one transfer of every array
     yield 1.0
     return result
 
@@ -616,7 +616,7 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
         program = _chunk_program(*statics, simulate)
 
         def compute(cells, done):
-            return jax.tree.map(np.asarray, program(design_numbers, mc_numbers, *chunk_arguments(cells, done)))
+            return jax.device_get(program(design_numbers, mc_numbers, *chunk_arguments(cells, done)))
 
     def select(done):
         return np.flatnonzero(done["hover_ok"] & done["controllable"])

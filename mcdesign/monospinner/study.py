@@ -282,7 +282,7 @@ class MonospinnerStudy:
         if scfg.hover_continuation and not self.explicit:
             f1 = hover_cells_fn(setup, vary, z, dtype)
             stages.append(Stage("hover1", "hover (pass 1)", chunk,
-                                lambda cells, done: jax.tree.map(np.asarray, f1(shard(jnp.asarray(xy_all[cells], dtype))))))
+                                lambda cells, done: jax.device_get(f1(shard(jnp.asarray(xy_all[cells], dtype))))))
         nb = neighbours(grid.shape if not self.explicit else (1, 1))
         f2 = design_cells_fn(setup, vary, z, dtype,
                              setup.noise if "saturation" in scfg.metrics else None)
@@ -294,7 +294,7 @@ class MonospinnerStudy:
                 g = np.where((nb[cells] >= 0)[..., None] & ok1[n][..., None], done["omega_BE_B"][n], np.nan)
             else:
                 g = np.full((cells.size, 1, 3), np.nan)
-            r = jax.tree.map(np.asarray, f2(*shard((jnp.asarray(xy_all[cells], dtype), jnp.asarray(g, dtype)))))
+            r = jax.device_get(f2(*shard((jnp.asarray(xy_all[cells], dtype), jnp.asarray(g, dtype)))))
             return self._precision_fallback(r, f64, xy_all[cells], g)
 
         # float32 designs whose Riccati, Lyapunov or controllability test did not converge are evaluated
@@ -330,7 +330,7 @@ class MonospinnerStudy:
             bad = r["hover_ok"] & ~good
             if bad.any():
                 with float64_mode():
-                    r64 = jax.tree.map(np.asarray, f64(*shard((jnp.asarray(xy, jnp.float64),
+                    r64 = jax.device_get(f64(*shard((jnp.asarray(xy, jnp.float64),
                                                                 jnp.asarray(guesses, jnp.float64)))))
                 for k, v in r.items():
                     mask = bad.reshape(bad.shape + (1,) * (v.ndim - 1))
