@@ -307,10 +307,10 @@ def _map_dataset(nx: int, ny: int) -> xr.Dataset:
                       attrs={"control_rate_hz": 1000.0, "chosen_x": -0.32, "chosen_y": -0.03})
 
 
-@pytest.mark.parametrize("nx,ny", [(9, 7), (151, 121)], ids=["vector", "image"])
+@pytest.mark.parametrize("nx,ny", [(9, 7), (103, 99)], ids=["vector", "image"])
 def test_maps_svg_size_and_no_hover_region(tmp_path, nx, ny):
     """A map of more than ``RASTER_CELLS`` cells is an image in the SVG (a fifth of the size of the same map as
-    18,000 vector cells), a small one stays vector cells; in both, the hatched grey no-hover patch contains
+    10,197 vector cells), a small one stays vector cells; in both, the hatched grey no-hover patch contains
     the centre of every no-hover cell and of no other cell, and has its legend entry."""
     pytest.importorskip("matplotlib")
     import matplotlib
@@ -338,5 +338,5 @@ def test_maps_svg_size_and_no_hover_region(tmp_path, nx, ny):
         fig.savefig(tmp_path / "vector.svg", dpi=150)
         image, vector = (tmp_path / "image.svg").stat().st_size, (tmp_path / "vector.svg").stat().st_size
         assert image < vector / 5, (image, vector)
-    save_figure(fig, tmp_path / "map", dpi=150)
-    assert (tmp_path / "map.svg").stat().st_size > 0
+    else:
+        assert [p.name for p in save_figure(fig, tmp_path / "map", dpi=150)] == ["map.png", "map.svg"]
