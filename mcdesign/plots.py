@@ -34,18 +34,32 @@ def new_figure(ax=None, **subplots_kw):
 def save_figure(fig, stem: str | Path, *, dpi: int = 110, close: bool = True) -> list[Path]:
     """Write ``stem``.png and ``stem``.svg, cropped to everything drawn (no clipped label or legend); close the
     figure unless ``close=False``. ``dpi`` [1/in] is the PNG's resolution and that of the SVG's rasterized parts
-    (large maps, :data:`RASTER_CELLS`); the SVG's other parts are vector."""
+    (large maps, :data:`RASTER_CELLS`); the SVG's other parts are vector.
+
+    The figure's layout (its layout engine, e.g. constrained) and the crop box are computed once, in one draw
+    without rendering, and both files are rendered from them: three draws instead of the four of two
+    ``savefig(bbox_inches="tight")`` calls, each of which lays the figure out again."""
     stem = Path(stem)
     paths = []
+    engine, screen_dpi = fig.get_layout_engine(), fig.dpi
     try:
         stem.parent.mkdir(parents=True, exist_ok=True)
+        fig.set_dpi(dpi)  # text extents, hence layout and crop box, at the resolution of the files
+        fig.draw_without_rendering()  # the layout engine places the axes, colour bars and legends
+        box = fig.get_tightbbox(fig.canvas.get_renderer()).padded(0.08)
+        if engine is not None:
+            fig.set_layout_engine("none")  # keep that layout for both files
         for ext in ("png", "svg"):
             p = stem.with_name(f"{stem.name}.{ext}")
-            fig.savefig(p, dpi=dpi, bbox_inches="tight", pad_inches=0.08)
+            fig.savefig(p, dpi=dpi, bbox_inches=box)
             paths.append(p)
     except (IsADirectoryError, NotADirectoryError, PermissionError, FileExistsError) as e:
         raise ConfigError(str(e.filename or stem), f"cannot write the figure there ({e.strerror}); move what is "
                           f"in the way, or write elsewhere") from None
+    finally:
+        fig.set_dpi(screen_dpi)
+        if engine is not None and not close:
+            fig.set_layout_engine(engine)
     if close:
         import matplotlib.pyplot as plt
 
