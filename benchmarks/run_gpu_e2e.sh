@@ -12,8 +12,9 @@
 #      achieved and theoretical occupancy, registers per thread, local-memory traffic (spills), the top
 #      issue-stall reasons; the report and its CSV pages in $OUT.
 # usage (repo root, device machine, wheels carried in .whl): bash benchmarks/run_gpu_e2e.sh    logs: $OUT/
-# DEADLINE (s, default 510) bounds the whole; PY (default python3); DRY=1 runs tiny sizes (e.g. JAX_PLATFORMS=cpu)
-# to check the script itself.
+# DEADLINE (s, default 510) bounds the whole (a part gets SIGTERM at its limit, SIGKILL 15 s later: a compile does
+# not stop on SIGTERM); PY (default python3); DRY=1 runs tiny sizes to check the script itself, e.g.
+# DRY=1 JAX_PLATFORMS=cpu LIMIT_SCALE=4 DEADLINE=2000 (LIMIT_SCALE multiplies every part's limit).
 set -u
 source benchmarks/device_env.sh || exit 1
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -27,7 +28,7 @@ note() { echo "$*" | tee -a "$OUT/summary.txt"; }
 left() { echo $((DEADLINE - ($(date +%s) - T0))); }
 # limit NAME SECONDS: the part's timeout, cut to the time left before the deadline; 0 (skip) under 20 s left
 limit() {
-  local want=$2 rest; rest=$(left)
+  local want=$(($2 * ${LIMIT_SCALE:-1})) rest; rest=$(left)
   if [ "$rest" -lt 20 ]; then echo "$1: SKIPPED (deadline: ${rest}s left)" | tee -a "$OUT/summary.txt" >&2; echo 0; return; fi
   [ "$want" -gt "$rest" ] && want=$rest
   echo "$want"
@@ -44,7 +45,7 @@ sweep() {
   local lim; lim=$(limit "$name" "$want"); [ "$lim" -eq 0 ] && return
   rm -rf "$RUNS/$name"
   local t0; t0=$(date +%s.%N)
-  XDG_CACHE_HOME="$CACHES/$cache" timeout "$lim" "$PY" -m mcdesign -v sweep "configs/$cfg.yaml" --out "$RUNS/$name" \
+  XDG_CACHE_HOME="$CACHES/$cache" timeout -k 15 "$lim" "$PY" -m mcdesign -v sweep "configs/$cfg.yaml" --out "$RUNS/$name" \
     "$@" > "$OUT/$name.log" 2>&1
   local rc=$? t1; t1=$(date +%s.%N)
   "$PY" - "$RUNS/$name" "$name" "$rc" "$t0" "$t1" "$lim" <<'PY' 2>&1 | tee -a "$OUT/summary.txt"
@@ -66,9 +67,10 @@ except Exception as e:  # noqa: BLE001
     stages, extra = f"no results ({type(e).__name__}: {e})", ""
 print(f"{name:18} {status} (limit {lim}s) wall={float(t1) - float(t0):6.1f}s {stages}{extra}", flush=True)
 PY
-  # the stage table the CLI prints at its end (write and plot included, which results.nc cannot hold)
-  sed -n '/wall time by stage/,$p' "$OUT/$name.log" | grep -E "^\s+\S+\s+[0-9.]+\s+[0-9.]+\s*$" \
-    | sed "s/^/    $name /" >> "$OUT/summary.txt"
+  # from the stage table the CLI prints at its end: the write and the figures, which results.nc cannot hold
+  sed -n '/wall time by stage/,$p' "$OUT/$name.log" | grep -E "^\s+(write|plot)\s+[0-9.]+\s+[0-9.]+\s*$" \
+    | awk -v n="$name" '{printf "%s%s=%ss", (NR == 1 ? "    " n " " : " "), $1, $2} END {if (NR) print ""}' \
+    | tee -a "$OUT/summary.txt"
 }
 
 if [ "${DRY:-0}" = 1 ]; then  # the script's own check: tiny grids and Monte Carlo
@@ -103,7 +105,7 @@ note "=== 3. kernel rates, new beside the baseline ($(date -u +%T))"
 export JAX_COMPILATION_CACHE_DIR="$CACHES/kernel"   # empty: first_s is the cold compile
 lim=$(limit kernel 170)
 if [ "$lim" -gt 0 ]; then
-  timeout "$lim" "$PY" benchmarks/bench_fused.py --variants new:f32:64:2:reload base:f32:64:2 new:f64:64:2:reload \
+  timeout -k 15 "$lim" "$PY" benchmarks/bench_fused.py --variants new:f32:64:2:reload base:f32:64:2 new:f64:64:2:reload \
     base:f64:64:2 "${KERNEL[@]}" --json "$OUT/kernel.json" > "$OUT/kernel.log" 2>&1
   note "kernel bench rc=$? (limit ${lim}s)"
   "$PY" - "$OUT/kernel.json" <<'PY' 2>&1 | tee -a "$OUT/summary.txt"
@@ -119,13 +121,14 @@ for r in d.get("rows", []):
     else:
         print(f"kernel {r['variant']:22} first_s={r['first_s']:.1f} run_s={r['run_s']:.4f} rate={r['rate']:.3e}")
 PY
+  grep -h "FAILED" "$OUT/kernel.log" | cut -c1-160 | sed 's/^/kernel log: /' | tee -a "$OUT/summary.txt"
 fi
 
 note "=== 4. Nsight Compute, one launch of the new kernel ($(date -u +%T))"
 lim=$(limit ncu 100)
 if [ "$lim" -gt 0 ] && command -v ncu > /dev/null; then
   # the Triton kernel is named after its Python function (_kernel); ^ keeps library kernels (..._kernel) out
-  timeout "$lim" ncu --target-processes all --kernel-name-base function --kernel-name "regex:^_kernel" \
+  timeout -k 15 "$lim" ncu --target-processes all --kernel-name-base function --kernel-name "regex:^_kernel" \
     --launch-count 1 --section LaunchStats --section Occupancy --section WarpStateStats --section SpeedOfLight \
     --section SchedulerStats --section MemoryWorkloadAnalysis_Tables -f -o "$OUT/ncu_kernel" \
     "$PY" benchmarks/bench_fused.py --variants new:f32:64:2:reload "${NCU_ARGS[@]}" > "$OUT/ncu.log" 2>&1

@@ -10,7 +10,7 @@ import numpy as np
 
 from .config import ConfigError
 
-__all__ = ["new_figure", "save_figure", "cell_edges", "axis_positions", "cell_mesh", "cell_rectangles", "draw_cells",
+__all__ = ["preload", "new_figure", "save_figure", "cell_edges", "axis_positions", "cell_mesh", "cell_rectangles", "draw_cells",
            "draw_no_hover", "legend_outside", "heatmap", "line_plot", "NO_HOVER_LABEL", "RASTER_CELLS"]
 
 #: The legend text of the cells without a hover solution, drawn by :func:`draw_no_hover` on every map.
@@ -20,6 +20,22 @@ RASTER_CELLS = 10_000
 """Maps of more cells than this are drawn as an image in vector files (``rasterized``: an SVG embeds them as one
 picture at the figure's dpi); smaller maps stay vector cells. A vector 0.001 m Fig. 6 (145,000 cells) is a 38 MB
 SVG."""
+
+
+def preload() -> None:
+    """Import pyplot and the Agg renderer and draw one small text with mathtext: the imports, fonts and parsers
+    that the first figure of a process otherwise loads before its first pixel (about 1-2 s). Nothing happens
+    without matplotlib. :func:`mcdesign.sweeps.run_sweep` runs it in a background thread while the stages
+    compute; matplotlib is not thread-safe, so nothing may draw until it returns."""
+    try:
+        import matplotlib.pyplot  # noqa: F401 - the figures are made through pyplot
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        return
+    fig = Figure(figsize=(1.0, 1.0))
+    fig.text(0.5, 0.5, "$10^{-7}$ [m]")
+    FigureCanvasAgg(fig).draw()
 
 
 def new_figure(ax=None, **subplots_kw):

@@ -33,6 +33,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -48,6 +49,7 @@ from . import interrupts
 from .cf import CONVENTIONS
 from .config import ConfigError, OutputError
 from .logs import Progress, logger
+from .plots import preload
 from .results import atomic_write_bytes, load_npz, read_attributes, remove_stale_temporaries, save_npz, write_dataset
 from .timing import Timer
 from .version import __version__
@@ -795,11 +797,27 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     return _sweep(study, Path(out), restart, record, progress, timer, force, command)
 
 
+def _preloading_figures() -> threading.Thread:
+    """:func:`mcdesign.plots.preload` in a daemon thread (started): while the stages compute (the GIL released
+    in XLA), the figures' libraries load off the critical path. Join it before drawing; its errors are ignored
+    (the figures report their own)."""
+    def run():
+        try:
+            preload()
+        except Exception:  # noqa: BLE001 - a failed preload only means the figures load it themselves
+            pass
+
+    thread = threading.Thread(target=run, name="mcdesign-preload-figures", daemon=True)
+    thread.start()
+    return thread
+
+
 def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer,
            force: bool = False, command: str | None = None):
     t0 = time.time()
     grid = Grid(study.axes())
     check_workload(study, grid, force=force, record=record)
+    figures = _preloading_figures() if out is not None and jax.process_index() == 0 else None
     chash = config_hash(study.config)
     if out is not None and jax.process_index() == 0:
         claim_output_folder(out, chash, restart)
@@ -824,6 +842,7 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
             if trajectories is not None:
                 save_npz(out / "trajectories.npz", **trajectories)
         with timer.section("plot"):
+            figures.join()
             for p in study.plot(ds, out):
                 _log(f"figure: {p}")
     ds.attrs.update(_timing_attrs(timer, t0))
