@@ -23,7 +23,8 @@ Parts, each printed as a table:
   with nothing to compute, so its table is what the run spends outside compute at the run's shape (imports,
   config, listing and gathering checkpoints, dataset, provenance, write, figures);
 * ``parts``: in this process, from the run's ``results.nc``: building the provenance, writing the results
-  (:func:`mcdesign.results.write_dataset`), and each figure drawn and saved as PNG and as SVG (seconds, bytes);
+  (:func:`mcdesign.results.write_dataset`), and each figure drawn and saved as PNG and as SVG by ``savefig``
+  (seconds, bytes), then drawn and saved again by :func:`mcdesign.plots.save_figure` as a sweep does;
 * ``transfers`` (``fig7`` only, whose stages are the ``fig6`` ones plus the Monte Carlo): the sweep run in this
   process with its device-to-host transfers counted per timer section (:func:`count_transfers`): on a CPU
   they cost nothing, on a GPU each ``np.asarray`` of a device array waits for one copy.
@@ -132,6 +133,7 @@ def measure_parts(results: Path, scratch: Path) -> dict[str, tuple[float, int | 
     import matplotlib.pyplot as plt
 
     from mcdesign.monospinner import plots
+    from mcdesign.plots import save_figure
     from mcdesign.results import read_dataset, write_dataset
     from mcdesign.sweeps import provenance
 
@@ -158,6 +160,9 @@ def measure_parts(results: Path, scratch: Path) -> dict[str, tuple[float, int | 
             fig.savefig(p, dpi=dpi, bbox_inches="tight", pad_inches=0.08)
             out[f"{stem}.{ext}"] = (time.perf_counter() - t, p.stat().st_size)
         plt.close(fig)
+        t = time.perf_counter()
+        save_figure(draw(ds), scratch / f"{stem}_both", dpi=150)
+        out[f"{stem}: draw + save_figure (png and svg, as a sweep does)"] = (time.perf_counter() - t, None)
     return out
 
 

@@ -779,8 +779,9 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     in it is touched before; ``break_lock`` takes over any lock), checkpoints go to ``OUT/checkpoints``
     (rerunning continues; a folder holding another config's work is refused, ``restart`` discards it, see
     :func:`claim_output_folder`), the results to ``OUT/results.nc``
-    (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and the study's figures
-    next to them. Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
+    (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and then the study's
+    figures next to them (whose libraries load in a background thread while the stages compute,
+    :func:`mcdesign.plots.preload`). Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
     it) go to the attribute ``timing_json`` (``timer`` may hold sections timed before, e.g. config loading).
     Before any stage, :func:`check_workload` refuses a chunk that cannot fit in memory and, unless ``force``,
     runs beyond :data:`LIMITS`. ``command``: what made the run, for the provenance (:func:`provenance`).
