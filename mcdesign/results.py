@@ -83,11 +83,11 @@ def _netcdf_safe(ds: xr.Dataset) -> xr.Dataset:
 
 def _encoding(ds: xr.Dataset) -> dict:
     """Per-variable netCDF encoding: data variables zlib-compressed at level 1 after HDF5's byte shuffle (the
-    standard netCDF-4 filters: for the 145,000-cell Fig. 6 results 10.8 MB in 2.0 s, against 12.5 MB in 3.4 s
-    at level 4 without the shuffle, measured 2026-12-22 on a loaded 2-core CPU); coordinate variables (1-D,
-    named like their dim) without ``_FillValue`` (CF-1.10 2.5.1); strings as CF character arrays (``char``,
-    CF-1.10 2.2), which every netCDF reader and checker handles, unlike netCDF-4 variable-length strings. Float
-    data variables keep xarray's ``_FillValue = NaN``, which marks missing values (cells a stage did not run)."""
+    standard netCDF-4 filters; smaller and faster to write than level 4 without the shuffle, see the wall
+    breakdown in benchmarks/RESULTS.md); coordinate variables (1-D, named like their dim) without
+    ``_FillValue`` (CF-1.10 2.5.1); strings as CF character arrays (``char``, CF-1.10 2.2), which every netCDF
+    reader and checker handles, unlike netCDF-4 variable-length strings. Float data variables keep xarray's
+    ``_FillValue = NaN``, which marks missing values (cells a stage did not run)."""
     encoding = {}
     for name, v in ds.variables.items():
         enc = {}
