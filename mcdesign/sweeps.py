@@ -33,6 +33,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -48,6 +49,7 @@ from . import interrupts
 from .cf import CONVENTIONS
 from .config import ConfigError, OutputError
 from .logs import Progress, logger
+from .plots import preload
 from .results import atomic_write_bytes, load_npz, read_attributes, remove_stale_temporaries, save_npz, write_dataset
 from .timing import Timer
 from .version import __version__
@@ -519,12 +521,9 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
     if cells.size == 0:
         return {}
     chunk = padded_chunk_size(max(1, min(stage.chunk_size, cells.size)))
-    have = {}
-    for rec in store.load_stage(stage.name):
-        for j, c in enumerate(rec["_cells"]):
-            have[int(c)] = (rec, j)
+    held, _ = _checkpointed_rows(store.load_stage(stage.name))
     _barrier(f"stage-{stage.name}-listed")
-    todo_cells = np.array([c for c in cells if int(c) not in have], dtype=np.int64)
+    todo_cells = cells[~np.isin(cells, held)]
     if todo_cells.size < cells.size:
         _log(f"{stage.name}: resuming, {cells.size - todo_cells.size}/{cells.size} cells already done")
     n_chunks = int(np.ceil(todo_cells.size / chunk))
@@ -541,8 +540,9 @@ def _compute_stage(stage, grid, done, store, progress, timer) -> dict:
             bar.update(size * fraction - shown[0])
             shown[0] = max(shown[0], size * fraction)
 
-        res = _evaluate(stage.compute, pad_rows(part, chunk), done, report)
-        store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
+        res = jax.device_get(_evaluate(stage.compute, pad_rows(part, chunk), done, report))  # one transfer
+        with timer.section("checkpoint"):
+            store.save(stage.name, part, {k: np.asarray(v)[: part.size] for k, v in res.items()})
         report(1.0)
     bar.close()
     _barrier(f"stage-{stage.name}")
@@ -563,19 +563,32 @@ def _evaluate(compute, cells: np.ndarray, done: Arrays, report: Callable[[float]
         report(min(1.0, float(fraction)))
 
 
+def _checkpointed_rows(records: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """``(cells, rows)``: the distinct global cells that ``records`` (checkpoints, in load order) hold, sorted,
+    and for each the row of the records' concatenation that holds it (the last record holding a cell wins)."""
+    if not records:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    held = np.concatenate([np.asarray(r["_cells"], np.int64) for r in records])
+    last_first, first_of_reversed = np.unique(held[::-1], return_index=True)
+    return last_first, held.size - 1 - first_of_reversed
+
+
 def _gather(stage, grid, cells, store) -> dict:
-    have = {}
-    for rec in store.load_stage(stage.name):
-        for j, c in enumerate(rec["_cells"]):
-            have[int(c)] = (rec, j)
-    missing = [int(c) for c in cells if int(c) not in have]
-    if missing:
-        raise RuntimeError(f"stage {stage.name}: {len(missing)} cells have no checkpoint after the stage "
-                           f"(first: {missing[0]})")
-    first_rec = have[int(cells[0])][0]
+    """The per-cell arrays of ``stage`` over the grid, from its checkpoints: ``cells`` (the stage's) in place,
+    the other cells filled (a limited stage) or zero (a block's stage, overwritten by the other blocks).
+    Vectorized: one concatenation and one take per output, whatever the number of cells."""
+    records = store.load_stage(stage.name)
+    held, rows = _checkpointed_rows(records)
+    where = np.minimum(np.searchsorted(held, cells), max(held.size - 1, 0))
+    found = held[where] == cells if held.size else np.zeros(cells.size, bool)
+    if not found.all():
+        missing = cells[~found]
+        raise RuntimeError(f"stage {stage.name}: {missing.size} cells have no checkpoint after the stage "
+                           f"(first: {int(missing[0])})")
+    take = rows[where]
     out = {}
-    for k in (k for k in first_rec if not k.startswith("_")):
-        got = np.stack([have[int(c)][0][k][have[int(c)][1]] for c in cells])
+    for k in (k for k in records[0] if not k.startswith("_")):
+        got = np.concatenate([r[k] for r in records])[take] if len(records) > 1 else records[0][k][take]
         if cells.size == grid.n and stage.select is None:
             out[k] = got
             continue
@@ -766,8 +779,9 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     in it is touched before; ``break_lock`` takes over any lock), checkpoints go to ``OUT/checkpoints``
     (rerunning continues; a folder holding another config's work is refused, ``restart`` discards it, see
     :func:`claim_output_folder`), the results to ``OUT/results.nc``
-    (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and the study's figures
-    next to them. Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
+    (atomically), recorded trajectories (``record`` > 0) to ``OUT/trajectories.npz``, and then the study's
+    figures next to them (whose libraries load in a background thread while the stages compute,
+    :func:`mcdesign.plots.preload`). Without ``out`` nothing is written. The seconds of each stage (and the compilation inside
     it) go to the attribute ``timing_json`` (``timer`` may hold sections timed before, e.g. config loading).
     Before any stage, :func:`check_workload` refuses a chunk that cannot fit in memory and, unless ``force``,
     runs beyond :data:`LIMITS`. ``command``: what made the run, for the provenance (:func:`provenance`).
@@ -784,11 +798,27 @@ def run_sweep(study: Study, out: str | Path | None = None, *, restart: bool = Fa
     return _sweep(study, Path(out), restart, record, progress, timer, force, command)
 
 
+def _preloading_figures() -> threading.Thread:
+    """:func:`mcdesign.plots.preload` in a daemon thread (started): while the stages compute (the GIL released
+    in XLA), the figures' libraries load off the critical path. Join it before drawing; its errors are ignored
+    (the figures report their own)."""
+    def run():
+        try:
+            preload()
+        except Exception:  # noqa: BLE001 - a failed preload only means the figures load it themselves
+            pass
+
+    thread = threading.Thread(target=run, name="mcdesign-preload-figures", daemon=True)
+    thread.start()
+    return thread
+
+
 def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress: bool, timer: Timer,
            force: bool = False, command: str | None = None):
     t0 = time.time()
     grid = Grid(study.axes())
     check_workload(study, grid, force=force, record=record)
+    figures = _preloading_figures() if out is not None and jax.process_index() == 0 else None
     chash = config_hash(study.config)
     if out is not None and jax.process_index() == 0:
         claim_output_folder(out, chash, restart)
@@ -813,6 +843,7 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
             if trajectories is not None:
                 save_npz(out / "trajectories.npz", **trajectories)
         with timer.section("plot"):
+            figures.join()
             for p in study.plot(ds, out):
                 _log(f"figure: {p}")
     ds.attrs.update(_timing_attrs(timer, t0))
