@@ -5,6 +5,7 @@ optional dependency at import time), and the backend is never changed: a noteboo
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -226,9 +227,9 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
     if ax is not None and len(facets) > 1:
         raise ValueError("a faceted heatmap needs its own figure (ax=None)")
     if ax is None:
-        fig, axes = plt.subplots(1, len(facets), figsize=(4.6 * len(facets) + 1.2, 4.4), squeeze=False,
-                                 constrained_layout=True)
-        axes = list(axes[0])
+        fig, grid_axes = plt.subplots(1, len(facets), figsize=(4.6 * len(facets) + 1.2, 4.4), squeeze=False,
+                                      constrained_layout=True)
+        axes = list(grid_axes[0])
     else:
         fig, axes = ax.figure, [ax]
     vals = _values(ds, da, var)
@@ -239,9 +240,10 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
     xs, xticks = axis_positions(ds[x].values)
     ys, yticks = axis_positions(ds[y].values)
     xe, ye = cell_edges(xs), cell_edges(ys)
-    mesh, handles = None, []
+    mesh = None
+    handles: list = []
     for a, i in zip(axes, facets):
-        sel = (lambda t: t) if i is None else (lambda t, i=i: t.isel({facet: i}))
+        sel = _selector(facet, i)
         z = _values(ds, sel(da).transpose(y, x), var)
         mesh = cell_mesh(a, xe, ye, z, vmin=lo, vmax=hi if hi > lo else lo + 1,
                          cmap="magma_r" if "fail" in var else "viridis")
@@ -255,14 +257,22 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
             a.set_yticks(ys, yticks)
         a.set_xlabel(_label(ds, x))
         a.set_ylabel(_label(ds, y))
-        if i is not None:
+        if facet is not None and i is not None:
             a.set_title(_coord_text(facet, ds[facet].values[i]), fontsize=9)
+    assert mesh is not None  # one facet at least
     cb = fig.colorbar(mesh, ax=axes, shrink=0.9)
     cb.set_label(_label(ds, var))
     if handles:
         legend_outside(axes[0], handles)
     fig.suptitle(_title(ds, var, note), fontsize=10)
     return fig
+
+
+def _selector(dim: str | None, i: int | None) -> Callable[[Any], Any]:
+    """Selects position ``i`` of ``dim`` from a DataArray (the identity when either is None)."""
+    if dim is None or i is None:
+        return lambda t: t
+    return lambda t: t.isel({dim: i})
 
 
 def line_plot(ds, var: str, *, x: str, ax=None):
@@ -280,8 +290,8 @@ def line_plot(ds, var: str, *, x: str, ax=None):
     fig, ax = new_figure(ax, figsize=(6.4, 4.4), constrained_layout=True)
     xs, xticks = axis_positions(ds[x].values)
     for i in range(da.sizes[other]) if other else [None]:
-        sel = (lambda a: a) if i is None else (lambda a, i=i: a.isel({other: i}))
-        label = None if i is None else _coord_text(other, ds[other].values[i])
+        sel = _selector(other, i)
+        label = None if i is None or other is None else _coord_text(other, ds[other].values[i])
         (line,) = ax.plot(xs, _values(ds, sel(da), var), marker="o", ms=3, label=label)
         if lo_hi is not None:
             ax.fill_between(xs, np.asarray(sel(lo_hi[0]).values, float), np.asarray(sel(lo_hi[1]).values, float),

@@ -16,6 +16,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Hashable, Literal
 
 import numpy as np
 import xarray as xr
@@ -25,7 +26,7 @@ from .config import ResultsError
 __all__ = ["atomic_write_bytes", "write_dataset", "read_dataset", "save_npz", "load_npz",
            "remove_stale_temporaries", "read_attributes", "NETCDF_ENGINE"]
 
-NETCDF_ENGINE = "h5netcdf"  # netCDF4/HDF5 with zlib compression (the 0.001 m grids are large)
+NETCDF_ENGINE: Literal["h5netcdf"] = "h5netcdf"  # netCDF4/HDF5 with zlib compression (the 0.001 m grids are large)
 
 
 def _umask() -> int:
@@ -88,9 +89,9 @@ def _encoding(ds: xr.Dataset) -> dict:
     ``_FillValue`` (CF-1.10 2.5.1); strings as CF character arrays (``char``, CF-1.10 2.2), which every netCDF
     reader and checker handles, unlike netCDF-4 variable-length strings. Float data variables keep xarray's
     ``_FillValue = NaN``, which marks missing values (cells a stage did not run)."""
-    encoding = {}
+    encoding: dict[Hashable, dict] = {}
     for name, v in ds.variables.items():
-        enc = {}
+        enc: dict = {}
         if name in ds.data_vars and v.ndim > 0:
             enc.update(zlib=True, complevel=1, shuffle=True)
         if v.dims == (name,):

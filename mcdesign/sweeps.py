@@ -312,8 +312,8 @@ class OutputLock:
 
     @staticmethod
     def _describe(holder: dict | None, problem: str | None) -> str:
-        if problem is not None:
-            return f"nothing valid: {problem}"
+        if problem is not None or holder is None:
+            return f"nothing valid: {problem or 'no holder'}"
         return f"pid {holder['pid']} on {holder['host']}, started {holder.get('started', 'at an unknown time')}"
 
     def _refusal(self, holder: dict) -> str:
@@ -478,8 +478,8 @@ class CheckpointStore:
             return None
         return rec
 
-    def load_stage(self, stage: str) -> dict[int, dict]:
-        """Every verified checkpoint of ``stage``: global cell index -> row of arrays (as one record per file)."""
+    def load_stage(self, stage: str) -> list[dict]:
+        """Every verified checkpoint of ``stage``: one record (a row of arrays per global cell index) per file."""
         if self.dir is None:
             recs = [r for (s_, _), r in self.memory.items() if s_ == stage]
         else:
@@ -560,7 +560,7 @@ def _evaluate(compute, cells: np.ndarray, done: Arrays, report: Callable[[float]
             fraction = next(out)
         except StopIteration as stop:
             return stop.value
-        report(min(1.0, float(fraction)))
+        report(min(1.0, float(fraction)))  # type: ignore[arg-type]  # the generator yields floats
 
 
 def _checkpointed_rows(records: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -678,7 +678,8 @@ def check_workload(study: Study, grid: Grid, *, force: bool = False, record: int
     larger than the memory one. A run estimated longer than :data:`LONG_RUN_S` at
     :data:`VEHICLE_STEPS_PER_S` per device logs a warning with its ETA.
     """
-    w = dict(study.workload(grid)) if callable(getattr(study, "workload", None)) else {}
+    workload = getattr(study, "workload", None)  # optional: a study without it is sized by its cells
+    w = dict(workload(grid)) if callable(workload) else {}
     w.setdefault("cells", grid.n)
     fields = {"cells": "grid", "vehicle_steps": "montecarlo", "steps": "montecarlo", "bytes_per_chunk": "chunk_size",
               "bytes_per_cell_run": "montecarlo",
@@ -843,7 +844,8 @@ def _sweep(study: Study, out: Path | None, restart: bool, record: int, progress:
             if trajectories is not None:
                 save_npz(out / "trajectories.npz", **trajectories)
         with timer.section("plot"):
-            figures.join()
+            if figures is not None:
+                figures.join()
             for p in study.plot(ds, out):
                 _log(f"figure: {p}")
     ds.attrs.update(_timing_attrs(timer, t0))

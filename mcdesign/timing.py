@@ -25,10 +25,10 @@ _COMPILE_EVENTS = frozenset({"/jax/core/compile/jaxpr_to_mlir_module_duration",
                              "/jax/compilation_cache/cache_retrieval_time_sec"})
 
 
-def _on_event(name: str, seconds: float, **_) -> None:
-    if _OPEN and name in _COMPILE_EVENTS:
+def _on_event(event: str, duration_secs: float, **_: str | int) -> None:
+    if _OPEN and event in _COMPILE_EVENTS:
         end = time.perf_counter()
-        _OPEN[-1]._intervals.append((end - seconds, end))
+        _OPEN[-1]._intervals.append((end - duration_secs, end))
 
 
 def _union_length(intervals: list[tuple[float, float]]) -> float:
