@@ -45,6 +45,9 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+_DISTRIBUTED = False  # whether this process asked for JAX's multi-controller runtime (see entry)
+
+
 def init_distributed(args) -> None:
     """Start JAX's multi-controller runtime for ``mcdesign sweep`` (one process per host or per GPU).
 
@@ -52,9 +55,11 @@ def init_distributed(args) -> None:
     --num-processes N --process-id I`` starts it explicitly. On CPU-only machines the processes use gloo
     collectives for their barriers.
     """
+    global _DISTRIBUTED
     if not (args.distributed or args.num_processes or args.coordinator or args.process_id):
         return
     check_distributed_args(args)
+    _DISTRIBUTED = True
     import jax
 
     from .config import ConfigError
@@ -292,16 +297,27 @@ def _main(args, argv) -> int:
 
 def entry() -> None:
     """The ``mcdesign`` command (console script and ``python -m mcdesign``): :func:`main`, then exit with its
-    code. A run ended by a signal leaves through ``os._exit`` once its line is printed and the output flushed:
-    the lock is released and the checkpoints are closed by then, and a signal that arrived while JAX was still
-    being imported, or while XLA's threads compile, must not reach the interpreter's finalization of those
-    half-started extension modules (which can crash: exit -11 instead of 128 + signal)."""
-    rc = main()
-    if rc in {interrupts.exit_code(s) for s in interrupts.SIGNALS}:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(rc)
-    sys.exit(rc)
+    code through ``os._exit`` once the logs and the output are flushed. Every file the command writes is closed
+    by then (results, checkpoints and figures are written atomically, the lock is released), so the
+    interpreter's finalization only costs time (XLA's and Python's teardown, about a second), and a signal that
+    arrived while JAX was still being imported, or while XLA's threads compile, must not reach the finalization
+    of those half-started extension modules (which can crash: exit -11 instead of 128 + signal). A process of a
+    distributed run leaves normally, so that JAX's runtime says goodbye to its coordinator."""
+    try:
+        rc = main()
+    except SystemExit as e:  # --help, --version, usage errors
+        rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        if e.code is not None and not isinstance(e.code, int):
+            print(e.code, file=sys.stderr)
+    if _DISTRIBUTED:
+        sys.exit(rc)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`| head`) or stream: nothing left to deliver
+            pass
+    os._exit(rc)
 
 
 if __name__ == "__main__":

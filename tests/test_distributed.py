@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from mcdesign.results import read_dataset
+from tests.conftest import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ROOT / "tests" / "configs" / "smoke_sat.yaml"
@@ -30,14 +31,13 @@ def _sweep(out: Path, extra=()):
 
 
 def test_two_processes_equal_one(tmp_path):
-    single = _sweep(tmp_path / "single")
     port = _free_port()
     procs = [_sweep(tmp_path / "multi", ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
                                          "--process-id", str(i)]) for i in range(2)]
+    rc, _, err = run_cli(["sweep", CFG, "--out", tmp_path / "single"])  # the single process: this one
+    assert rc == 0, err
     logs = [p.communicate(timeout=600)[0].decode() for p in procs]
     assert all(p.returncode == 0 for p in procs), "\n".join(log[-1500:] for log in logs)
-    log0 = single.communicate(timeout=600)[0].decode()
-    assert single.returncode == 0, log0[-1500:]
     a = read_dataset(tmp_path / "single" / "results.nc")
     b = read_dataset(tmp_path / "multi" / "results.nc")
     # each process evaluated its own chunks (5 chunks of 5 cells, alternating) ...

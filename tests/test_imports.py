@@ -137,13 +137,14 @@ def _fresh(code: str, env: dict | None = None) -> str:
 
 @pytest.mark.parametrize("flag", ["--version", "--help"])
 def test_version_and_help_do_not_import_jax(flag):
-    """``python -m mcdesign --version`` (and ``--help``) answer without importing JAX, the models or pydantic:
-    the modules loaded by the time the CLI exits, looked up in ``sys.modules``."""
+    """``mcdesign --version`` (and ``--help``) answer without importing JAX, the models or pydantic: the modules
+    loaded by the time the CLI's ``main`` exits, looked up in ``sys.modules`` (the command's ``entry`` then
+    leaves through ``os._exit``)."""
     code = (
-        "import runpy, sys\n"
-        f"sys.argv = ['mcdesign', {flag!r}]\n"
+        "import sys\n"
+        "from mcdesign.cli import main\n"
         "try:\n"
-        "    runpy.run_module('mcdesign', run_name='__main__', alter_sys=True)\n"
+        f"    main([{flag!r}])\n"
         "except SystemExit as e:\n"
         "    assert e.code == 0, e.code\n"
         "heavy = ('jax', 'jaxlib', 'pydantic', 'xarray', 'mcdesign.api', 'mcdesign.registry')\n"
