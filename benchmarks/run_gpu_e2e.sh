@@ -86,18 +86,18 @@ else
 fi
 
 note "=== 1. CLI walls, cold then warm ($(date -u +%T), deadline ${DEADLINE}s)"
-sweep fig6_cold fig6 120 fig6_saturation "${SET6[@]}"
-sweep fig6_warm fig6 60 fig6_saturation "${SET6[@]}"
-sweep fig7_auto_cold fig7_auto 150 fig7_montecarlo "${SET7[@]}"
-sweep fig7_auto_warm fig7_auto 60 fig7_montecarlo "${SET7[@]}"
-sweep fig7_engine_cold fig7_engine 100 fig7_montecarlo --set montecarlo.implementation=engine "${SET7[@]}"
-sweep fig7_engine_warm fig7_engine 60 fig7_montecarlo --set montecarlo.implementation=engine "${SET7[@]}"
+sweep fig6_cold fig6 120 fig6_saturation ${SET6[@]+"${SET6[@]}"}
+sweep fig6_warm fig6 60 fig6_saturation ${SET6[@]+"${SET6[@]}"}
+sweep fig7_auto_cold fig7_auto 150 fig7_montecarlo ${SET7[@]+"${SET7[@]}"}
+sweep fig7_auto_warm fig7_auto 60 fig7_montecarlo ${SET7[@]+"${SET7[@]}"}
+sweep fig7_engine_cold fig7_engine 100 fig7_montecarlo --set montecarlo.implementation=engine ${SET7[@]+"${SET7[@]}"}
+sweep fig7_engine_warm fig7_engine 60 fig7_montecarlo --set montecarlo.implementation=engine ${SET7[@]+"${SET7[@]}"}
 cp "$RUNS/fig6_warm/fig6_saturation.png" "$OUT/fig6.png" 2>/dev/null
 cp "$RUNS/fig7_auto_warm/fig7_montecarlo.png" "$OUT/fig7.png" 2>/dev/null
 ls -la "$RUNS"/fig6_warm "$RUNS"/fig7_auto_warm > "$OUT/outputs.txt" 2>&1
 
 note "=== 2. fig7_fine ($(date -u +%T))"
-sweep fig7_fine fig7_auto 150 fig7_fine "${FINE[@]}"
+sweep fig7_fine fig7_auto 150 fig7_fine ${FINE[@]+"${FINE[@]}"}
 cp "$RUNS/fig7_fine/fig7_montecarlo.png" "$OUT/fig7_fine.png" 2>/dev/null
 cp "$RUNS/fig7_fine/fig6_saturation.png" "$OUT/fig7_fine_fig6.png" 2>/dev/null
 
@@ -106,7 +106,7 @@ export JAX_COMPILATION_CACHE_DIR="$CACHES/kernel"   # empty: first_s is the cold
 lim=$(limit kernel 170)
 if [ "$lim" -gt 0 ]; then
   timeout -k 15 "$lim" "$PY" benchmarks/bench_fused.py --variants new:f32:64:2:reload base:f32:64:2 new:f64:64:2:reload \
-    base:f64:64:2 "${KERNEL[@]}" --json "$OUT/kernel.json" > "$OUT/kernel.log" 2>&1
+    base:f64:64:2 ${KERNEL[@]+"${KERNEL[@]}"} --json "$OUT/kernel.json" > "$OUT/kernel.log" 2>&1
   note "kernel bench rc=$? (limit ${lim}s)"
   "$PY" - "$OUT/kernel.json" <<'PY' 2>&1 | tee -a "$OUT/summary.txt"
 import json, sys
@@ -131,7 +131,7 @@ if [ "$lim" -gt 0 ] && command -v ncu > /dev/null; then
   timeout -k 15 "$lim" ncu --target-processes all --kernel-name-base function --kernel-name "regex:^_kernel" \
     --launch-count 1 --section LaunchStats --section Occupancy --section WarpStateStats --section SpeedOfLight \
     --section SchedulerStats --section MemoryWorkloadAnalysis_Tables -f -o "$OUT/ncu_kernel" \
-    "$PY" benchmarks/bench_fused.py --variants new:f32:64:2:reload "${NCU_ARGS[@]}" > "$OUT/ncu.log" 2>&1
+    "$PY" benchmarks/bench_fused.py --variants new:f32:64:2:reload ${NCU_ARGS[@]+"${NCU_ARGS[@]}"} > "$OUT/ncu.log" 2>&1
   note "ncu rc=$? (limit ${lim}s)"
   if [ -f "$OUT/ncu_kernel.ncu-rep" ]; then
     ncu --import "$OUT/ncu_kernel.ncu-rep" --csv --page details > "$OUT/ncu_details.csv" 2>&1
