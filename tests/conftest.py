@@ -55,7 +55,7 @@ from mcdesign.config import load_yaml, validate_config
 from mcdesign.monospinner.controllability import structured_tests
 from mcdesign.monospinner.dynamics import ModelOptions
 from mcdesign.monospinner.hover import equilibrium, solve_hover
-from mcdesign.monospinner.linear import linearize
+from mcdesign.monospinner.linear import LqrWeights, linearize
 from mcdesign.monospinner.analyze import Setup
 from mcdesign.monospinner.schema import MonospinnerConfig
 from mcdesign.monospinner.vehicle import VehicleParams, vehicle_from_dict
@@ -77,8 +77,10 @@ def load_setup(cfg: dict) -> Setup:
 # One jitted design function for the whole session (the CLI jits the same function with the same static
 # argument, so its compilation is shared with the in-process CLI tests).
 jit_design = jax.jit(design, static_argnums=(2,))
-# The LQR costs of Section 4 as the config layer hands them to ``design`` (same pytree -> no recompilation).
+# The LQR costs of Section 4 (as the multicopter designs take them) and as the config layer hands them to the
+# Monospinner's ``design`` (same pytree -> no recompilation).
 PAPER_COSTS = {"position": 1.0, "roll_pitch": 10.0, "input": 1.0, "others": 0.0}
+PAPER_LQR = LqrWeights(**PAPER_COSTS)
 
 
 @jax.jit
@@ -98,7 +100,7 @@ def hover_chain(p: VehicleParams, drag: str = "norm"):
     """
     if drag == "axis":
         return _hover_chain_axis(p)
-    d = jit_design(p, dict(PAPER_COSTS), ModelOptions())
+    d = jit_design(p, PAPER_LQR, ModelOptions())
     return d.hover, d.eq, d.lin, d.structured
 
 
@@ -147,8 +149,8 @@ def paper_vehicle_from_data(data) -> VehicleParams:
 
 @pytest.fixture(scope="session")
 def paper_design(paper_params, paper_cfg):
-    assert load_setup(paper_cfg).control["lqr_costs"] == PAPER_COSTS
-    return jit_design(paper_params, dict(PAPER_COSTS), ModelOptions())
+    assert load_setup(paper_cfg).control.lqr_costs.weights() == PAPER_LQR
+    return jit_design(paper_params, PAPER_LQR, ModelOptions())
 
 
 @pytest.fixture(scope="session")
@@ -157,8 +159,8 @@ def paper_loop(paper_cfg):
     from mcdesign.monospinner.loop import nominal_closed_loop
 
     s = load_setup(paper_cfg)
-    d = jit_design(s.params(), s.control["lqr_costs"], s.opts)
-    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
+    d = jit_design(s.params(), s.control.lqr_costs.weights(), s.opts)
+    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control.params())
     assert bool(ok)
     return s, d, pp, cp
 

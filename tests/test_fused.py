@@ -128,7 +128,7 @@ def test_fused_std_of_u_matches_the_closed_form(paper):
     f = jax.jit(lambda c: fused_monte_carlo(plant, scen, _cells(pp, 1), _cells(c, 1), keys, jnp.float64,
                                             impl="xla"), compiler_options=RUNTIME_BOUND)
     res = f(cp)
-    closed = float(saturation_of_design(d, s.noise, {**s.control, "estimator_input": "command"}).std_u)
+    closed = float(saturation_of_design(d, s.noise, s.control.params(), "command").std_u)
     mean = np.asarray(res.step_stats["u"]) / scen.n_steps
     empirical = float(np.sqrt(np.mean(np.asarray(res.step_stats["u2"]) / scen.n_steps - mean**2)))
     assert abs(empirical / closed - 1) < 0.05, (empirical, closed)

@@ -14,7 +14,7 @@ from ..control import lqr
 from .controllability import pbh_test, structured_tests
 from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .hover import HOVER_REASONS, Equilibrium, HoverSolution, equilibrium, solve_hover
-from .linear import LinearModel, linearize, lqr_weights
+from .linear import LinearModel, LqrWeights, linearize, lqr_weights
 from .vehicle import VehicleParams
 
 __all__ = ["NominalDesign", "design", "report"]
@@ -33,10 +33,9 @@ class NominalDesign(NamedTuple):
     controllable: jax.Array  # bool, from the structured tests (no eigenvalues: GPU-friendly)
 
 
-def design(p: VehicleParams, costs: dict | None = None, opts: ModelOptions = DEFAULT_OPTIONS,
+def design(p: VehicleParams, costs: LqrWeights = LqrWeights(), opts: ModelOptions = DEFAULT_OPTIONS,
            omega_guess=None) -> NominalDesign:
     """Hover, equilibrium, linearization, structured controllability tests and the continuous LQR (44)."""
-    costs = costs or {}
     dtype = p.inertia_B.dtype
     h = solve_hover(p, opts, omega_guess=omega_guess)
     eq = equilibrium(p, h)
@@ -44,7 +43,7 @@ def design(p: VehicleParams, costs: dict | None = None, opts: ModelOptions = DEF
     # Designs without hover: evaluate the rest on zeros (never NaN: LAPACK on NaN can stall the CPU runtime),
     # and mark everything not ok.
     lin = jax.tree.map(lambda a: jnp.where(h.ok & jnp.all(jnp.isfinite(a)), a, jnp.zeros_like(a)), lin)
-    Q, R = lqr_weights(**costs, dtype=dtype)
+    Q, R = lqr_weights(costs, dtype)
     K, _, _, info = lqr(lin.A_c, lin.B_c[:, None], Q, R, return_info=True)
     st = structured_tests(lin.A_S_C, lin.B_S_C, eq.v_C[1], eq.n_P_C[2], p.mass, eq.omega)
     tol = 1e-9 if dtype == jnp.float64 else 1e-4

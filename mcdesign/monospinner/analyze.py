@@ -10,8 +10,8 @@ import numpy as np
 
 from .analysis import design, report
 from .dynamics import ModelOptions
-from .saturation import saturation_report
-from .schema import MonospinnerConfig
+from .saturation import NoiseParams, saturation_report
+from .schema import ControlConfig, MonospinnerConfig
 
 __all__ = ["Setup", "analyze_config", "format_report"]
 
@@ -21,15 +21,16 @@ class Setup:
     """A Monospinner config resolved for the numerical code.
 
     ``config``: the typed config; ``opts``: the model options (drag (7) or (41), spin-up torque);
-    ``control``: ``{"rate_hz", "lqr_costs", "estimator_input"}``; ``noise``: ``{"measurement" (9,),
-    "actuator", "extra_rate_process_noise"}`` or ``None`` without a noise block;
+    ``control``: the ``control:`` block (rate, LQR costs, estimator input; :meth:`ControlConfig.params` gives
+    the numbers of the controller's design); ``noise``: the noise levels (:meth:`NoiseConfig.params`) or
+    ``None`` without a noise block;
     ``components``/``aero``: the components model and its aerodynamic parameters (``None`` for an explicit
     vehicle)."""
 
     config: MonospinnerConfig
     opts: ModelOptions
-    control: dict
-    noise: dict | None
+    control: ControlConfig
+    noise: NoiseParams | None
     components: object = None
     aero: dict | None = None
 
@@ -37,8 +38,8 @@ class Setup:
     def of(cls, config: MonospinnerConfig) -> "Setup":
         v = config.vehicle
         comp = v.components.components() if v.components is not None else None
-        return cls(config, v.model_options(), config.control.as_dict(),
-                   config.noise.as_dict() if config.noise is not None else None, comp,
+        return cls(config, v.model_options(), config.control,
+                   config.noise.params() if config.noise is not None else None, comp,
                    v.aero() if comp is not None else None)
 
     @property
@@ -61,10 +62,12 @@ def analyze_config(config: MonospinnerConfig) -> dict:
     A_c/B_c (43), eigenvalues, controllability (35)-(39), LQR gain (44)) plus, with a noise block and a hover
     solution, ``saturation`` (46)-(54)."""
     s = Setup.of(config)
-    d = jax.jit(design, static_argnums=(2,))(s.params(), s.control["lqr_costs"], s.opts)
+    d = jax.jit(design, static_argnums=(2,))(s.params(), s.control.lqr_costs.weights(), s.opts)
     out = report(d)
     if s.noise is not None and out["hover_ok"]:
-        out["saturation"] = saturation_report(d, s.noise, s.control)
+        c = s.control
+        out["saturation"] = {**saturation_report(d, s.noise, c.params(), c.estimator_input),
+                             "rate_hz": c.rate_hz, "estimator_input": c.estimator_input}
     return out
 
 

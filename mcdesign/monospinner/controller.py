@@ -26,7 +26,7 @@ from jaxtyping import Array, Float
 from ..rotations import inv3
 from .dynamics import unstack
 from .plant import Measurement, PlantParams
-from .saturation import MEASURED, DiscreteController, discrete_controller
+from .saturation import MEASURED, ControlParams, DiscreteController, NoiseParams, discrete_controller
 
 __all__ = ["ControllerParams", "controller_params_like", "Products", "multiply_add", "dense", "deviation", "filter_update", "lqr",
            "lqg_init", "lqg_step", "LQGController", "nominal_closed_loop"]
@@ -140,17 +140,17 @@ def _lane(p: ControllerParams) -> ControllerParams:
     return p._replace(B_filter=unstack(p.B_filter), s_bar_C=unstack(p.s_bar_C))
 
 
-def nominal_closed_loop(d, noise: dict, control: dict):
-    """Plant and controller parameters of a :class:`mcdesign.monospinner.analysis.NominalDesign` (jittable)."""
+def nominal_closed_loop(d, noise: NoiseParams, control: ControlParams):
+    """Plant and controller parameters of a :class:`mcdesign.monospinner.analysis.NominalDesign` (jittable):
+    the discrete controller (46), (49), (50) at ``control.period_s`` for the noise levels ``noise``, which the
+    plant's measurement and actuator also read."""
     dtype = d.lin.A_c.dtype
-    dc: DiscreteController = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / control["rate_hz"], control["lqr_costs"],
-                                                 jnp.asarray(noise["measurement"], dtype),
-                                                 jnp.asarray(noise["actuator"], dtype),
-                                                 noise.get("extra_rate_process_noise", 0.0))
+    meas_std, act_std = jnp.asarray(noise.measurement, dtype), jnp.asarray(noise.actuator, dtype)
+    dc: DiscreteController = discrete_controller(d.lin.A_c, d.lin.B_c, control.period_s, control.lqr_costs,
+                                                 meas_std, act_std, noise.extra_rate_process_noise)
     eq = d.eq
     x_bar = jnp.concatenate([eq.x[0:8], eq.x[9:12], jnp.atleast_1d(eq.f)])
-    pp = PlantParams(d.params, eq.R_CB, x_bar, jnp.asarray(noise["measurement"], dtype),
-                     jnp.asarray(noise["actuator"], dtype), inv3(d.params.inertia_B))
+    pp = PlantParams(d.params, eq.R_CB, x_bar, meas_std, act_std, inv3(d.params.inertia_B))
     IKC = jnp.eye(12, dtype=dc.C_d.dtype) - dc.K_f @ dc.C_d
     cp = ControllerParams(IKC @ dc.A_d, IKC @ dc.B_d, dc.K_f, dc.K_d, eq.f, d.params.max_thrust, eq.s_C)
     return pp, cp, dc.ok

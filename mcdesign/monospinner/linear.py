@@ -19,7 +19,7 @@ from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_dynamics_thrust_input
 from .hover import Equilibrium
 from .vehicle import VehicleParams
 
-__all__ = ["LinearModel", "linearize", "reduce_yaw", "motor_augment", "lqr_weights", "YAW", "REDUCED"]
+__all__ = ["LinearModel", "linearize", "reduce_yaw", "motor_augment", "LqrWeights", "lqr_weights", "YAW", "REDUCED"]
 
 YAW = 8  # index of psi in (32)
 REDUCED = (0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # (32) without psi
@@ -61,8 +61,18 @@ def motor_augment(A11, B1, tau_mot):
     return A_c, B_c
 
 
-def lqr_weights(position=1.0, roll_pitch=10.0, input=1.0, others=0.0, dtype=jnp.float64):
-    """Section 4's LQR costs for state order (58): position [m^-2 s^-1], roll/pitch [rad^-2 s^-1], the rest,
-    and the input [N^-2 s^-1]. Returns ``(Q (12x12), R (1x1))``."""
-    q = jnp.full(12, others, dtype).at[0:3].set(position).at[6:8].set(roll_pitch)
-    return jnp.diag(q), jnp.array([[input]], dtype)
+class LqrWeights(NamedTuple):
+    """Section 4's diagonal LQR costs of (44) for state order (58) (scalar leaves, so a jitted design takes them
+    as arguments): ``position`` [m^-2 s^-1] on s^C, ``roll_pitch`` [rad^-2 s^-1], ``input`` [N^-2 s^-1] (R),
+    ``others`` on the remaining states."""
+
+    position: Float[Array, ""] | float = 1.0
+    roll_pitch: Float[Array, ""] | float = 10.0
+    input: Float[Array, ""] | float = 1.0
+    others: Float[Array, ""] | float = 0.0
+
+
+def lqr_weights(costs: LqrWeights = LqrWeights(), dtype=jnp.float64):
+    """``(Q (12x12), R (1x1))`` of the :class:`LqrWeights` ``costs``."""
+    q = jnp.full(12, costs.others, dtype).at[0:3].set(costs.position).at[6:8].set(costs.roll_pitch)
+    return jnp.diag(q), jnp.array([[costs.input]], dtype)

@@ -25,6 +25,7 @@ from .controller import ControllerParams, LQGController, nominal_closed_loop
 from .dynamics import DEFAULT_OPTIONS, ModelOptions
 from .fused import FusedRun, fused_advance, fused_result, fused_start
 from .plant import MonospinnerPerturbation, MonospinnerPlant, PlantParams, inertia_nonphysical
+from .saturation import ControlParams, NoiseParams
 from .scenarios import MonospinnerScenario, build
 from .schema import DesignConfig, MonteCarloConfig
 from .vehicle import vehicle_with_point
@@ -112,19 +113,30 @@ def choose_implementation(requested: str, opts: ModelOptions, native: bool) -> s
     return "fused" if native and opts == DEFAULT_OPTIONS else "engine"
 
 
+class DesignNumbers(NamedTuple):
+    """The numbers of the nominal designs of a Monte Carlo chunk (arguments of its programs): ``vehicle`` (the
+    explicit vehicle ``{"params"}``, or a components model ``{"components", "aero", "z"}`` whose varied point
+    sits at each cell's position), the controller's design numbers ``control`` and the noise levels ``noise``."""
+
+    vehicle: dict
+    control: ControlParams
+    noise: NoiseParams
+
+
 def _nominal_fn(opts: ModelOptions, vary: str | None, dtype):
-    """``(numbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design of one cell (the
-    varied point at ``xy``, m; with ``vary=None`` the explicit vehicle ``numbers["params"]``, ``xy`` unused) and
-    its discrete controller (46), (49), (50) at ``numbers["rate_hz"]``."""
-    def nominal(numbers, xy, guess):
+    """``(numbers: DesignNumbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design
+    of one cell (the varied point at ``xy``, m; with ``vary=None`` the explicit vehicle, ``xy`` unused) and its
+    discrete controller (46), (49), (50) at ``numbers.control.period_s``."""
+    def nominal(numbers: DesignNumbers, xy, guess):
+        vehicle = numbers.vehicle
         if vary is None:
-            p = numbers["params"].astype(dtype)
+            p = vehicle["params"].astype(dtype)
         else:
-            z = jnp.asarray(numbers["z"], xy.dtype)
-            p = vehicle_with_point(numbers["components"], numbers["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
-        d = design(p, numbers["lqr_costs"], opts, omega_guess=guess)
-        control = {"rate_hz": jnp.asarray(numbers["rate_hz"], dtype), "lqr_costs": numbers["lqr_costs"]}
-        pp, cp, ok = nominal_closed_loop(d, numbers["noise"], control)
+            z = jnp.asarray(vehicle["z"], xy.dtype)
+            p = vehicle_with_point(vehicle["components"], vehicle["aero"], vary, jnp.stack([xy[0], xy[1], z]), dtype)
+        control = numbers.control._replace(period_s=jnp.asarray(numbers.control.period_s, dtype))
+        d = design(p, control.lqr_costs, opts, omega_guess=guess)
+        pp, cp, ok = nominal_closed_loop(d, numbers.noise, control)
         return pp, cp, ok & d.hover.ok
 
     return nominal
@@ -311,9 +323,8 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
         comp, aero = setup.vehicle_data
         vary, chosen = dcfg.vary, dcfg.chosen
         vehicle_numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z)}
-    design_numbers = {**vehicle_numbers, "lqr_costs": jax.tree.map(jnp.asarray, setup.control["lqr_costs"]),
-                      "noise": jax.tree.map(jnp.asarray, setup.noise),
-                      "rate_hz": jnp.asarray(float(setup.control["rate_hz"]))}
+    design_numbers = DesignNumbers(vehicle_numbers, jax.tree.map(jnp.asarray, setup.control.params()),
+                                   jax.tree.map(jnp.asarray, setup.noise))
     mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
     nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype), design_numbers)

@@ -169,7 +169,7 @@ class Problem:
         s = self.setup
         assert s.noise is not None  # make_problem refuses a config without a noise block
         p = self.params(x)
-        d = design(p, s.control["lqr_costs"], s.opts)
+        d = design(p, s.control.lqr_costs.weights(), s.opts)
         h = d.hover
         dtype = p.inertia_B.dtype
         tf = h.f / p.max_thrust
@@ -178,12 +178,12 @@ class Problem:
         valid = h.ok & d.lqr_ok
         out = {"thrust_fraction": tf, "hover_ok": h.ok, "hover_sigma_min": sig, "mass": p.mass}
         # the closed form is always computed (it is cheap next to the rollouts, and the report needs it)
-        r = saturation_of_design(d, s.noise, s.control)
+        r = saturation_of_design(d, s.noise, s.control.params(), s.control.estimator_input)
         out.update({"log10_p_sat": r.log10_p_sat, "std_u": r.std_u, "log10_p_below_zero": r.log10_p_below_zero,
                     "spectral_radius": r.spectral_radius, "f_bar": h.f, "omega_bar": h.omega})
         valid = valid & r.ok
         if self.use_montecarlo:
-            pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
+            pp, cp, ok = nominal_closed_loop(d, s.noise, s.control.params())
             res = monte_carlo(self.plant, self.controller, self.scenario, pp, cp, self.mc_keys)
             dist = res.final_stats["distance"]
             logd = jnp.log(dist)
@@ -359,8 +359,8 @@ def fresh_montecarlo_fn(prob: Problem, ecfg: EvaluateConfig):
 
     def f(x, keys):
         p = prob.params(x)
-        d = design(p, s.control["lqr_costs"], s.opts)
-        pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
+        d = design(p, s.control.lqr_costs.weights(), s.opts)
+        pp, cp, ok = nominal_closed_loop(d, s.noise, s.control.params())
         summ, res = cell_montecarlo(plant, ctrl, scen, pp, cp, keys, jnp.float64)
         summ["mean_log_final_distance"] = jnp.mean(jnp.log(res.final_stats["distance"]))
         summ["controller_ok"] = ok & d.hover.ok

@@ -28,15 +28,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import log_ndtr
+from jaxtyping import Array, Float
 
 from ..control import dare, discretize_zoh, dlyap
-from .linear import lqr_weights
+from .linear import LqrWeights, lqr_weights
 
-__all__ = ["MEASURED", "measurement_matrix", "DiscreteController", "discrete_controller", "SaturationResult",
+__all__ = ["NoiseParams", "ControlParams", "MEASURED", "measurement_matrix", "DiscreteController", "discrete_controller", "SaturationResult",
            "extended_system", "saturation", "saturation_report", "spectral_radius"]
 
 MEASURED = (0, 1, 2, 6, 7, 8, 9, 10, 11)  # (s_x, s_y, s_z, phi, theta, p, q, r, f_P) in state order (58)
 _LN10 = float(np.log(10.0))
+
+
+class NoiseParams(NamedTuple):
+    """The noise levels of Section 5.2 that the closed loop and its design read
+    (:meth:`mcdesign.monospinner.schema.NoiseConfig.params`)."""
+
+    measurement: Float[Array, "9"]  # sigma_meas of (47)-(48): s^C [m], roll, pitch [rad], p, q, r [rad/s], f [N]
+    actuator: Float[Array, ""] | float  # sigma_act of w_act [N]
+    extra_rate_process_noise: Float[Array, ""] | float  # extra body-rate process noise of the filter's model [rad/s]
+
+
+class ControlParams(NamedTuple):
+    """The numbers the discrete controller (46), (49), (50) is designed from
+    (:meth:`mcdesign.monospinner.schema.ControlConfig.params`)."""
+
+    period_s: Float[Array, ""] | float  # control period dt = 1 / rate_hz [s]
+    lqr_costs: LqrWeights  # Q, R of (44) and (50)
 
 
 def measurement_matrix(dtype=jnp.float64):
@@ -61,12 +79,12 @@ def _solve_dare(A, B, Q, R):
     return X, G, info.converged
 
 
-def discrete_controller(A_c, B_c, dt, costs: dict, meas_std, act_std, extra_rate_noise=0.0) -> DiscreteController:
+def discrete_controller(A_c, B_c, dt, costs: LqrWeights, meas_std, act_std, extra_rate_noise=0.0) -> DiscreteController:
     """(46), (49), (50): ZOH model, steady-state Kalman filter gain and discrete LQR gain at period ``dt``."""
     dtype = A_c.dtype
     A_d, B_d = discretize_zoh(A_c, B_c[:, None], dt)
     C = measurement_matrix(dtype)
-    Q, R = lqr_weights(**costs, dtype=dtype)
+    Q, R = lqr_weights(costs, dtype)
     _, Kd, ok_lqr = _solve_dare(A_d, B_d, Q, R)
     # Kalman filter: process noise G w with G = [B_d, E_rates], Var(w) = diag(act^2, extra^2 I3).
     E_rates = jnp.zeros((12, 3), dtype).at[8:11].set(jnp.eye(3, dtype=dtype))
@@ -143,18 +161,18 @@ def saturation(f_bar, max_thrust, A_c, B_c, dt, costs, meas_std, act_std, extra_
                             ok & (rho < 1))
 
 
-def saturation_of_design(d, noise: dict, control: dict) -> SaturationResult:
-    """:func:`saturation` of a :class:`mcdesign.monospinner.analysis.NominalDesign` with parsed noise/control blocks."""
+def saturation_of_design(d, noise: NoiseParams, control: ControlParams,
+                         estimator_input: str = "true") -> SaturationResult:
+    """:func:`saturation` of a :class:`mcdesign.monospinner.analysis.NominalDesign`."""
     dtype = d.lin.A_c.dtype
-    return saturation(d.hover.f, d.params.max_thrust, d.lin.A_c, d.lin.B_c, 1.0 / control["rate_hz"],
-                      control["lqr_costs"], jnp.asarray(noise["measurement"], dtype), jnp.asarray(noise["actuator"], dtype),
-                      noise.get("extra_rate_process_noise", 0.0), control.get("estimator_input", "true"))
+    return saturation(d.hover.f, d.params.max_thrust, d.lin.A_c, d.lin.B_c, control.period_s, control.lqr_costs,
+                      jnp.asarray(noise.measurement, dtype), jnp.asarray(noise.actuator, dtype),
+                      noise.extra_rate_process_noise, estimator_input)
 
 
-def saturation_report(d, noise: dict, control: dict) -> dict:
-    """The ``saturation`` block of ``mcdesign analyze --json``."""
-    fn = jax.jit(lambda d: saturation_of_design(d, noise, control))
-    r = fn(d)
+def saturation_report(d, noise: NoiseParams, control: ControlParams, estimator_input: str = "true") -> dict:
+    """The numbers of the ``saturation`` block of ``mcdesign analyze --json``."""
+    r = jax.jit(lambda d: saturation_of_design(d, noise, control, estimator_input))(d)
     return {"std_u": float(r.std_u), "log10_p_sat": float(r.log10_p_sat),
             "log10_p_below_zero": float(r.log10_p_below_zero), "spectral_radius": float(r.spectral_radius),
-            "ok": bool(r.ok), "rate_hz": control["rate_hz"], "estimator_input": control.get("estimator_input", "true")}
+            "ok": bool(r.ok)}

@@ -115,14 +115,12 @@ class MonospinnerScenario:
                 "f_com": command}
 
 
-def build(mc: MonteCarloConfig | dict, control: ControlConfig | dict, opts: ModelOptions = DEFAULT_OPTIONS):
+def build(mc: MonteCarloConfig | dict, control: ControlConfig, opts: ModelOptions = DEFAULT_OPTIONS):
     """The static (plant, controller, scenario) triple of a ``montecarlo:`` block (or its
     :meth:`~mcdesign.monospinner.schema.MonteCarloConfig.settings`) at the control rate of ``control``."""
     if isinstance(mc, MonteCarloConfig):
         mc = mc.settings()
-    if isinstance(control, ControlConfig):
-        control = control.as_dict()
-    dt = 1.0 / control["rate_hz"]
+    dt = control.period_s
     n_steps = int(round(mc["duration_s"] / dt))
     every = mc["record_every"]
     n_steps = max(every, (n_steps // every) * every)

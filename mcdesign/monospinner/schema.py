@@ -21,6 +21,8 @@ from pydantic import Field
 from ..config import ConfigError, ConfigModel, Seed, described
 from ..grids import AxisSpec, stepped_count, stepped_values
 from .dynamics import ModelOptions
+from .linear import LqrWeights
+from .saturation import ControlParams, NoiseParams
 from .vehicle import Components, vehicle_from_components, vehicle_from_dict
 
 __all__ = ["MonospinnerConfig", "VehicleConfig", "ComponentsConfig", "PointConfig", "NoiseConfig",
@@ -324,10 +326,11 @@ class NoiseConfig(Block):
                              "measurement covariance)")
         return v
 
-    def as_dict(self) -> dict:
-        """The form :mod:`mcdesign.monospinner.saturation` and :mod:`~mcdesign.monospinner.controller` take."""
-        return {"measurement": np.asarray(self.measurement, np.float64), "actuator": float(self.actuator),
-                "extra_rate_process_noise": float(self.extra_rate_process_noise)}
+    def params(self) -> NoiseParams:
+        """The :class:`~mcdesign.monospinner.saturation.NoiseParams` that the closed loop and its design take
+        (float64)."""
+        return NoiseParams(np.asarray(self.measurement, np.float64), float(self.actuator),
+                           float(self.extra_rate_process_noise))
 
 
 class LqrCosts(Block):
@@ -338,6 +341,10 @@ class LqrCosts(Block):
     roll_pitch: NonNegative = described("LQR state weight of (44) on roll and pitch", "1", 10.0)
     input: Positive = described("LQR input weight R of (44) (positive)", "1", 1.0)
     others: NonNegative = described("LQR state weight of (44) on the remaining states", "1", 0.0)
+
+    def weights(self) -> LqrWeights:
+        """The :class:`~mcdesign.monospinner.linear.LqrWeights` that the designs take."""
+        return LqrWeights(float(self.position), float(self.roll_pitch), float(self.input), float(self.others))
 
 
 class ControlConfig(Block):
@@ -350,11 +357,14 @@ class ControlConfig(Block):
         "input fed to the estimator (49): true (eq. (52) as printed) or command",
         "n/a", "true")
 
-    def as_dict(self) -> dict:
-        """``{"rate_hz", "lqr_costs": {position, roll_pitch, input, others}, "estimator_input"}`` (the LQR costs
-        are a pytree argument of the jitted design)."""
-        return {"rate_hz": float(self.rate_hz), "lqr_costs": {k: float(v) for k, v in self.lqr_costs},
-                "estimator_input": self.estimator_input}
+    @property
+    def period_s(self) -> float:
+        """The control period ``dt = 1 / rate_hz`` [s]."""
+        return 1.0 / float(self.rate_hz)
+
+    def params(self) -> ControlParams:
+        """The :class:`~mcdesign.monospinner.saturation.ControlParams` that the controller's design takes."""
+        return ControlParams(self.period_s, self.lqr_costs.weights())
 
 
 # ----------------------------------------------------------------------------------------------------------

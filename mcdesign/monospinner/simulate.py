@@ -54,10 +54,10 @@ def _nominal_design(setup: analyze.Setup, dtype):
     """Plant and controller parameters of the configured vehicle (hover (11)-(12), LQR (44), Kalman filter (49))."""
     if setup.noise is None:
         raise ConfigError("noise", "simulate needs a noise block (the Kalman filter (49) is designed for it)")
-    d = jax.jit(design, static_argnums=(2,))(setup.params(dtype), setup.control["lqr_costs"], setup.opts)
+    d = jax.jit(design, static_argnums=(2,))(setup.params(dtype), setup.control.lqr_costs.weights(), setup.opts)
     if not bool(d.hover.ok):
         raise ConfigError("vehicle", "the vehicle has no hover solution (11)-(12); nothing to simulate")
-    pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control)
+    pp, cp, ok = nominal_closed_loop(d, setup.noise, setup.control.params())
     if not bool(ok):
         raise ConfigError("control", "the discrete LQR/Kalman design (49)-(50) failed for this vehicle")
     return pp, cp
@@ -270,7 +270,7 @@ def simulate(config: Any, out: Path | None = None, *, vehicles: int | None = Non
     check_workload(config, vehicles)
     runs = run_scenarios(setup, mc_base, vehicles=vehicles, seed=seed, dtype=dtype)
     summary = {"model": "monospinner", "seed": seed, "vehicles": vehicles, "duration_s": mc_base["duration_s"],
-               "control_rate_hz": setup.control["rate_hz"]}
+               "control_rate_hz": float(setup.control.rate_hz)}
     for kind, run in runs.items():
         summary[kind] = summarize_scenario(run, settle_tol_m=settle_tol_m)
     summary = to_jsonable(summary)

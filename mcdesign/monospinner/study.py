@@ -108,10 +108,10 @@ def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
 @functools.lru_cache(maxsize=64)
 def _design_program(opts, vary: str | None, dtype, saturation: bool, estimator_input: str):
     def design_cells(numbers, xy, guesses):
-        lqr_costs, noise, rate_hz = numbers[3:]
-        control = {"rate_hz": rate_hz.astype(dtype), "lqr_costs": lqr_costs, "estimator_input": estimator_input}
+        control, noise = numbers[3:]
+        control = control._replace(period_s=control.period_s.astype(dtype))
         p = _cell_vehicle(numbers, vary, xy, dtype)
-        d = design(p, lqr_costs, opts, omega_guess=guesses)
+        d = design(p, control.lqr_costs, opts, omega_guess=guesses)
         h = d.hover
         out = {
             "omega_BE_B": h.omega_BE_B, "hover_code": h.code.astype(jnp.int32), "hover_ok": h.ok,
@@ -120,7 +120,7 @@ def _design_program(opts, vary: str | None, dtype, saturation: bool, estimator_i
             "controllable": d.controllable, "lqr_ok": d.lqr_ok,
         }
         if saturation:
-            s = saturation_of_design(d, noise, control)
+            s = saturation_of_design(d, noise, control, estimator_input)
             ok = s.ok & h.ok
             nan = jnp.asarray(jnp.nan, dtype)
             out.update({"std_u": jnp.where(ok, s.std_u, nan), "log10_p_sat": jnp.where(ok, s.log10_p_sat, nan),
@@ -139,16 +139,16 @@ def design_cells_fn(setup: Setup, vary: str | None, z: float, dtype, noise=None,
     ``vary=None``, of the explicit vehicle of ``setup`` in every cell (``xy`` unused).
 
     As for :func:`hover_cells_fn`, the vehicle's numbers, the LQR costs and the noise are arguments of one
-    program per (model options, point, dtype, estimator input); the control rate (Hz) is an argument too."""
+    program per (model options, point, dtype, estimator input); the control period (s) is an argument too."""
     if vary is None:
         comp, aero = setup.params(), None
     else:
         comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
     control = setup.control
     prog = _design_program(setup.opts, vary, jnp.dtype(dtype), noise is not None,
-                           str(control.get("estimator_input", "true")))
-    numbers = (*_numbers(comp, aero, z), jax.tree.map(jnp.asarray, control["lqr_costs"]),
-               None if noise is None else jax.tree.map(jnp.asarray, noise), jnp.asarray(float(control["rate_hz"])))
+                           control.estimator_input if noise is not None else "true")
+    numbers = (*_numbers(comp, aero, z), jax.tree.map(jnp.asarray, control.params()),
+               None if noise is None else jax.tree.map(jnp.asarray, noise))
     return lambda xy, guesses: prog(numbers, xy, guesses)
 
 
@@ -247,7 +247,7 @@ class MonospinnerStudy:
                           "steps": "control.rate_hz"}}
         mc = self.mc_cfg
         if mc is not None:
-            control_steps = int(round(mc.duration_s * self.setup.control["rate_hz"]))
+            control_steps = int(round(mc.duration_s * self.setup.control.rate_hz))
             steps = control_steps * mc.substeps
             out["steps"] = steps
             out["vehicle_steps"] = grid.n * mc.vehicles * steps
@@ -364,9 +364,9 @@ class MonospinnerStudy:
             "mcdesign sweep over the " + dcfg.vary + " position",
             "metrics": ",".join(scfg.metrics),
             "precision": self.precision,
-            "control_rate_hz": setup.control["rate_hz"],
-            "noise_measurement_std": json.dumps(np.asarray(setup.noise["measurement"]).tolist()) if setup.noise else "",
-            "noise_actuator_std": float(setup.noise["actuator"]) if setup.noise else float("nan"),
+            "control_rate_hz": float(setup.control.rate_hz),
+            "noise_measurement_std": json.dumps(np.asarray(setup.noise.measurement).tolist()) if setup.noise else "",
+            "noise_actuator_std": float(setup.noise.actuator) if setup.noise else float("nan"),
             "chosen_x": float(dcfg.chosen[0]) if dcfg is not None and dcfg.chosen is not None else float("nan"),
             "chosen_y": float(dcfg.chosen[1]) if dcfg is not None and dcfg.chosen is not None else float("nan"),
             "hover_codes": json.dumps({str(k): v for k, v in HOVER_REASONS.items()}),

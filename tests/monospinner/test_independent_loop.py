@@ -213,9 +213,9 @@ def case(paper_loop):
     for name, field in (("r_P", "r_P_B"), ("n_P", "n_P_B"), ("kf", "thrust_coefficient"), ("I_P", "propeller_inertia")):
         assert np.all(a(getattr(vehicles, field)) == V[name])
     nominal = {"R_CB": a(pp.R_CB), "x_bar": a(pp.x_bar), "meas_std": a(pp.meas_std), "act_std": a(pp.act_std)}
-    dc = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / s.control["rate_hz"], s.control["lqr_costs"],
-                             jnp.asarray(s.noise["measurement"]), jnp.asarray(s.noise["actuator"]),
-                             s.noise["extra_rate_process_noise"])  # the discrete model (46)-(48) as printed
+    dc = discrete_controller(d.lin.A_c, d.lin.B_c, s.control.period_s, s.control.lqr_costs.weights(),
+                             jnp.asarray(s.noise.measurement), jnp.asarray(s.noise.actuator),
+                             s.noise.extra_rate_process_noise)  # the discrete model (46)-(48) as printed
     ctrl_np = {k: a(getattr(dc, k)) for k in ("A_d", "B_d", "C_d")}
     ctrl_np.update({k: a(getattr(cp, k)) for k in ("K_d", "K_f", "f_bar", "max_thrust", "s_bar_C")})
     np.testing.assert_array_equal(ctrl_np["K_f"], a(dc.K_f))  # the engine's gains are the ones of this model

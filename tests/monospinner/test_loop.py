@@ -80,8 +80,7 @@ def test_std_of_u_matches_the_closed_form(paper, noisy):
     s, d, pp, cp = paper
     _, _, summ, res = noisy
     # the simulation's estimator sees the command (it cannot know the actuator noise)
-    ctl = {**s.control, "estimator_input": "command"}
-    closed = float(saturation_of_design(d, s.noise, ctl).std_u)
+    closed = float(saturation_of_design(d, s.noise, s.control.params(), "command").std_u)
     n = res.step_stats["u"].shape[-1] if res.step_stats["u"].ndim > 1 else None
     steps = 10_000
     mean = np.asarray(res.step_stats["u"]) / steps

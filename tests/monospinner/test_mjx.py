@@ -27,7 +27,7 @@ from mcdesign.monospinner.loop import build, nominal_closed_loop  # noqa: E402
 from mcdesign.rotations import quat_to_rotmat  # noqa: E402
 from mcdesign.monospinner.vehicle import mass_properties, vehicle_from_components  # noqa: E402
 
-from tests.conftest import PAPER_CONFIG, PAPER_COSTS, REPO, jit_design, load_setup, parse_montecarlo  # noqa: E402
+from tests.conftest import PAPER_CONFIG, PAPER_LQR, REPO, jit_design, load_setup, parse_montecarlo  # noqa: E402
 
 FIG6 = REPO / "configs" / "fig6_saturation.yaml"
 GROUPS = {"s": slice(0, 3), "v": slice(3, 6), "q": slice(6, 10), "omega": slice(10, 13), "f": slice(13, 14)}
@@ -37,8 +37,8 @@ GROUPS = {"s": slice(0, 3), "v": slice(3, 6), "q": slice(6, 10), "omega": slice(
 def paper():
     s = load_setup(load_yaml(PAPER_CONFIG))
     p = s.params()
-    assert s.control["lqr_costs"] == PAPER_COSTS
-    d = jit_design(p, dict(PAPER_COSTS), s.opts)  # the session's compiled design
+    assert s.control.lqr_costs.weights() == PAPER_LQR
+    d = jit_design(p, PAPER_LQR, s.opts)  # the session's compiled design
     return s, p, d
 
 
@@ -108,7 +108,7 @@ def test_open_loop_matches_native(paper, fig6):
     pert = x_hover.at[10:13].add(jnp.array([1.5, -1.0, 2.0])).at[13].add(0.25).at[3:6].add(jnp.array([0.3, 0, -0.2]))
     _, comp, aero = fig6
     pc = vehicle_from_components(comp, aero)
-    dc = jit_design(pc, dict(PAPER_COSTS), s.opts)
+    dc = jit_design(pc, PAPER_LQR, s.opts)
     xc = cl_to_inertial(jnp.concatenate([dc.eq.x, dc.hover.f[None]]), dc.eq.R_CB, 0.0).at[10:13].add(0.5)
     cases = [("hover", p, M.model_from_vehicle(p, timestep=h), x_hover, d.hover.f),
              ("perturbed", p, M.model_from_vehicle(p, timestep=h), pert, d.hover.f - 0.15),
@@ -129,7 +129,7 @@ def test_closed_loop_c_matches_native(paper):
     """LQG controller, no noise, 10 s: MuJoCo C and the native engine end within 1 mm (a perturbed vehicle,
     hand-launched off its hover state)."""
     s, p, d = paper
-    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
+    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control.params())
     assert bool(ok)
     mc = parse_montecarlo({"duration_s": 10.0, "noise": False, "scenario": "launch",
                            "launch": {"rate_fraction": 0.05, "roll_pitch_deg": 5.0}})
@@ -152,7 +152,7 @@ def test_mjx_batched_fields_match_per_candidate_models(paper):
     from mujoco import mjx
 
     s, p, d = paper
-    pp, cp, _ = nominal_closed_loop(d, s.noise, s.control)
+    pp, cp, _ = nominal_closed_loop(d, s.noise, s.control.params())
     mc = parse_montecarlo({"perturbation": {"inertia": 0.1, "inertia_axes_deg": 20.0, "mass": 0.1, "drag": 0.3}})
     plant, _, _ = build(mc, s.control, s.opts)
     mp = M.MjxPlant(plant, p)
@@ -198,13 +198,13 @@ def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
     from mcdesign.monospinner.loop import cell_montecarlo, montecarlo_stage
 
     s, comp, aero = fig6
-    assert s.control["lqr_costs"] == PAPER_COSTS
+    assert s.control.lqr_costs.weights() == PAPER_LQR
     dcfg = DesignConfig.model_validate({"vary": "electronics", "x": [-0.44, -0.08], "y": [-0.24, 0.16],
                                         "resolution": 0.12, "chosen": [-0.32, -0.03]})
     X, Y = np.meshgrid(dcfg.x_values, dcfg.y_values)
     xy = np.stack([X.ravel(), Y.ravel()], axis=1)  # the sweep's cell order: row-major over (y, x)
     designs = [jit_design(vehicle_from_components(comp.with_point("electronics", jnp.array([x, y, 0.0])), aero),
-                          dict(PAPER_COSTS), s.opts) for x, y in xy]  # the session's compiled design
+                          PAPER_LQR, s.opts) for x, y in xy]  # the session's compiled design
     res = {"hover_ok": np.array([bool(d.hover.ok) for d in designs]),
            "controllable": np.array([bool(d.controllable) for d in designs]),
            "omega_BE_B": np.array([np.asarray(d.hover.omega_BE_B) for d in designs])}
@@ -222,7 +222,7 @@ def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
     native = jax.jit(lambda pp, cp, keys: cell_montecarlo(plant, ctrl, scen, pp, cp, keys, jnp.float64)[0])
     a = {k: [] for k in ("failures", "median_final_distance", "u_std")}
     for i in cells:
-        pp, cp, _ = nominal_closed_loop(designs[i], s.noise, s.control)
+        pp, cp, _ = nominal_closed_loop(designs[i], s.noise, s.control.params())
         r = native(pp, cp, vehicle_keys(seed, jnp.array([i]), mc.vehicles)[0])
         for k in a:
             a[k].append(np.asarray(r[k]))

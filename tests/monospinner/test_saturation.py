@@ -34,6 +34,7 @@ from scipy.stats import norm
 from mcdesign.monospinner.analysis import design
 from mcdesign.cli import main
 from mcdesign.config import load_yaml
+from mcdesign.monospinner.linear import LqrWeights
 from mcdesign.monospinner.saturation import discrete_controller, extended_system, saturation_of_design
 from tests.conftest import load_setup
 from mcdesign.monospinner.vehicle import vehicle_with_point
@@ -138,7 +139,7 @@ def paper_dc(paper_design, paper_cfg_raw):
     """The library's discrete controller (46)-(50) of the paper vehicle at the config's rate and noise."""
     cfg = paper_cfg_raw
     dc = jax.jit(discrete_controller)(paper_design.lin.A_c, paper_design.lin.B_c, 1.0 / cfg["control"]["rate_hz"],
-                                      cfg["control"]["lqr_costs"], jnp.asarray(cfg["noise"]["measurement"]),
+                                      LqrWeights(**cfg["control"]["lqr_costs"]), jnp.asarray(cfg["noise"]["measurement"]),
                                       jnp.asarray(cfg["noise"]["actuator"]))
     assert bool(dc.ok)
     return dc
@@ -293,11 +294,11 @@ def test_grad_log10_p_sat_wrt_electronics_position():
     chosen design and at a point with much steeper P (nearer the no-hover boundary)."""
     setup = load_setup(load_yaml(FIG6_CONFIG))
     comp, aero = setup.vehicle_data
-    noise, control = setup.noise, setup.control
+    noise, control = setup.noise, setup.control.params()
 
     def log10_p(xy):
         p = vehicle_with_point(comp, aero, "electronics", jnp.stack([xy[0], xy[1], jnp.zeros((), xy.dtype)]), jnp.float64)
-        d = design(p, control["lqr_costs"], setup.opts)
+        d = design(p, control.lqr_costs, setup.opts)
         s = saturation_of_design(d, noise, control)
         return s.log10_p_sat, d.hover.ok & s.ok
 

@@ -71,8 +71,8 @@ def test_nominal_step_matches_a_separate_rollout_and_converges(runs, setup, sett
     no perturbation) and recompute the overshoot and the final error from that trajectory."""
     mc = dict(settings, scenario="step", noise=False)
     plant, ctrl, scen = loop.build(mc, setup.control, setup.opts)
-    d = design(setup.params(jnp.float64), setup.control["lqr_costs"], setup.opts)
-    pp, cp, ok = loop.nominal_closed_loop(d, setup.noise, setup.control)
+    d = design(setup.params(jnp.float64), setup.control.lqr_costs.weights(), setup.opts)
+    pp, cp, ok = loop.nominal_closed_loop(d, setup.noise, setup.control.params())
     assert bool(ok)
     key = jax.random.split(vehicle_keys(SEED, jnp.asarray([0]), N + 1)[0, 0])[1]
     res = jax.jit(lambda pp, cp, k: rollout(plant, ctrl, scen, pp, cp, k, record=True))(pp, cp, key)

@@ -13,7 +13,7 @@ from mcdesign.monospinner.saturation import saturation as monospinner_saturation
 from mcdesign.multicopter.analyze import DESIGN, HOVER, SATURATION
 from mcdesign.multicopter.linear import StateLayout
 from mcdesign.multicopter.vehicle import from_monospinner
-from tests.conftest import PAPER_COSTS
+from tests.conftest import PAPER_COSTS, PAPER_LQR
 
 STRESS = {"measurement": [5e-3] * 5 + [5e-2] * 4, "actuator": 0.2}  # noise_stress of mcdesign/data/monospinner.yaml
 
@@ -58,7 +58,7 @@ def test_linear_model_and_lqr_equal_the_monospinner_s(both, published):
 def test_saturation_equals_the_monospinner_s(both):
     ms, p, _, d = both
     meas, act = jnp.asarray(STRESS["measurement"]), STRESS["actuator"]
-    ref = monospinner_saturation(ms.hover.f, ms.params.max_thrust, ms.lin.A_c, ms.lin.B_c, 1e-3, PAPER_COSTS, meas, act)
+    ref = monospinner_saturation(ms.hover.f, ms.params.max_thrust, ms.lin.A_c, ms.lin.B_c, 1e-3, PAPER_LQR, meas, act)
     got = SATURATION(StateLayout(1, False), d.hover.f, p.max_thrust, p.active, d.lin.A_c, d.lin.B_c, 1e-3,
                      dict(PAPER_COSTS), meas, act, 0.0, "true")
     assert bool(ref.ok) and bool(got.ok)
