@@ -85,8 +85,8 @@ def main(argv=None):
     dtype = jnp.float32 if args.precision == "float32" else jnp.float64
     setup = Setup.of(MonospinnerConfig.model_validate(load_yaml(REPO / "configs" / "monospinner_paper.yaml")))
     p = setup.params()
-    d = jax.jit(design)(p, setup.control["lqr_costs"])
-    pp64, cp64, _ = nominal_closed_loop(d, setup.noise, setup.control)
+    d = jax.jit(design)(p, setup.control.lqr_costs.weights())
+    pp64, cp64, _ = nominal_closed_loop(d, setup.noise, setup.control.params())
     cast = lambda t: jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)  # noqa: E731
     pp, cp = cast(pp64), cast(cp64)
     mc = MonteCarloConfig.model_validate({"duration_s": args.duration, "scenario": "hover", "noise": True})

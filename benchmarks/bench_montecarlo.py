@@ -42,9 +42,9 @@ PEAK_FP32 = {"H100": 67e12, "H200": 67e12}
 def setup_loop(steps: int, substeps: int):
     cfg = load_yaml(ROOT / "configs" / "monospinner_paper.yaml")
     s = Setup.of(MonospinnerConfig.model_validate(cfg))
-    d = design(s.params(), s.control["lqr_costs"], s.opts)
-    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
-    mc = MonteCarloConfig.model_validate({"vehicles": 1, "duration_s": steps / s.control["rate_hz"], "substeps": substeps,
+    d = design(s.params(), s.control.lqr_costs.weights(), s.opts)
+    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control.params())
+    mc = MonteCarloConfig.model_validate({"vehicles": 1, "duration_s": steps * s.control.period_s, "substeps": substeps,
                            "record_every": 1})
     return s, pp, cp, build(mc, s.control, s.opts)
 
@@ -180,7 +180,7 @@ def main():
     dev = jax.devices()[0]
     print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, {jax.device_count()} device(s)")
     s, pp, cp, triple = setup_loop(args.steps, args.substeps)
-    print(f"workload: paper vehicle, {args.steps} control steps at {s.control['rate_hz']:.0f} Hz, RK4 x{args.substeps}")
+    print(f"workload: paper vehicle, {args.steps} control steps at {s.control.rate_hz:.0f} Hz, RK4 x{args.substeps}")
     peak = next((v for k, v in PEAK_FP32.items() if k in dev.device_kind), None)
     print(f"{'variant':8} {'dtype':8} {'lanes':>8} {'steps':>6} {'time_s':>9} {'compile_s':>9} {'veh-steps/s':>12} "
           f"{'GFLOP/s':>9} {'%peak32':>7}")

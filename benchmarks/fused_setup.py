@@ -39,24 +39,24 @@ class BaselineControllerParams(NamedTuple):
 
 def _setup_and_design():
     s = Setup.of(validate_config(MonospinnerConfig, load_yaml(ROOT / "configs" / "monospinner_paper.yaml")))
-    return s, jax.jit(design, static_argnums=(2,))(s.params(), s.control["lqr_costs"], s.opts)
+    return s, jax.jit(design, static_argnums=(2,))(s.params(), s.control.lqr_costs.weights(), s.opts)
 
 
 def baseline_controller() -> BaselineControllerParams:
     """The paper vehicle's nominal controller for fused_baseline.py."""
     s, d = _setup_and_design()
     dtype = d.lin.A_c.dtype
-    dc = discrete_controller(d.lin.A_c, d.lin.B_c, 1.0 / s.control["rate_hz"], s.control["lqr_costs"],
-                             jnp.asarray(s.noise["measurement"], dtype), jnp.asarray(s.noise["actuator"], dtype),
-                             s.noise.get("extra_rate_process_noise", 0.0))
+    dc = discrete_controller(d.lin.A_c, d.lin.B_c, s.control.period_s, s.control.lqr_costs.weights(),
+                             jnp.asarray(s.noise.measurement, dtype), jnp.asarray(s.noise.actuator, dtype),
+                             s.noise.extra_rate_process_noise)
     return BaselineControllerParams(dc.A_d, dc.B_d, dc.C_d, dc.K_d, dc.K_f, d.eq.f, d.params.max_thrust, d.eq.s_C)
 
 
 def paper_loop(steps: int, substeps: int = 1, noise: bool = True):
     """``(pp, cp, (plant, controller, scenario))`` of the paper vehicle, ``steps`` control periods."""
     s, d = _setup_and_design()
-    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control)
-    mc = MonteCarloConfig(vehicles=1, duration_s=steps / s.control["rate_hz"], substeps=substeps, record_every=1,
+    pp, cp, ok = nominal_closed_loop(d, s.noise, s.control.params())
+    mc = MonteCarloConfig(vehicles=1, duration_s=steps * s.control.period_s, substeps=substeps, record_every=1,
                           noise=noise)
     return pp, cp, build(mc, s.control, s.opts)
 
