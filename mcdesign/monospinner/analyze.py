@@ -4,6 +4,7 @@ numbers the pure functions take (:class:`Setup`), and the ``analyze`` report."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import numpy as np
@@ -31,7 +32,7 @@ class Setup:
     opts: ModelOptions
     control: ControlConfig
     noise: NoiseParams | None
-    components: object = None
+    components: Any = None
     aero: dict | None = None
 
     @classmethod
@@ -48,7 +49,7 @@ class Setup:
         return self.config.vehicle.kind
 
     @property
-    def vehicle_data(self):
+    def vehicle_data(self) -> tuple[Any, dict | None]:
         """``(Components, aero)`` of a components vehicle."""
         return self.components, self.aero
 

@@ -17,7 +17,7 @@ lanes).
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +46,9 @@ class ControllerParams(NamedTuple):
 
 def controller_params_like(dtype) -> ControllerParams:
     """The shapes of one design's :class:`ControllerParams` (``jax.ShapeDtypeStruct`` leaves), for tracing."""
-    s = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
+    def s(*shape: int) -> Any:  # a spec standing in for an array leaf
+        return jax.ShapeDtypeStruct(shape, dtype)
+
     return ControllerParams(s(12, 12), s(12), s(12, 9), s(12), s(), s(), s(3))
 
 

@@ -43,7 +43,7 @@ Taylor polynomials (no libdevice sin/cos with their large-argument reduction).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.extend
@@ -51,10 +51,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import RolloutResult
-from .controller import ControllerParams, controller_params_like, deviation, lqg_init, lqg_step, multiply_add
-from .dynamics import inertial_derivative, tiny
+from .controller import ControllerParams, Products, controller_params_like, deviation, lqg_init, lqg_step, multiply_add
+from .dynamics import ModelOptions, inertial_derivative, tiny
 from .plant import PlantTerms, actuation, measurement, plant_params_like, plant_terms
-from .scenarios import thrust_stats, within_bounds
+from .scenarios import MonospinnerScenario, thrust_stats, within_bounds
 
 __all__ = ["Layout", "layout", "pack", "normals", "FusedRun", "fused_start", "fused_advance", "fused_result",
            "fused_monte_carlo", "default_impl"]
@@ -266,8 +266,8 @@ class _Static(NamedTuple):
     substeps: int
     dt: float
     noise: bool
-    opts: object
-    scenario: object
+    opts: ModelOptions
+    scenario: MonospinnerScenario
 
 
 def _static(plant, scen) -> _Static:
@@ -280,8 +280,8 @@ class _View(NamedTuple):
     """What the loops read of a cell: ``terms()`` the (PlantTerms, ControllerParams, RK4 stage bound) with
     struct-of-arrays leaves, ``products`` how the Kalman update's matrix-vector products are evaluated
     (:data:`mcdesign.monospinner.controller.Products`)."""
-    terms: object
-    products: object = multiply_add
+    terms: Callable[[], tuple[PlantTerms, ControllerParams, object]]
+    products: Products = multiply_add
 
 
 def _init(st: _Static, view: _View, x: list, k0, k1, dtype):
@@ -320,9 +320,9 @@ def _step(st: _Static, view: _View, k0, k1, k, carry, dtype):
     eps = tiny(dtype)
     t = k.astype(dtype) * st.dt
     nz = normals(k0, k1, k + 1, N_DRAWS, dtype) if st.noise else None
-    z = deviation(cp, measurement(pt, x, nz[:9] if st.noise else None), st.scenario.reference_components(t))
+    z = deviation(cp, measurement(pt, x, nz[:9] if nz is not None else None), st.scenario.reference_components(t))
     xh_new, up_new, command = lqg_step(cp, xh, up, z, view.products)
-    applied = actuation(pt, command, nz[9] if st.noise else None)
+    applied = actuation(pt, command, nz[9] if nz is not None else None)
     h = st.dt / st.substeps
     xn = jax.lax.fori_loop(0, st.substeps, lambda _, s: _rk4(
         lambda y: inertial_derivative(pt.body, y, applied, st.opts, eps), s, h, n_stages), x)
@@ -428,11 +428,11 @@ def _advance_pallas(st, lay, run, start, stop, dtype, block: int, num_warps: int
     carry = jnp.pad(run.carry, ((0, 0), (0, CARRY_WIDTH - CARRY_ROWS), (0, 0)))
     bounds = jnp.stack([jnp.asarray(start, jnp.int32), jnp.asarray(stop, jnp.int32)])
     kern = functools.partial(_kernel, st=st, lay=lay, dtype=dtype, consts=consts)
-    kw = {}
+    compiler_params = None
     if not interpret:
         from jax.experimental.pallas import triton as plt
 
-        kw["compiler_params"] = plt.CompilerParams(num_warps=num_warps, num_stages=1)
+        compiler_params = plt.CompilerParams(num_warps=num_warps, num_stages=1)
     out = pl.pallas_call(
         kern,
         out_shape=jax.ShapeDtypeStruct((n_cells, CARRY_WIDTH, Vp), dtype),
@@ -443,7 +443,7 @@ def _advance_pallas(st, lay, run, start, stop, dtype, block: int, num_warps: int
                   pl.BlockSpec((None, CARRY_WIDTH, block), lambda i, j: (i, 0, j)),
                   pl.BlockSpec((2,), lambda i, j: (0,))],
         out_specs=pl.BlockSpec((None, CARRY_WIDTH, block), lambda i, j: (i, 0, j)),
-        interpret=interpret, **kw,
+        interpret=interpret, compiler_params=compiler_params,
     )(run.cell, jnp.pad(run.lanes, pad, mode="edge"), jnp.pad(run.keys, pad, mode="edge"),
       jnp.pad(carry, pad, mode="edge"), bounds)
     return run._replace(carry=out[:, :CARRY_ROWS, :V])

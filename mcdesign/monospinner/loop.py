@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -230,9 +230,9 @@ class _FusedPrograms(NamedTuple):
       the local devices with ``shard_map``;
     * ``finish(run) -> dict``: the per-cell :func:`summarize` (and with ``per_vehicle`` the :func:`vehicle_outcomes`).
     """
-    start: object
-    advance: object
-    finish: object
+    start: Callable[..., Any]
+    advance: Callable[..., Any]
+    finish: Callable[..., Any]
 
 
 @functools.lru_cache(maxsize=32)
@@ -317,6 +317,7 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nveh = mc.vehicles
     sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
+    chosen: np.ndarray | list[float] | None
     if dcfg is None:
         vary, vehicle_numbers, chosen = None, {"params": setup.params()}, np.zeros(2)
     else:

@@ -19,7 +19,7 @@ its ``lax.scan`` driver). They read a vehicle through :class:`PlantTerms` (:func
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -56,7 +56,9 @@ class PlantParams(NamedTuple):
 
 def plant_params_like(dtype) -> PlantParams:
     """The shapes of one vehicle's :class:`PlantParams` (``jax.ShapeDtypeStruct`` leaves), for tracing."""
-    s = lambda *shape: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
+    def s(*shape: int) -> Any:  # a spec standing in for an array leaf
+        return jax.ShapeDtypeStruct(shape, dtype)
+
     v = VehicleParams(s(), s(3, 3), s(3), s(3), s(), s(), s(3), s(), s(), s(), s())
     return PlantParams(v, s(3, 3), s(12), s(9), s(), s(3, 3))
 

@@ -44,7 +44,7 @@ class NoiseParams(NamedTuple):
     """The noise levels of Section 5.2 that the closed loop and its design read
     (:meth:`mcdesign.monospinner.schema.NoiseConfig.params`)."""
 
-    measurement: Float[Array, "9"]  # sigma_meas of (47)-(48): s^C [m], roll, pitch [rad], p, q, r [rad/s], f [N]
+    measurement: Float[Array, "9"] | Float[np.ndarray, "9"]  # sigma_meas of (47)-(48): s^C [m], roll, pitch [rad], p, q, r [rad/s], f [N]
     actuator: Float[Array, ""] | float  # sigma_act of w_act [N]
     extra_rate_process_noise: Float[Array, ""] | float  # extra body-rate process noise of the filter's model [rad/s]
 

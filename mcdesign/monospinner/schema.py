@@ -275,7 +275,7 @@ class VehicleConfig(Block):
     def aero(self) -> dict:
         """The :data:`AERO_KEYS` as numbers (drag as a (3,) array) for
         :func:`~mcdesign.monospinner.vehicle.vehicle_from_components`."""
-        out = {k: float(getattr(self, k)) for k in AERO_KEYS if k != "drag_coefficients_B"}
+        out: dict[str, Any] = {k: float(getattr(self, k)) for k in AERO_KEYS if k != "drag_coefficients_B"}
         out["drag_coefficients_B"] = np.asarray(self.drag_coefficients_B, np.float64)
         return out
 

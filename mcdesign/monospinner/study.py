@@ -22,6 +22,7 @@ import contextlib
 import functools
 import json
 from pathlib import Path
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +49,7 @@ __all__ = ["MonospinnerStudy", "design_cells_fn", "evaluate_design_cells", "neig
 def float64_mode():
     """A context in which float64 arrays are float64: JAX's x64 mode, entered where the process runs without it
     (``MCDESIGN_X64=0``); nothing to do otherwise."""
-    return contextlib.nullcontext() if jax.config.jax_enable_x64 else jax.enable_x64(True)
+    return contextlib.nullcontext() if jax.config.read("jax_enable_x64") else jax.enable_x64(True)
 
 
 def neighbours(shape: tuple[int, int]) -> np.ndarray:
@@ -215,7 +216,7 @@ class MonospinnerStudy:
         #: The precision the grid stages run in: ``sweep.precision``, except that float64 needs JAX's x64 mode;
         #: without it (``MCDESIGN_X64=0``) they run in float32 with the per-cell float64 fallback of
         #: :meth:`_precision_fallback`, and the results say float32.
-        self.precision = scfg.precision if jax.config.jax_enable_x64 else "float32"
+        self.precision = scfg.precision if jax.config.read("jax_enable_x64") else "float32"
         self.dtype = jnp.float32 if self.precision == "float32" else jnp.float64
         self._record = None
 
@@ -241,7 +242,7 @@ class MonospinnerStudy:
         ``fields``: the config fields behind them."""
         itemsize = 4 if self.precision == "float32" else 8
         design_bytes = min(self.sweep_cfg.chunk_size, grid.n) * self.DESIGN_CELL_BYTES * itemsize // 8
-        out = {"cells": grid.n, "bytes_per_chunk": design_bytes, "bytes_per_cell": self.RESULT_CELL_BYTES,
+        out: dict[str, Any] = {"cells": grid.n, "bytes_per_chunk": design_bytes, "bytes_per_cell": self.RESULT_CELL_BYTES,
                "fields": {"cells": "design.resolution", "bytes_per_chunk": "sweep.chunk_size",
                           "vehicle_steps": "montecarlo.vehicles", "bytes_per_cell": "design.resolution",
                           "steps": "control.rate_hz"}}
@@ -276,14 +277,15 @@ class MonospinnerStudy:
         if self.explicit:  # one cell; its position is unused
             vary, z, xy_all = None, 0.0, np.zeros((grid.n, 2))
         else:
+            assert dcfg is not None  # a components vehicle has a design block (__init__)
             vary, z, xy_all = dcfg.vary, dcfg.z, np.stack([grid.values("x"), grid.values("y")], axis=1)
         chunk = scfg.chunk_size
         stages = []
-        if scfg.hover_continuation and not self.explicit:
+        if scfg.hover_continuation and vary is not None:
             f1 = hover_cells_fn(setup, vary, z, dtype)
             stages.append(Stage("hover1", "hover (pass 1)", chunk,
                                 lambda cells, done: jax.device_get(f1(shard(jnp.asarray(xy_all[cells], dtype))))))
-        nb = neighbours(grid.shape if not self.explicit else (1, 1))
+        nb = neighbours(cast("tuple[int, int]", grid.shape if not self.explicit else (1, 1)))
         f2 = design_cells_fn(setup, vary, z, dtype,
                              setup.noise if "saturation" in scfg.metrics else None)
 
@@ -301,11 +303,11 @@ class MonospinnerStudy:
         # again in float64 (built and run in x64 mode, which a process without it enters for these cells)
         f64 = None
         if dtype != jnp.float64:
+            comp_cfg = self.config.vehicle.components
             with float64_mode():  # the components' arrays again, from the config's float64 numbers
                 f64 = design_cells_fn(setup, vary, z, jnp.float64,
                                       setup.noise if "saturation" in scfg.metrics else None,
-                                      components=None if vary is None else
-                                      self.config.vehicle.components.components())
+                                      components=None if vary is None or comp_cfg is None else comp_cfg.components())
         stages.append(Stage("design", "design + saturation", chunk, compute2))
         if self.mc_cfg is not None:
             simulate = mjx.montecarlo_simulator(setup, self.mc_cfg, dtype) if self.backend == "mjx" else None
@@ -373,7 +375,7 @@ class MonospinnerStudy:
         })
         if self.mc_cfg is not None:
             settings = self.mc_cfg.settings()
-            if not jax.config.jax_enable_x64:  # float64 is float32 without x64 mode
+            if not jax.config.read("jax_enable_x64"):  # float64 is float32 without x64 mode
                 settings["precision"] = "float32"
             ds.attrs["montecarlo"] = json.dumps(settings, default=str)
             ds.attrs["montecarlo_implementation"] = self.mc_implementation
@@ -382,6 +384,7 @@ class MonospinnerStudy:
     def _failure_fraction(self, grid: Grid, failures: np.ndarray) -> dict:
         """``failure_fraction = failures / vehicles`` of each cell and its 95 % Clopper-Pearson interval
         (:func:`mcdesign.binomial.clopper_pearson`); NaN where no Monte Carlo ran (``failures`` NaN)."""
+        assert self.mc_cfg is not None  # called only with a Monte Carlo block
         n = self.mc_cfg.vehicles
         k = grid.reshape(failures).astype(float)
         lower, upper = clopper_pearson(k, n, 0.95)
