@@ -22,6 +22,7 @@ import contextlib
 import functools
 import json
 from pathlib import Path
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +49,7 @@ __all__ = ["MonospinnerStudy", "design_cells_fn", "evaluate_design_cells", "neig
 def float64_mode():
     """A context in which float64 arrays are float64: JAX's x64 mode, entered where the process runs without it
     (``MCDESIGN_X64=0``); nothing to do otherwise."""
-    return contextlib.nullcontext() if jax.config.jax_enable_x64 else jax.enable_x64(True)
+    return contextlib.nullcontext() if jax.config.read("jax_enable_x64") else jax.enable_x64(True)
 
 
 def neighbours(shape: tuple[int, int]) -> np.ndarray:
@@ -108,10 +109,10 @@ def hover_cells_fn(setup: Setup, vary: str, z: float, dtype):
 @functools.lru_cache(maxsize=64)
 def _design_program(opts, vary: str | None, dtype, saturation: bool, estimator_input: str):
     def design_cells(numbers, xy, guesses):
-        lqr_costs, noise, rate_hz = numbers[3:]
-        control = {"rate_hz": rate_hz.astype(dtype), "lqr_costs": lqr_costs, "estimator_input": estimator_input}
+        control, noise = numbers[3:]
+        control = control._replace(period_s=control.period_s.astype(dtype))
         p = _cell_vehicle(numbers, vary, xy, dtype)
-        d = design(p, lqr_costs, opts, omega_guess=guesses)
+        d = design(p, control.lqr_costs, opts, omega_guess=guesses)
         h = d.hover
         out = {
             "omega_BE_B": h.omega_BE_B, "hover_code": h.code.astype(jnp.int32), "hover_ok": h.ok,
@@ -120,7 +121,7 @@ def _design_program(opts, vary: str | None, dtype, saturation: bool, estimator_i
             "controllable": d.controllable, "lqr_ok": d.lqr_ok,
         }
         if saturation:
-            s = saturation_of_design(d, noise, control)
+            s = saturation_of_design(d, noise, control, estimator_input)
             ok = s.ok & h.ok
             nan = jnp.asarray(jnp.nan, dtype)
             out.update({"std_u": jnp.where(ok, s.std_u, nan), "log10_p_sat": jnp.where(ok, s.log10_p_sat, nan),
@@ -139,16 +140,16 @@ def design_cells_fn(setup: Setup, vary: str | None, z: float, dtype, noise=None,
     ``vary=None``, of the explicit vehicle of ``setup`` in every cell (``xy`` unused).
 
     As for :func:`hover_cells_fn`, the vehicle's numbers, the LQR costs and the noise are arguments of one
-    program per (model options, point, dtype, estimator input); the control rate (Hz) is an argument too."""
+    program per (model options, point, dtype, estimator input); the control period (s) is an argument too."""
     if vary is None:
         comp, aero = setup.params(), None
     else:
         comp, aero = setup.vehicle_data if components is None else (components, setup.vehicle_data[1])
     control = setup.control
     prog = _design_program(setup.opts, vary, jnp.dtype(dtype), noise is not None,
-                           str(control.get("estimator_input", "true")))
-    numbers = (*_numbers(comp, aero, z), jax.tree.map(jnp.asarray, control["lqr_costs"]),
-               None if noise is None else jax.tree.map(jnp.asarray, noise), jnp.asarray(float(control["rate_hz"])))
+                           control.estimator_input if noise is not None else "true")
+    numbers = (*_numbers(comp, aero, z), jax.tree.map(jnp.asarray, control.params()),
+               None if noise is None else jax.tree.map(jnp.asarray, noise))
     return lambda xy, guesses: prog(numbers, xy, guesses)
 
 
@@ -215,7 +216,7 @@ class MonospinnerStudy:
         #: The precision the grid stages run in: ``sweep.precision``, except that float64 needs JAX's x64 mode;
         #: without it (``MCDESIGN_X64=0``) they run in float32 with the per-cell float64 fallback of
         #: :meth:`_precision_fallback`, and the results say float32.
-        self.precision = scfg.precision if jax.config.jax_enable_x64 else "float32"
+        self.precision = scfg.precision if jax.config.read("jax_enable_x64") else "float32"
         self.dtype = jnp.float32 if self.precision == "float32" else jnp.float64
         self._record = None
 
@@ -241,13 +242,13 @@ class MonospinnerStudy:
         ``fields``: the config fields behind them."""
         itemsize = 4 if self.precision == "float32" else 8
         design_bytes = min(self.sweep_cfg.chunk_size, grid.n) * self.DESIGN_CELL_BYTES * itemsize // 8
-        out = {"cells": grid.n, "bytes_per_chunk": design_bytes, "bytes_per_cell": self.RESULT_CELL_BYTES,
+        out: dict[str, Any] = {"cells": grid.n, "bytes_per_chunk": design_bytes, "bytes_per_cell": self.RESULT_CELL_BYTES,
                "fields": {"cells": "design.resolution", "bytes_per_chunk": "sweep.chunk_size",
                           "vehicle_steps": "montecarlo.vehicles", "bytes_per_cell": "design.resolution",
                           "steps": "control.rate_hz"}}
         mc = self.mc_cfg
         if mc is not None:
-            control_steps = int(round(mc.duration_s * self.setup.control["rate_hz"]))
+            control_steps = int(round(mc.duration_s * self.setup.control.rate_hz))
             steps = control_steps * mc.substeps
             out["steps"] = steps
             out["vehicle_steps"] = grid.n * mc.vehicles * steps
@@ -276,14 +277,15 @@ class MonospinnerStudy:
         if self.explicit:  # one cell; its position is unused
             vary, z, xy_all = None, 0.0, np.zeros((grid.n, 2))
         else:
+            assert dcfg is not None  # a components vehicle has a design block (__init__)
             vary, z, xy_all = dcfg.vary, dcfg.z, np.stack([grid.values("x"), grid.values("y")], axis=1)
         chunk = scfg.chunk_size
         stages = []
-        if scfg.hover_continuation and not self.explicit:
+        if scfg.hover_continuation and vary is not None:
             f1 = hover_cells_fn(setup, vary, z, dtype)
             stages.append(Stage("hover1", "hover (pass 1)", chunk,
                                 lambda cells, done: jax.device_get(f1(shard(jnp.asarray(xy_all[cells], dtype))))))
-        nb = neighbours(grid.shape if not self.explicit else (1, 1))
+        nb = neighbours(cast("tuple[int, int]", grid.shape if not self.explicit else (1, 1)))
         f2 = design_cells_fn(setup, vary, z, dtype,
                              setup.noise if "saturation" in scfg.metrics else None)
 
@@ -301,11 +303,11 @@ class MonospinnerStudy:
         # again in float64 (built and run in x64 mode, which a process without it enters for these cells)
         f64 = None
         if dtype != jnp.float64:
+            comp_cfg = self.config.vehicle.components
             with float64_mode():  # the components' arrays again, from the config's float64 numbers
                 f64 = design_cells_fn(setup, vary, z, jnp.float64,
                                       setup.noise if "saturation" in scfg.metrics else None,
-                                      components=None if vary is None else
-                                      self.config.vehicle.components.components())
+                                      components=None if vary is None or comp_cfg is None else comp_cfg.components())
         stages.append(Stage("design", "design + saturation", chunk, compute2))
         if self.mc_cfg is not None:
             simulate = mjx.montecarlo_simulator(setup, self.mc_cfg, dtype) if self.backend == "mjx" else None
@@ -364,16 +366,16 @@ class MonospinnerStudy:
             "mcdesign sweep over the " + dcfg.vary + " position",
             "metrics": ",".join(scfg.metrics),
             "precision": self.precision,
-            "control_rate_hz": setup.control["rate_hz"],
-            "noise_measurement_std": json.dumps(np.asarray(setup.noise["measurement"]).tolist()) if setup.noise else "",
-            "noise_actuator_std": float(setup.noise["actuator"]) if setup.noise else float("nan"),
+            "control_rate_hz": float(setup.control.rate_hz),
+            "noise_measurement_std": json.dumps(np.asarray(setup.noise.measurement).tolist()) if setup.noise else "",
+            "noise_actuator_std": float(setup.noise.actuator) if setup.noise else float("nan"),
             "chosen_x": float(dcfg.chosen[0]) if dcfg is not None and dcfg.chosen is not None else float("nan"),
             "chosen_y": float(dcfg.chosen[1]) if dcfg is not None and dcfg.chosen is not None else float("nan"),
             "hover_codes": json.dumps({str(k): v for k, v in HOVER_REASONS.items()}),
         })
         if self.mc_cfg is not None:
             settings = self.mc_cfg.settings()
-            if not jax.config.jax_enable_x64:  # float64 is float32 without x64 mode
+            if not jax.config.read("jax_enable_x64"):  # float64 is float32 without x64 mode
                 settings["precision"] = "float32"
             ds.attrs["montecarlo"] = json.dumps(settings, default=str)
             ds.attrs["montecarlo_implementation"] = self.mc_implementation
@@ -382,6 +384,7 @@ class MonospinnerStudy:
     def _failure_fraction(self, grid: Grid, failures: np.ndarray) -> dict:
         """``failure_fraction = failures / vehicles`` of each cell and its 95 % Clopper-Pearson interval
         (:func:`mcdesign.binomial.clopper_pearson`); NaN where no Monte Carlo ran (``failures`` NaN)."""
+        assert self.mc_cfg is not None  # called only with a Monte Carlo block
         n = self.mc_cfg.vehicles
         k = grid.reshape(failures).astype(float)
         lower, upper = clopper_pearson(k, n, 0.95)
