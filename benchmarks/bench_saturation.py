@@ -31,30 +31,32 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def scipy_cell(d, noise, control):
+    """The saturation probability (46)-(54) of one design with scipy (``noise``: NoiseParams, ``control``:
+    the ControlConfig)."""
     import scipy.linalg as sl
     import scipy.signal as ss
     from scipy.stats import norm
 
     A, B = np.asarray(d.lin.A_c), np.asarray(d.lin.B_c)[:, None]
-    dt = 1.0 / control["rate_hz"]
+    dt = control.period_s
     Ad, Bd, *_ = ss.cont2discrete((A, B, np.eye(12), np.zeros((12, 1))), dt, method="zoh")
-    c = control["lqr_costs"]
-    q = np.full(12, c["others"])
-    q[0:3], q[6:8] = c["position"], c["roll_pitch"]
-    Q, R = np.diag(q), np.array([[c["input"]]])
+    c = control.lqr_costs
+    q = np.full(12, c.others)
+    q[0:3], q[6:8] = c.position, c.roll_pitch
+    Q, R = np.diag(q), np.array([[c.input]])
     X = sl.solve_discrete_are(Ad, Bd, Q, R)
     Kd = np.linalg.solve(Bd.T @ X @ Bd + R, Bd.T @ X @ Ad)
     C = np.eye(12)[[0, 1, 2, 6, 7, 8, 9, 10, 11]]
-    Rn = np.diag(np.asarray(noise["measurement"]) ** 2)
-    P = sl.solve_discrete_are(Ad.T, C.T, noise["actuator"] ** 2 * Bd @ Bd.T, Rn)
+    Rn = np.diag(np.asarray(noise.measurement) ** 2)
+    P = sl.solve_discrete_are(Ad.T, C.T, float(noise.actuator) ** 2 * Bd @ Bd.T, Rn)
     Kf = P @ C.T @ np.linalg.inv(C @ P @ C.T + Rn)
     n = 12
     At = np.block([[Ad, -Bd @ Kd], [Kf @ C @ Ad, (np.eye(n) - Kf @ C) @ Ad - Bd @ Kd]])
     Bt = np.block([[np.zeros((n, 9)), Bd], [Kf, Bd]])
-    Pw = np.diag(np.concatenate([np.asarray(noise["measurement"]) ** 2, [noise["actuator"] ** 2]]))
+    Pw = np.diag(np.concatenate([np.asarray(noise.measurement) ** 2, [float(noise.actuator) ** 2]]))
     Px = sl.solve_discrete_lyapunov(At, Bt @ Pw @ Bt.T)
     Ct = np.concatenate([np.zeros(n), -Kd[0]])
-    std = np.sqrt(Ct @ Px @ Ct + noise["actuator"] ** 2)
+    std = np.sqrt(Ct @ Px @ Ct + float(noise.actuator) ** 2)
     return norm.logsf((float(d.params.max_thrust) - float(d.hover.f)) / std) / np.log(10)
 
 
@@ -100,7 +102,7 @@ def main():
     if args.sample:
         def cell_design(xy):
             position = jnp.stack([xy[0], xy[1], jnp.asarray(dcfg.z, xy.dtype)])
-            return design(vehicle_with_point(comp, aero, dcfg.vary, position, jnp.float64), s.control["lqr_costs"],
+            return design(vehicle_with_point(comp, aero, dcfg.vary, position, jnp.float64), s.control.lqr_costs.weights(),
                           s.opts)
 
         single = jax.jit(cell_design)
