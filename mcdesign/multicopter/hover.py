@@ -22,11 +22,14 @@ With N_active working rotors the solutions form an (N_active - 1)-dimensional fa
   unknowns ``(n_a, omega, t)``, solved by Newton's method, as the IJRR paper does. With one rotor both are the
   Monospinner's (11)-(12).
 
-Every solve runs a fixed number of iterations from several starts (the non-spinning hover, the Monospinner's
-planar closed form (B.7) generalised to the mean offset of the working rotors, its mirror image and a pure spin),
-so it vmaps without lanes waiting for each other; ``n_a`` is parametrised by two coordinates of the tangent plane at
-each start's direction. Among the converged physical candidates the smallest sum of squared thrusts wins (ties
-within 1e-10 relative go to the earlier start, the non-spinning one first).
+Each solve runs Newton's method from two starts: the non-spinning hover about the working rotors' mean thrust
+direction where its linear force and torque balance has a solution (else the pure spin of the Monospinner's planar
+closed form (B.7) generalised to the mean offset of the working rotors), and that closed form itself; ``n_a`` is
+parametrised by two coordinates of the tangent plane at each start's direction. A start stops once its system is
+solved (a ``while_loop`` whose lanes keep their own state under vmap, so a design's answer does not depend on the
+other designs of a batch), after at most ``rounds x iterations`` steps. Among the converged physical candidates the
+smallest sum of squared thrusts wins (ties within 1e-10 relative go to the earlier start, the non-spinning one
+first).
 Derivatives follow by the implicit function theorem (one Newton correction with a stopped Jacobian at the
 converged root), never by unrolling the iterations.
 
@@ -190,20 +193,51 @@ def _start_of(p, w_vec, n_mean):
     return c, up * nw
 
 
+def _ridge(dtype):
+    """Relative Tikhonov weight of the small least-squares problems of the starts (their rank may be short)."""
+    return 1e-10 if dtype == jnp.float64 else 1e-5
+
+
+def _lstsq(M, b):
+    """The least-norm least-squares solution of ``M x = b`` up to a relative ridge :func:`_ridge`:
+    ``(M^T M + eps I)^-1 M^T b = M^T (M M^T + eps I)^-1 b``, by one solve of the smaller of the two sizes."""
+    k, n = M.shape
+    small = M @ M.T if k <= n else M.T @ M
+    eps = _ridge(M.dtype) * (jnp.trace(small) + jnp.finfo(M.dtype).tiny)
+    reg = small + eps * jnp.eye(small.shape[0], dtype=M.dtype)
+    x = M.T @ jnp.linalg.solve(reg, b) if k <= n else jnp.linalg.solve(reg, M.T @ b)
+    return jnp.where(jnp.all(jnp.isfinite(x)), x, jnp.zeros_like(x))
+
+
 def _initial_thrusts(p, c, omega, opts):
     """Least-norm thrusts of the four equations at ``(c, omega)`` with the propeller momentum neglected (linear in
-    ``f``), clipped to ``[0, f_max]`` [N]."""
+    ``f``), clipped to ``[0, f_max]`` [N], and the relative residual of that linear least-squares problem before
+    clipping (0 where the four equations have a solution at ``(c, omega)``)."""
     N = n_rotors(p)
     eye = jnp.eye(N, dtype=c.dtype)
     w = omega * c
-    zero = jnp.zeros(N, c.dtype)
     rhs_t = jnp.cross(w, effective_inertia(p) @ w) - drag_torque(p, w, opts)
     cols = jax.vmap(lambda e: jnp.concatenate([(thrust_force_B(p, e) @ c)[None] / _weight(p),
                                                rotor_torque_B(p, e) / _torque_scale(p)]))(eye).T  # (4, N)
     b = jnp.concatenate([jnp.ones(1, c.dtype), rhs_t / _torque_scale(p)])
-    f = jnp.linalg.pinv(cols) @ b
-    f = jnp.where(jnp.all(jnp.isfinite(f)), f, zero)
-    return p.active * jnp.clip(f, 0.0, p.max_thrust)
+    f = _lstsq(cols, b)
+    residual = jnp.linalg.norm(cols @ f - b) / jnp.linalg.norm(b)
+    return p.active * jnp.clip(f, 0.0, p.max_thrust), residual
+
+
+def _starts(p, opts):
+    """The two starts ``(c (2, 3), omega (2,))``: first the ordinary hover (``omega = 0`` about the mean thrust
+    direction) where its linear force and torque balance has a solution (relative residual below 1e-3), else the
+    pure spin of :func:`planar_guesses`; second the planar guess (B.7)."""
+    n_mean = _mean_direction(p)
+    guesses = planar_guesses(p)
+    c_spin, om_spin = _start_of(p, guesses[2], n_mean)
+    c_planar, om_planar = _start_of(p, guesses[0], n_mean)
+    _, static_residual = _initial_thrusts(p, n_mean, jnp.zeros((), n_mean.dtype), opts)
+    still = static_residual < 1e-3
+    c0 = jnp.where(still, n_mean, c_spin)
+    om0 = jnp.where(still, jnp.zeros_like(om_spin), om_spin)
+    return jnp.stack([c0, c_planar]), jnp.stack([om0, om_planar]), n_mean
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -228,18 +262,15 @@ def _unpack(p, fr: _Frame, z):
 
 def _kkt_residual(p, fr, y, free, pin, opts):
     """The KKT system of ``min 1/2 sum_free f_hat^2`` subject to :func:`hover_equations`: ``y = (z, lambda)``
-    with ``z = (a, b, omega_hat, f_hat (N))``; the rows of pinned thrusts say ``f_hat = pin``."""
+    with ``z = (a, b, omega_hat, f_hat (N))``; the rows of pinned thrusts say ``f_hat = pin``. Rows: the
+    stationarity in ``(a, b, omega_hat)`` (3), the thrust rows (N), the four equations."""
     N = n_rotors(p)
     z, lam = y[:3 + N], y[3 + N:]
-
-    def lagrangian(z):
-        n_a, om, f = _unpack(p, fr, z)
-        return 0.5 * jnp.sum(free * z[3:] ** 2) + lam @ hover_equations(p, n_a, om, f, opts)
-
-    grad = jax.grad(lagrangian)(z)
     n_a, om, f = _unpack(p, fr, z)
+    eqs, vjp = jax.vjp(lambda z: hover_equations(p, *_unpack(p, fr, z), opts), z)
+    grad = vjp(lam)[0] + jnp.concatenate([jnp.zeros(3, z.dtype), free * z[3:]])
     f_rows = jnp.where(free > 0, grad[3:], z[3:] - pin)
-    return jnp.concatenate([grad[:3], f_rows, hover_equations(p, n_a, om, f, opts)])
+    return jnp.concatenate([grad[:3], f_rows, eqs])
 
 
 def _ratio_unpack(p, fr, rho, z):
@@ -251,15 +282,10 @@ def _ratio_residual(p, fr, rho, z, opts):
     return hover_equations(p, n_a, om, f, opts)
 
 
-def _ratio_newton(p, fr, rho, z, opts, iterations):
-    F = lambda z: _ratio_residual(p, fr, rho, z, opts)  # noqa: E731
-
-    def body(_, z):
-        J = jax.jacfwd(F)(z)
-        d = -jnp.linalg.solve(jnp.where(jnp.all(jnp.isfinite(J)), J, jnp.eye(4, dtype=z.dtype)), F(z))
-        return z + _limited(d, z, 4)
-
-    return jax.lax.fori_loop(0, iterations, body, z)
+def _safe_solve(J, r):
+    """``J^-1 r`` with a non-finite ``J`` replaced by the identity (LAPACK never sees NaN)."""
+    J = jnp.where(jnp.all(jnp.isfinite(J)), J, jnp.eye(J.shape[0], dtype=J.dtype))
+    return jnp.linalg.solve(J, r)
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -271,75 +297,122 @@ class _Candidate(NamedTuple):
     frame: _Frame
     free: jax.Array
     pin: jax.Array
+    residual: jax.Array  # the Newton system's residual at y
+    jacobian: jax.Array  # its Jacobian at y (regularised as in the iteration)
 
 
 def _tolerances(dtype):
     return (1e-10, 1e-7) if dtype == jnp.float64 else (2e-4, 2e-3)
 
 
+def _stop_tolerances(dtype):
+    """A lane stops when its equations are below these (ten times below :func:`_tolerances`: the Newton
+    correction of the implicit function theorem then brings them to rounding)."""
+    tol_eq, tol_opt = _tolerances(dtype)
+    return 0.1 * tol_eq, 0.1 * tol_opt
+
+
 def _kkt_candidate(p, c, omega, opts, iterations, rounds, reg) -> _Candidate:
+    """Newton's method on the KKT system from ``(c, omega)``: at most ``rounds`` rounds of at most ``iterations``
+    steps; a round ends when the system is solved to :func:`_stop_tolerances` or its steps are spent; at the end
+    of a round (but the last) the thrusts outside their bounds are pinned to the bound they crossed (while more
+    than one is free) and the next round starts. The iteration stops when a round ends with nothing to pin, or
+    after ``rounds * iterations`` steps. A ``while_loop``: under vmap each lane keeps its own state once it
+    stops, so a lane's answer does not depend on the other lanes."""
     N = n_rotors(p)
+    dtype = c.dtype
+    stop_eq, stop_opt = _stop_tolerances(dtype)
     na = jnp.maximum(jnp.sum(p.active), 1.0)
     w_s, _, _ = _spin_scale(p, c)
     fr = _frame(c, w_s, _weight(p) / na)
-    f0 = _initial_thrusts(p, c, omega, opts) / fr.f_s
-    z0 = jnp.concatenate([jnp.zeros(2, c.dtype), (omega / w_s)[None], f0])
-    free = p.active
-    pin = jnp.zeros(N, c.dtype)
+    f0 = _initial_thrusts(p, c, omega, opts)[0] / fr.f_s
+    z0 = jnp.concatenate([jnp.zeros(2, dtype), (omega / w_s)[None], f0])
+    free0 = p.active
+    pin0 = jnp.zeros(N, dtype)
     # multipliers: least squares of the stationarity rows at the start
     G = jax.jacfwd(lambda z: hover_equations(p, *_unpack(p, fr, z), opts))(z0)  # (4, 3 + N)
-    rows = jnp.concatenate([jnp.ones(3, c.dtype), free])
-    grad_obj = jnp.concatenate([jnp.zeros(3, c.dtype), free * z0[3:]])
-    lam0 = -jnp.linalg.pinv(G.T * rows[:, None]) @ grad_obj
-    lam0 = jnp.where(jnp.all(jnp.isfinite(lam0)), lam0, 0.0)
-    y = jnp.concatenate([z0, lam0])
+    rows = jnp.concatenate([jnp.ones(3, dtype), free0])
+    grad_obj = jnp.concatenate([jnp.zeros(3, dtype), free0 * z0[3:]])
+    lam0 = -_lstsq(G.T * rows[:, None], grad_obj)
+    y0 = jnp.concatenate([z0, lam0])
     fmax_hat = p.max_thrust / fr.f_s
     F = lambda y, free, pin: _kkt_residual(p, fr, y, free, pin, opts)  # noqa: E731
-    bump = jnp.zeros(y.shape[0], y.dtype).at[:3].set(reg)
+    bump = jnp.diag(jnp.zeros(y0.shape[0], dtype).at[:3].set(reg))
+    budget = rounds * iterations
 
-    def step(k, carry):
-        y, free, pin = carry
-        J = jax.jacfwd(F)(y, free, pin) + jnp.diag(bump)
-        d = -jnp.linalg.solve(jnp.where(jnp.all(jnp.isfinite(J)), J, jnp.eye(y.shape[0], dtype=y.dtype)),
-                              F(y, free, pin))
-        y = y + jnp.concatenate([_limited(d[:3 + N], y[:3 + N], 3 + N),
-                                 jnp.where(jnp.all(jnp.isfinite(d)), d[3 + N:], 0.0)])
-        # the end of a round: pin the thrusts that left their bounds (while more than one thrust is free)
+    def body(carry):
+        k, k_round, r, y, free, pin, _, _, _ = carry
+        res = F(y, free, pin)
+        J = jax.jacfwd(F)(y, free, pin) + bump
+        converged = (jnp.max(jnp.abs(res[3 + N:])) < stop_eq) & (jnp.max(jnp.abs(res[:3 + N])) < stop_opt)
+        last = k >= budget
+        stepping = ~converged & ~last
+        d = -_safe_solve(J, res)
+        step = jnp.concatenate([_limited(d[:3 + N], y[:3 + N], 3 + N),
+                                jnp.where(jnp.all(jnp.isfinite(d)), d[3 + N:], 0.0)])
+        y = jnp.where(stepping, y + step, y)
+        k_round = k_round + stepping
+        round_over = converged | (k_round >= iterations)
+        # pin the thrusts that left their bounds (not in the last round; while more than one thrust is free)
         f_hat = y[3:3 + N]
-        boundary = ((k + 1) % iterations == 0) & (k + 1 < rounds * iterations) & (jnp.sum(free) > 1)
-        low = boundary & (free > 0) & (f_hat < 0)
-        high = boundary & (free > 0) & (f_hat > fmax_hat)
+        may_pin = round_over & ~last & (r + 1 < rounds) & (jnp.sum(free) > 1)
+        low = may_pin & (free > 0) & (f_hat < 0)
+        high = may_pin & (free > 0) & (f_hat > fmax_hat)
+        pinned = jnp.any(low | high)
         pin = jnp.where(low, 0.0, jnp.where(high, fmax_hat, pin))
         free = jnp.where(low | high, 0.0, free)
         y = y.at[3:3 + N].set(jnp.where(low | high, pin, f_hat))
-        return y, free, pin
+        next_round = round_over & ~converged | pinned
+        r = jnp.where(next_round, r + 1, r)
+        k_round = jnp.where(next_round, 0, k_round)
+        done = (converged & ~pinned) | last
+        return k + stepping, k_round, r, y, free, pin, done, res, J
 
-    y, free, pin = jax.lax.fori_loop(0, rounds * iterations, step, (y, free, pin))
-    return _Candidate(y, fr, free, pin)
+    n = y0.shape[0]
+    zero = jnp.zeros((), jnp.int32)
+    init = (zero, zero, zero, y0, free0, pin0, jnp.zeros((), bool), jnp.zeros(n, dtype), jnp.eye(n, dtype=dtype))
+    _, _, _, y, free, pin, _, res, J = jax.lax.while_loop(lambda c: ~c[6], body, init)
+    return _Candidate(y, fr, free, pin, res, J)
 
 
 def _ratio_candidate(p, c, omega, rho, opts, iterations) -> _Candidate:
+    """Newton's method on the four equations in ``(a, b, omega_hat, t)`` from ``(c, omega)``: at most
+    ``iterations`` steps, stopping once the equations are below :func:`_stop_tolerances`."""
     N = n_rotors(p)
+    dtype = c.dtype
+    stop_eq, _ = _stop_tolerances(dtype)
     w_s, _, _ = _spin_scale(p, c)
     fr = _frame(c, w_s, _weight(p))
-    f0 = _initial_thrusts(p, c, omega, opts)
+    f0 = _initial_thrusts(p, c, omega, opts)[0]
     t0 = jnp.maximum(jnp.sum(f0), 0.5 * _weight(p)) / fr.f_s
-    z0 = jnp.stack([jnp.zeros((), c.dtype), jnp.zeros((), c.dtype), omega / w_s, t0])
-    z = _ratio_newton(p, fr, rho, z0, opts, iterations)
-    return _Candidate(z, fr, p.active, jnp.zeros(N, c.dtype))
+    z0 = jnp.stack([jnp.zeros((), dtype), jnp.zeros((), dtype), omega / w_s, t0])
+    F = lambda z: _ratio_residual(p, fr, rho, z, opts)  # noqa: E731
+
+    def body(carry):
+        k, z, _, _, _ = carry
+        res = F(z)
+        J = jax.jacfwd(F)(z)
+        converged = jnp.max(jnp.abs(res)) < stop_eq
+        stepping = ~converged & (k < iterations)
+        z = jnp.where(stepping, z + _limited(-_safe_solve(J, res), z, 4), z)
+        return k + stepping, z, ~stepping, res, J
+
+    init = (jnp.zeros((), jnp.int32), z0, jnp.zeros((), bool), jnp.zeros(4, dtype), jnp.eye(4, dtype=dtype))
+    _, z, _, res, J = jax.lax.while_loop(lambda c: ~c[2], body, init)
+    return _Candidate(z, fr, p.active, jnp.zeros(N, dtype), res, J)
 
 
-def _evaluate(p, cand: _Candidate, rho, opts):
+def _evaluate(p, cand: _Candidate, rho):
     """``(n_a, omega, f, residual, optimality)`` of a candidate."""
     N = n_rotors(p)
     if rho is None:
         n_a, om, f = _unpack(p, cand.frame, cand.y[:3 + N])
-        kkt = _kkt_residual(p, cand.frame, cand.y, cand.free, cand.pin, opts)
-        opt = jnp.max(jnp.abs(kkt[:3 + N]))
+        opt = jnp.max(jnp.abs(cand.residual[:3 + N]))
+        res = jnp.max(jnp.abs(cand.residual[3 + N:]))
     else:
         n_a, om, f = _ratio_unpack(p, cand.frame, rho, cand.y)
         opt = jnp.zeros((), n_a.dtype)
-    res = jnp.max(jnp.abs(hover_equations(p, n_a, om, f, opts)))
+        res = jnp.max(jnp.abs(cand.residual))
     return n_a, om, p.active * f, res, opt
 
 
@@ -365,8 +438,9 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
     (N positive numbers, failed rotors' entries ignored) the member with those ratios.
 
     ``omega_guess`` (optional, rad/s in B, ``(3,)`` or ``(k, 3)``) adds starts, e.g. neighbouring designs'
-    solutions for continuation over a grid; NaN rows are ignored. ``iterations`` Newton steps per round,
-    ``rounds`` active-set rounds (least-squares mode)."""
+    solutions for continuation over a grid; NaN rows are ignored. At most ``iterations`` Newton steps per round
+    and ``rounds`` active-set rounds (least-squares mode), at most ``2 * iterations`` steps in the thrust-ratio
+    mode; each start stops once converged."""
     dtype = p.inertia_B.dtype
     N = n_rotors(p)
     tol_eq, tol_opt = _tolerances(dtype)
@@ -374,15 +448,14 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
     params_finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(p)]))
     p_sg = jax.lax.stop_gradient(p)
     p_sg = jax.tree.map(lambda a: jnp.where(params_finite, a, jnp.ones_like(a)), p_sg)  # LAPACK never sees NaN
-    n_mean = _mean_direction(p_sg)
-    guesses = planar_guesses(p_sg)
+    cs, oms, n_mean = _starts(p_sg, opts)
     if omega_guess is not None:
+        guesses = planar_guesses(p_sg)
         extra = jnp.asarray(omega_guess, dtype).reshape(-1, 3)
         extra = jnp.where(jnp.all(jnp.isfinite(extra), axis=1, keepdims=True), extra, guesses[0])
-        guesses = jnp.concatenate([guesses, extra], axis=0)
-    cs, oms = jax.vmap(lambda w: _start_of(p_sg, w, n_mean))(guesses)
-    cs = jnp.concatenate([n_mean[None], cs])  # the non-spinning hover first
-    oms = jnp.concatenate([jnp.zeros(1, dtype), oms])
+        c_extra, om_extra = jax.vmap(lambda w: _start_of(p_sg, w, n_mean))(extra)
+        cs = jnp.concatenate([cs, c_extra])
+        oms = jnp.concatenate([oms, om_extra])
     if thrust_ratios is None:
         rho = None
         cands = jax.vmap(lambda c, o: _kkt_candidate(p_sg, c, o, opts, iterations, rounds, reg))(cs, oms)
@@ -390,12 +463,12 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
         r = p_sg.active * jnp.asarray(thrust_ratios, dtype)
         rho = r / jnp.maximum(jnp.sum(r), jnp.finfo(dtype).tiny)
         cands = jax.vmap(lambda c, o: _ratio_candidate(p_sg, c, o, rho, opts, 2 * iterations))(cs, oms)
-    n_as, omegas, fs, res, opt = jax.vmap(lambda c: _evaluate(p_sg, c, rho, opts))(cands)
+    n_as, omegas, fs, res, opt = jax.vmap(lambda c: _evaluate(p_sg, c, rho))(cands)
     codes = jax.vmap(lambda *a: _classify(p_sg, *a, tol_eq, tol_opt))(n_as, omegas, fs, res, opt, cands.free,
                                                                       cands.pin)
     objective = jnp.sum(fs ** 2, axis=1)
     # the smallest sum of squared thrusts; candidates within 1e-10 of it are ties, won by the earlier start (the
-    # non-spinning hover first: a flat direction of the family must not turn rounding into a slow spin)
+    # non-spinning one first: a flat direction of the family must not turn rounding into a slow spin)
     least = jnp.min(jnp.where(codes == 0, objective, jnp.inf))
     best_ok = jnp.argmax((codes == 0) & (objective <= least * (1 + 1e-10)))
     best_any = jnp.argmin(jnp.where(jnp.isfinite(res), res, jnp.inf) + 10.0 * (codes == 1) + 5.0 * (codes == 0))
@@ -407,17 +480,16 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
     code = jnp.where(n_active < 0.5, 5, code)
     code = jnp.where(params_finite, code, 4)
     ok = code == 0
-    # implicit-function-theorem correction: the value is unchanged at a root, the derivative is -J^-1 dF/dp
+    # implicit-function-theorem correction with the Jacobian of the last iterate: the value is a Newton step at
+    # the root (unchanged up to rounding), the derivative is -J^-1 dF/dp
     y_fixed = jax.lax.stop_gradient(cand.y)
     if rho is None:
         F = lambda y, q: _kkt_residual(q, cand.frame, y, cand.free, cand.pin, opts)  # noqa: E731
-        bump = jnp.zeros(y_fixed.shape[0], dtype).at[:3].set(reg)
     else:
         rho_t = p.active * jnp.asarray(thrust_ratios, dtype)
         rho_t = rho_t / jnp.maximum(jnp.sum(rho_t), jnp.finfo(dtype).tiny)
         F = lambda y, q: _ratio_residual(q, cand.frame, rho_t, y, opts)  # noqa: E731
-        bump = jnp.zeros(4, dtype)
-    J = jax.lax.stop_gradient(jax.jacfwd(F)(y_fixed, p_sg)) + jnp.diag(bump)
+    J = jax.lax.stop_gradient(cand.jacobian)
     J = jnp.where(ok & jnp.all(jnp.isfinite(J)), J, jnp.eye(J.shape[0], dtype=dtype))
     y_corr = y_fixed - jnp.linalg.solve(J, F(y_fixed, p))
     y = jnp.where(ok, y_corr, y_fixed)
