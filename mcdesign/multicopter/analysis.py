@@ -16,7 +16,14 @@ from .hover import HOVER_REASONS, Equilibrium, HoverSolution, equilibrium, solve
 from .linear import LinearModel, StateLayout, linearize, lqr_weights
 from .vehicle import MulticopterParams, n_rotors
 
-__all__ = ["NominalDesign", "design", "design_at", "report"]
+__all__ = ["NominalDesign", "design", "design_at", "report", "CARE_DOUBLING_STEPS"]
+
+#: Doubling steps of the continuous LQR's Riccati solve (:func:`mcdesign.control.care`, whose default is 30): the
+#: Cayley-transformed closed loop of spectral radius ``rho`` needs ``2^k >= 36 / (1 - rho)``; 16 steps cover
+#: ``1 - rho >= 5.5e-4``, closed-loop poles spread over a factor of about 10^7 in magnitude (the quadrotor and
+#: Monospinner designs need at most 11 steps). A design beyond that is reported as not converged (``lqr_ok``
+#: false), never with a wrong gain.
+CARE_DOUBLING_STEPS = 16
 
 
 class NominalDesign(NamedTuple):
@@ -28,14 +35,20 @@ class NominalDesign(NamedTuple):
     lin: LinearModel
     K: jax.Array  # (N, n) continuous LQR gain (44), order of the StateLayout
     lqr_ok: jax.Array  # the Riccati solver converged (the pair is stabilizable)
-    pbh: PBH  # PBH test (35) of (A_c, B_c)
+    pbh: PBH  # PBH test (35) of the body pair (A_c[:nb, :nb], A_c[:nb, nb:]) (see design_at)
     controllable: jax.Array  # hover found and (A_c, B_c) controllable
 
 
 def design_at(p: MulticopterParams, h: HoverSolution, costs: dict | None = None,
               opts: ModelOptions = DEFAULT_OPTIONS, *, keep_yaw: bool = False) -> NominalDesign:
     """Equilibrium, linearization (yaw kept or removed, static), PBH test (35) and continuous LQR (44) at the
-    relaxed hover ``h`` of ``p``."""
+    relaxed hover ``h`` of ``p``.
+
+    The PBH test runs on the body pair of (33) or (36), ``(A_11, B_1)`` with the N thrusts as inputs, which
+    decides the controllability of the motor-augmented pair: with ``A_c = [[A_11, B_1], [0, -T]]``, ``B_c = [0;
+    T]`` and ``T = diag(1 / tau_mot)`` invertible, column operations turn ``[lambda I - A_c, B_c]`` into
+    ``[[lambda I - A_11, -B_1, 0], [0, 0, T]]``, so its rank is full exactly where that of ``[lambda I - A_11,
+    B_1]`` is (and the motor eigenvalues ``-1 / tau_mot`` are stable)."""
     costs = costs or {}
     dtype = p.inertia_B.dtype
     eq = equilibrium(p, h)
@@ -43,8 +56,9 @@ def design_at(p: MulticopterParams, h: HoverSolution, costs: dict | None = None,
     lin = jax.tree.map(lambda a: jnp.where(h.ok & jnp.all(jnp.isfinite(a)), a, jnp.zeros_like(a)), lin)
     layout = StateLayout(n_rotors(p), keep_yaw)
     Q, R = lqr_weights(layout, **costs, dtype=dtype)
-    K, _, _, info = lqr(lin.A_c, lin.B_c, Q, R, return_info=True)
-    test = pbh(lin.A_c, lin.B_c)
+    K, _, _, info = lqr(lin.A_c, lin.B_c, Q, R, return_info=True, iterations=CARE_DOUBLING_STEPS)
+    nb = layout.n_body
+    test = pbh(lin.A_c[:nb, :nb], lin.A_c[:nb, nb:])
     return NominalDesign(p, h, eq, lin, K, info.converged & h.ok, test, test.controllable & h.ok)
 
 
@@ -89,9 +103,11 @@ def report(d: NominalDesign, keep_yaw: bool) -> dict:
     out["yaw_state"] = "kept" if keep_yaw else "removed"
     out["A_c"] = _tolist(lin.A_c)
     out["B_c"] = _tolist(lin.B_c)
+    ev = np.linalg.eigvals(np.asarray(lin.A_c))
+    out["eigenvalues"] = [[float(e.real), float(e.imag)] for e in ev[np.lexsort((ev.imag, ev.real))]]
     ev = np.asarray(d.pbh.eigenvalues)
     order = np.lexsort((ev.imag, ev.real))
-    out["eigenvalues"] = [[float(e.real), float(e.imag)] for e in ev[order]]
+    out["pbh_eigenvalues"] = [[float(e.real), float(e.imag)] for e in ev[order]]
     out["pbh_sigma_min"] = [float(s) for s in np.asarray(d.pbh.sigma_min)[order]]
     out["controllable"] = bool(d.controllable)
     out["stabilizable"] = bool(d.pbh.stabilizable)

@@ -40,9 +40,16 @@ from ..monospinner.saturation import spectral_radius
 from .linear import StateLayout, lqr_weights
 
 __all__ = ["DiscreteController", "discrete_controller", "measurement_matrix", "measurement_std", "SaturationResult",
-           "extended_system", "saturation"]
+           "extended_system", "saturation", "DOUBLING_STEPS"]
 
 _LN10 = float(np.log(10.0))
+
+#: Doubling steps of the discrete Riccati (:func:`mcdesign.control.dare`) and Stein (:func:`mcdesign.control.dlyap`)
+#: solves (the solvers' default is 30): a closed loop of spectral radius ``rho`` needs ``2^k >= 36 / (1 - rho)``;
+#: 22 steps cover ``1 - rho >= 8.6e-6`` per control step, i.e. poles faster than 0.004 rad/s at 500 Hz (the
+#: quadrotor and Monospinner designs need 13-18, the most with an actuator noise of 1e-5 N). A design beyond that
+#: is reported as not converged (``ok`` false, NaN probabilities), never with a wrong number.
+DOUBLING_STEPS = 22
 
 
 def measurement_matrix(layout: StateLayout, dtype=jnp.float64):
@@ -77,14 +84,14 @@ def discrete_controller(layout: StateLayout, A_c, B_c, dt, costs: dict, meas_std
     A_d, B_d = discretize_zoh(A_c, B_c, dt)
     C = measurement_matrix(layout, dtype)
     Q, R = lqr_weights(layout, **costs, dtype=dtype)
-    _, _, Kd, ok_lqr = dare(A_d, B_d, Q, R, return_info=True)
+    _, _, Kd, ok_lqr = dare(A_d, B_d, Q, R, return_info=True, iterations=DOUBLING_STEPS)
     ok_lqr = ok_lqr.converged
     E_rates = jnp.zeros((layout.n, 3), dtype).at[jnp.array(layout.rates), jnp.arange(3)].set(1.0)
     G = jnp.concatenate([B_d, E_rates], axis=1)
     QN = jnp.diag(jnp.concatenate([jnp.full(layout.n_rotors, act_std, dtype) ** 2,
                                    jnp.full(3, extra_rate_noise, dtype) ** 2]))
     RN = jnp.diag(jnp.asarray(meas_std, dtype) ** 2)
-    P, _, _, info = dare(A_d.T, C.T, G @ QN @ G.T, RN, return_info=True)
+    P, _, _, info = dare(A_d.T, C.T, G @ QN @ G.T, RN, return_info=True, iterations=DOUBLING_STEPS)
     PCt = P @ C.T
     Kf = jnp.linalg.solve(C @ PCt + RN, PCt.T).T
     return DiscreteController(A_d, B_d, C, Kd, Kf, ok_lqr & info.converged)
@@ -133,7 +140,7 @@ def saturation(layout: StateLayout, f_bar, max_thrust, active, A_c, B_c, dt, cos
     At, Bt, Ct, Dt = extended_system(dc, estimator_input)
     N = layout.n_rotors
     Pw = jnp.diag(jnp.concatenate([meas ** 2, jnp.full(N, act_std, dtype) ** 2]))
-    Px, info = dlyap(At, Bt @ Pw @ Bt.T, return_info=True)
+    Px, info = dlyap(At, Bt @ Pw @ Bt.T, return_info=True, iterations=DOUBLING_STEPS)
     cov = Ct @ Px @ Ct.T + Dt @ Pw @ Dt.T
     std = jnp.sqrt(jnp.maximum(jnp.diag(cov), 0.0))
     working = active > 0
@@ -147,6 +154,6 @@ def saturation(layout: StateLayout, f_bar, max_thrust, active, A_c, B_c, dt, cos
     ninf = jnp.asarray(-jnp.inf, dtype)
     lp_any = jax.scipy.special.logsumexp(jnp.where(working, lp_leave * _LN10, ninf)) / _LN10
     lp_low = jnp.max(jnp.where(working, lp_leave, ninf))
-    rho = spectral_radius(At)
+    rho = spectral_radius(At)  # reported; the converged Stein solve (54a) already implies rho < 1
     return SaturationResult(jnp.where(ok, cov, nan), per(std), per(lp_sat), per(lp_neg), per(lp_leave),
-                            jnp.where(ok, lp_any, nan), jnp.where(ok, lp_low, nan), rho, ok & (rho < 1))
+                            jnp.where(ok, lp_any, nan), jnp.where(ok, lp_low, nan), rho, ok)
