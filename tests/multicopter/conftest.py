@@ -7,12 +7,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mcdesign.multicopter.vehicle import MulticopterParams, with_failed
+from mcdesign.multicopter.analyze import DESIGN, HOVER
+from mcdesign.multicopter.dynamics import DEFAULT_OPTIONS
+from mcdesign.multicopter.vehicle import MulticopterParams, from_monospinner, with_failed
+from tests.conftest import PAPER_COSTS
 
 #: the quadrotor failure sets of the IJRR paper: none, one, two opposing, two adjacent, three
 FAILURE_SETS = {"none": [], "one": [0], "two_opposing": [0, 2], "two_adjacent": [0, 1], "three": [0, 1, 2]}
 COSTS = {"position": 1.0, "roll_pitch": 10.0, "input": 1.0, "others": 0.0, "yaw": 1.0}
 NOISE = {"measurement": [5e-3] * 5 + [5e-2] * 4, "actuator": 0.2}
+
+
+def hover(p):
+    """The package's jitted hover, called as ``mcdesign analyze`` calls it (same static arguments, so the tests
+    and the CLI share one compiled program per rotor count)."""
+    return HOVER(p, DEFAULT_OPTIONS, thrust_ratios=None)
+
+
+def design(p, h, costs=None, keep_yaw=False):
+    """The package's jitted design, called as ``mcdesign analyze`` calls it (see :func:`hover`)."""
+    return DESIGN(p, h, dict(COSTS if costs is None else costs), DEFAULT_OPTIONS, keep_yaw=keep_yaw)
 
 
 def quadrotor_numbers(arm=0.17, com_offset=(0.0, 0.0, 0.0)) -> dict:
@@ -47,3 +61,12 @@ def quadrotor():
 @pytest.fixture(scope="session")
 def failed_quadrotors(quadrotor):
     return {name: with_failed(quadrotor, fl) for name, fl in FAILURE_SETS.items()}
+
+
+@pytest.fixture(scope="session")
+def one_rotor(paper_design):
+    """``(monospinner design, one-rotor params, hover, design)`` of the paper vehicle; the costs carry the yaw
+    weight (unused: the yaw is removed) so that the design shares the program of a multicopter config's."""
+    p = from_monospinner(paper_design.params)
+    h = hover(p)
+    return paper_design, p, h, design(p, h, {**PAPER_COSTS, "yaw": 1.0})

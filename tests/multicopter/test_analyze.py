@@ -1,5 +1,6 @@
 """``mcdesign analyze CONFIG --json`` for ``model: multicopter``: the keys of the issue, the Monospinner config as
-one rotor reproducing the monospinner model's report, and designs without a hover (every rotor failed; the largest
+one rotor reproducing the monospinner model's report (hover, A_c, LQR gain and saturation probability to 1e-9),
+and designs without a hover (every rotor failed; the largest
 thrusts below the weight) reported as a result with exit code 0."""
 
 from __future__ import annotations
@@ -36,7 +37,12 @@ def test_one_rotor_config_reports_the_monospinner_numbers(paper_json):
     s, ref = r["saturation"], paper_json["saturation"]
     np.testing.assert_allclose(s["log10_p_above_max_rotor"], [ref["log10_p_sat"]], rtol=1e-9)
     np.testing.assert_allclose(s["log10_p_below_zero_rotor"], [ref["log10_p_below_zero"]], rtol=1e-9)
-    assert s["log10_p_any_rotor"] == pytest.approx(s["log10_p_leave_rotor"][0], rel=1e-12)
+    np.testing.assert_allclose(s["std_u"], [ref["std_u"]], rtol=1e-9)
+    assert s["spectral_radius"] == pytest.approx(ref["spectral_radius"], rel=1e-9)
+    # one rotor: "any rotor" is that rotor, and both bounds are its probability of leaving [0, f_max]
+    leave = np.logaddexp(ref["log10_p_sat"] * np.log(10), ref["log10_p_below_zero"] * np.log(10)) / np.log(10)
+    assert s["log10_p_any_rotor"] == pytest.approx(leave, rel=1e-9)
+    assert s["log10_p_any_rotor_lower"] == pytest.approx(s["log10_p_any_rotor"], rel=1e-12)
 
 
 @pytest.mark.parametrize("sets, reason", [

@@ -10,10 +10,8 @@ import numpy as np
 import pytest
 
 from mcdesign.monospinner.controllability import pbh_test
-from mcdesign.multicopter.analyze import DESIGN, HOVER, keep_yaw_for
-from mcdesign.multicopter.vehicle import from_monospinner
-from tests.conftest import PAPER_COSTS
-from tests.multicopter.conftest import COSTS, FAILURE_SETS, quadrotor_numbers, symmetric_quadrotor
+from mcdesign.multicopter.analyze import keep_yaw_for
+from tests.multicopter.conftest import FAILURE_SETS, design, hover, quadrotor_numbers, symmetric_quadrotor
 from tests.multicopter.equations import equilibrium_residuals
 
 
@@ -35,14 +33,20 @@ def _check(p, d, tol=1e-9):
 def designs(failed_quadrotors):
     out = {}
     for name, p in failed_quadrotors.items():
-        h = HOVER(p)
-        out[name] = (p, DESIGN(p, h, dict(COSTS), keep_yaw=keep_yaw_for("auto", h.omega)))
+        h = hover(p)
+        out[name] = (p, design(p, h, keep_yaw=keep_yaw_for("auto", h.omega)))
     return out
 
 
-def test_healthy_symmetric_quadrotor_hovers_without_spinning():
+@pytest.fixture(scope="module")
+def symmetric():
     p = symmetric_quadrotor()
-    h = HOVER(p)
+    h = hover(p)
+    return p, h, design(p, h, keep_yaw=True)
+
+
+def test_healthy_symmetric_quadrotor_hovers_without_spinning(symmetric):
+    _, h, _ = symmetric
     assert bool(h.ok)
     assert np.max(np.abs(np.asarray(h.omega_BE_B))) < 1e-12
     np.testing.assert_allclose(np.asarray(h.f), 0.5 * 9.81 / 4, rtol=1e-12)
@@ -76,20 +80,19 @@ def test_linear_model_controllable_with_the_yaw_removed_where_it_spins(designs, 
     assert np.max(np.linalg.eigvals(closed).real) < 0
 
 
-def test_a_spinning_monospinner_s_full_twelve_state_system_is_not_stabilizable(paper_design):
+def test_a_spinning_monospinner_s_full_twelve_state_system_is_not_stabilizable(one_rotor):
     """Section 3.2.1 with one input: the yaw (and s_z) columns of A are zero, rank [-A B] <= 11 (so the yaw goes)."""
-    p = from_monospinner(paper_design.params)
-    d = DESIGN(p, HOVER(p), dict(PAPER_COSTS), keep_yaw=False)
+    d = one_rotor[3]
     A, B = np.asarray(d.lin.A), np.asarray(d.lin.B)
     assert not pbh_test(A, B).stabilizable
 
 
-def test_healthy_quadrotor_keeps_its_yaw():
+def test_healthy_quadrotor_keeps_its_yaw(symmetric):
     """Without spin the yaw is a controllable state: the full 12-state + 4-motor pair passes PBH."""
-    p = symmetric_quadrotor()
-    d = DESIGN(p, HOVER(p), dict(COSTS), keep_yaw=True)
+    _, _, d = symmetric
     assert bool(d.controllable) and bool(d.lqr_ok)
     assert d.lin.A_c.shape == (16, 16)
+    assert pbh_test(np.asarray(d.lin.A_c), np.asarray(d.lin.B_c)).controllable
 
 
 def test_centre_of_mass_offset_least_squares_member_beats_the_ordinary_hover():
@@ -100,9 +103,9 @@ def test_centre_of_mass_offset_least_squares_member_beats_the_ordinary_hover():
 
     v = quadrotor_numbers(com_offset=(0.03, 0.02, 0.0))
     p = params_of(v)
-    h = HOVER(p)
+    h = hover(p)
     assert bool(h.ok)
-    d = DESIGN(p, h, dict(COSTS), keep_yaw=keep_yaw_for("auto", h.omega))
+    d = design(p, h, keep_yaw=keep_yaw_for("auto", h.omega))
     _check(p, d)
     n, r = v["n_P_B"], v["r_P_B"]
     M = np.vstack([np.ones(4), (np.cross(r, n) + (v["handedness"] * v["torque_to_thrust"])[:, None] * n).T])
@@ -113,12 +116,13 @@ def test_centre_of_mass_offset_least_squares_member_beats_the_ordinary_hover():
 
 
 def test_hover_differentiates_by_the_implicit_function_theorem(quadrotor):
-    """d f_bar / d mass of the one-failure hover: the IFT derivative equals a central difference."""
+    """d f_bar / d mass of the one-failure hover: the IFT derivative (forward mode through the jitted solver)
+    equals a central difference of the solver itself."""
     from mcdesign.multicopter.vehicle import with_failed
 
     p = with_failed(quadrotor, [0])
-    fn = jax.jit(lambda m: HOVER(p._replace(mass=m)).f)
-    grad = jax.jacfwd(fn)(p.mass)
+    f_of = lambda m: hover(p._replace(mass=m)).f  # noqa: E731
+    _, grad = jax.jvp(f_of, (p.mass,), (jax.numpy.ones_like(p.mass),))
     eps = 1e-5
-    fd = (fn(p.mass + eps) - fn(p.mass - eps)) / (2 * eps)
+    fd = (f_of(p.mass + eps) - f_of(p.mass - eps)) / (2 * eps)
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fd), rtol=1e-5, atol=1e-8)

@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from mcdesign.multicopter.analyze import DESIGN, HOVER, SATURATION
+from mcdesign.multicopter.analyze import SATURATION
 from mcdesign.multicopter.linear import StateLayout
-from tests.multicopter.conftest import COSTS
+from tests.multicopter.conftest import COSTS, design, hover
 
 
 @pytest.fixture(scope="module")
 def one_failure(failed_quadrotors):
     p = failed_quadrotors["one"]
-    h = HOVER(p)
-    d = DESIGN(p, h, dict(COSTS), keep_yaw=False)
+    h = hover(p)
+    d = design(p, h, keep_yaw=False)
     meas = jnp.asarray([2e-2] * 5 + [2e-1] * 4)
     s = SATURATION(StateLayout(4, False), h.f, p.max_thrust, p.active, d.lin.A_c, d.lin.B_c, 1e-3, dict(COSTS),
                    meas, 0.6, 0.0, "true")
