@@ -30,7 +30,7 @@ linearization through :func:`angular_acceleration_B`.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -194,7 +194,14 @@ def inertial_derivative(b: BodyTerms, x: list, f_com, opts: ModelOptions, eps: f
 # array form (one vehicle): the functions above on arrays
 # ------------------------------------------------------------------------------------------------------------
 
-def drag_torque(p: VehicleParams, omega_B: Float[Array, "3"], opts: ModelOptions = DEFAULT_OPTIONS):
+class HasDrag(Protocol):
+    """Parameters with the drag coefficients ``drag_B`` (3,) of (7) [N m s^2] (a Monospinner or multicopter vehicle)."""
+
+    @property
+    def drag_B(self) -> Float[Array, "3"]: ...
+
+
+def drag_torque(p: HasDrag, omega_B: Float[Array, "3"], opts: ModelOptions = DEFAULT_OPTIONS):
     """(7)-(8): airframe drag torque in B (:func:`drag_terms`)."""
     return -jnp.stack(drag_terms(unstack(p.drag_B), unstack(omega_B), opts, tiny(omega_B.dtype)))
 

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -77,7 +77,7 @@ def report(d: NominalDesign, keep_yaw: bool) -> dict:
     """The JSON report of ``mcdesign analyze`` (host side, float64 numbers)."""
     h, eq, lin = d.hover, d.eq, d.lin
     ok = bool(h.ok)
-    out = {"hover_ok": ok}
+    out: dict[str, Any] = {"hover_ok": ok}
     if not ok:
         out["reason"] = HOVER_REASONS[int(h.code)]
         out["hover_code"] = int(h.code)

@@ -330,7 +330,11 @@ def _kkt_candidate(p, c, omega, opts, iterations, rounds, reg) -> _Candidate:
     free0 = p.active
     pin0 = jnp.zeros(N, dtype)
     # multipliers: least squares of the stationarity rows at the start
-    G = jax.jacfwd(lambda z: hover_equations(p, *_unpack(p, fr, z), opts))(z0)  # (4, 3 + N)
+    def balance(z):
+        n_a, omega, f = _unpack(p, fr, z)
+        return hover_equations(p, n_a, omega, f, opts)
+
+    G = jax.jacfwd(balance)(z0)  # (4, 3 + N)
     rows = jnp.concatenate([jnp.ones(3, dtype), free0])
     grad_obj = jnp.concatenate([jnp.zeros(3, dtype), free0 * z0[3:]])
     lam0 = -_lstsq(G.T * rows[:, None], grad_obj)
@@ -464,8 +468,8 @@ def solve_hover(p: MulticopterParams, opts: ModelOptions = DEFAULT_OPTIONS, *, t
         rho = r / jnp.maximum(jnp.sum(r), jnp.finfo(dtype).tiny)
         cands = jax.vmap(lambda c, o: _ratio_candidate(p_sg, c, o, rho, opts, 2 * iterations))(cs, oms)
     n_as, omegas, fs, res, opt = jax.vmap(lambda c: _evaluate(p_sg, c, rho))(cands)
-    codes = jax.vmap(lambda *a: _classify(p_sg, *a, tol_eq, tol_opt))(n_as, omegas, fs, res, opt, cands.free,
-                                                                      cands.pin)
+    codes = jax.vmap(lambda n_a, om, f, r, o, free, pin: _classify(p_sg, n_a, om, f, r, o, free, pin, tol_eq, tol_opt))(
+        n_as, omegas, fs, res, opt, cands.free, cands.pin)
     objective = jnp.sum(fs ** 2, axis=1)
     # the smallest sum of squared thrusts; candidates within 1e-10 of it are ties, won by the earlier start (the
     # non-spinning one first: a flat direction of the family must not turn rounding into a slow spin)
