@@ -141,9 +141,10 @@ def test_500_random_starts_converge_with_V_non_increasing_and_the_bound_12(setup
 
 
 def test_configs_validate_and_bad_fields_are_named():
-    for path in sorted(CONFIGS.glob("quadrotor_*.yaml")):
-        cfg = yaml.safe_load(path.read_text())
-        assert cfg["model"] == "quadrotor_fritsch"
+    shipped = [yaml.safe_load(p.read_text()) for p in sorted(CONFIGS.glob("*.yaml"))]
+    quadrotor = [c for c in shipped if c.get("model") == "quadrotor_fritsch"]
+    assert len(quadrotor) >= 3  # sweep, full sweep, simulate
+    for cfg in quadrotor:
         validate_config(QuadrotorConfig, cfg)
     base = yaml.safe_load((CONFIGS / "quadrotor_sweep.yaml").read_text())
     cases = [
