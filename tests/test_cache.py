@@ -242,6 +242,7 @@ def _finish(proc):
     return out.strip(), err
 
 
+@pytest.mark.slow
 def test_concurrent_runs_share_an_empty_cache_and_a_damaged_compiled_entry_is_repaired(tmp_path):
     """Two processes started together on one empty cache both write every entry (the same keys) and give
     identical results. A flipped bit in a compiled entry of JAX's cache

@@ -21,6 +21,8 @@ from mcdesign.registry import model_of
 from mcdesign.results import read_dataset
 from tests.conftest import run_cli
 
+pytestmark = pytest.mark.slow  # end to end: run by .ci/run after the README's command
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO / "configs").glob("*.yaml"))
 PACKAGE_DATA = sorted((REPO / "mcdesign" / "data").glob("*.yaml"))

@@ -10,9 +10,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mcdesign.results import read_dataset
 from tests.conftest import run_cli
+
+pytestmark = pytest.mark.slow  # end to end: run by .ci/run after the README's command
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ROOT / "tests" / "configs" / "smoke_sat.yaml"

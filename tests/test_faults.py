@@ -33,6 +33,8 @@ from mcdesign.sweeps import Grid, OutputLock, check_workload, config_hash
 from mcdesign.logs import configure
 from tests.conftest import run_cli
 
+pytestmark = pytest.mark.slow  # end to end: run by .ci/run after the README's command
+
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tests" / "configs" / "smoke_mc.yaml"
 STAGES = ("hover1", "design", "montecarlo")

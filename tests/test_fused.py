@@ -63,6 +63,7 @@ def test_noise_free_fused_equals_engine(paper, scenario):
     np.testing.assert_array_equal(fx.failed, ref.failed)
 
 
+@pytest.mark.slow
 def test_pallas_kernel_equals_scan_driver_and_ignores_block_size(paper):
     """The Pallas kernel (run by Pallas's interpreter here) and the lax.scan driver of the same step give the
     same results, with noise and a moving reference; the lane padding (6 vehicles in blocks of 4 or 8), the
@@ -116,6 +117,7 @@ def test_noise_is_standard_normal_and_independent():
         assert abs(np.corrcoef(x, y)[0, 1]) < 4 / np.sqrt(x.size)
 
 
+@pytest.mark.slow
 def test_fused_std_of_u_matches_the_closed_form(paper):
     """With noise and no perturbation, the empirical std of the thrust command over 200 vehicles x 10 s is within
     5 % of the closed form of the saturation module (as for the engine, tests/test_montecarlo.py); float32 (the
@@ -142,6 +144,7 @@ def test_fused_std_of_u_matches_the_closed_form(paper):
     assert bool(jnp.all(jnp.isfinite(bad.final_state)))
 
 
+@pytest.mark.slow
 def test_fused_sweep_agrees_with_engine_and_ignores_chunks_and_devices(tmp_path):
     """Smoke grid: fused failure counts within 2 per cell of the engine's (other noise draws, same vehicles);
     fused results identical for chunks of 9 cells in one process and chunks of 4 over 4 devices (shard_map)."""

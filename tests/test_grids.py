@@ -34,6 +34,7 @@ def noise_by_inertia(tmp_path_factory):
     return out, mcdesign.sweep(cfg, out=out, progress=False)
 
 
+@pytest.mark.slow
 def test_grid_dims_and_coordinates(noise_by_inertia):
     out, ds = noise_by_inertia
     for d in (ds, mcdesign.open_results(out)):
@@ -47,6 +48,7 @@ def test_grid_dims_and_coordinates(noise_by_inertia):
         assert "grid_json" in d.attrs
 
 
+@pytest.mark.slow
 def test_grid_results_file_passes_the_compliance_checker(noise_by_inertia):
     """``compliance-checker --test=cf:1.10`` (an external tool): no error and no crash on an N-D results file
     (CF-valid dim names, coordinates without _FillValue)."""
@@ -65,6 +67,7 @@ def test_dim_names():
     assert e.value.field.startswith("grid.noise") and "noise_actuator" in str(e.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("act,inertia", [(0.3, 0.05), (0.1, 0.2)])
 def test_each_cell_equals_a_single_run_with_set(noise_by_inertia, act, inertia):
     _, ds = noise_by_inertia
@@ -75,6 +78,7 @@ def test_each_cell_equals_a_single_run_with_set(noise_by_inertia, act, inertia):
         np.testing.assert_array_equal(cell[name].values, one[name].values, err_msg=name)
 
 
+@pytest.mark.slow
 def test_grid_values_change_the_numbers(noise_by_inertia):
     """The axes are real: more actuator noise gives a larger Monte Carlo std(u) in the same cells."""
     _, ds = noise_by_inertia
@@ -84,6 +88,7 @@ def test_grid_values_change_the_numbers(noise_by_inertia):
     assert ok.any() and np.all(hi[ok] > lo[ok])
 
 
+@pytest.mark.slow
 def test_plot_any_two_dims(noise_by_inertia, tmp_path):
     out, _ = noise_by_inertia
     made = mcdesign.plot(out, tmp_path, x="noise_actuator", y="montecarlo_perturbation_inertia", facet="x")
@@ -130,6 +135,7 @@ class _CompileLog(logging.Handler):
             self.names[words[1]] += 1
 
 
+@pytest.mark.slow
 def test_one_compile_per_rate(monkeypatch):
     """A grid over ``control.rate_hz`` x ``noise.actuator`` x ``montecarlo.perturbation.inertia`` (8 groups)
     compiles the Monte Carlo program at most once per rate and the design programs at most once: the rate

@@ -3,8 +3,11 @@
 from pathlib import Path
 
 import nbformat
+import pytest
 import xarray as xr
 from nbclient import NotebookClient
+
+pytestmark = pytest.mark.slow  # end to end: run by .ci/run after the README's command
 
 ROOT = Path(__file__).resolve().parents[1]
 

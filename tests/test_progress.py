@@ -90,6 +90,7 @@ def test_lines_at_every_tenth_and_none_when_disabled(records):
     assert records == []
 
 
+@pytest.mark.slow
 def test_fused_sweep_reports_progress_inside_its_one_chunk(records):
     """The smoke grid's 9 Monte Carlo cells in one fused chunk (as the README's default run has its 73): at
     least 10 progress lines for the stage, not one at its end."""

@@ -65,6 +65,7 @@ def partial_run(tmp_path_factory):
     return out, mcdesign.sweep(SMOKE_MC, out=out, overrides=PARTIAL, progress=False)
 
 
+@pytest.mark.slow
 def test_counts_are_missing_where_no_monte_carlo_ran(partial_run):
     """xarray's mean and sum of the counts over the cells equal the mean and sum over the cells with a Monte
     Carlo (those with a hover solution and a controllable linear model, from the per-cell flags), on the
@@ -86,6 +87,7 @@ def test_counts_are_missing_where_no_monte_carlo_ran(partial_run):
     assert returned["failures"].dtype == np.float64
 
 
+@pytest.mark.slow
 def test_results_files_pass_the_compliance_checker(per_vehicle_run, partial_run):
     """``compliance-checker --test=cf:1.10`` (its Python API): no error and no check that crashes, on a file
     with per-vehicle dims and on one with missing counts."""
@@ -108,6 +110,7 @@ def test_default_grid_coordinates_are_the_decimal_values():
     assert d.x_values.size == 10 and d.y_values.size == 11
 
 
+@pytest.mark.slow
 def test_provenance_records_the_commit_the_versions_and_the_command(per_vehicle_run, partial_run, tmp_path):
     """The commit is git's own answer in this checkout and "unknown" outside one (or where git does not track the
     folder, as for a package installed into a virtual environment inside a checkout); the package versions
@@ -141,6 +144,7 @@ def test_provenance_records_the_commit_the_versions_and_the_command(per_vehicle_
         cli.close()
 
 
+@pytest.mark.slow
 def test_results_file_passes_the_cf_check(per_vehicle_run):
     out, _ = per_vehicle_run
     ds = xr.open_dataset(out / "results.nc")  # no engine, no arguments
@@ -162,6 +166,7 @@ def test_results_file_passes_the_cf_check(per_vehicle_run):
         ds.close()
 
 
+@pytest.mark.slow
 def test_per_vehicle_failures_add_up(per_vehicle_run):
     out, _ = per_vehicle_run
     with xr.open_dataset(out / "results.nc") as ds:
@@ -185,6 +190,7 @@ def test_per_vehicle_failures_add_up(per_vehicle_run):
         assert np.all(np.isnan(frac[~ran]) & np.isnan(lo[~ran]))
 
 
+@pytest.mark.slow
 def test_results_file_mode_and_stale_temporaries(per_vehicle_run):
     out, stale = per_vehicle_run
     assert (os.stat(out / "results.nc").st_mode & 0o777) == 0o644
@@ -192,6 +198,7 @@ def test_results_file_mode_and_stale_temporaries(per_vehicle_run):
     assert not list(out.glob(".*.tmp"))
 
 
+@pytest.mark.slow
 def test_interval_width_map(per_vehicle_run):
     pytest.importorskip("matplotlib")
     import matplotlib

@@ -60,6 +60,7 @@ def _hover_rates(cfg, d):
     return np.sqrt(u) / (2 * np.pi)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("realistic", [False, True])
 def test_three_phase_claims(cfg, runs, realistic):
     tr = runs[realistic][0]
@@ -92,6 +93,7 @@ def test_three_phase_claims(cfg, runs, realistic):
     assert not tr["failed"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("realistic", [False, True])
 def test_fig5_all_nine_converge_within_10s(cfg, runs, realistic):
     tr = runs[realistic][1]
@@ -167,6 +169,7 @@ def test_validate_names_the_bad_field(patch, field):
     assert e.value.field == field
 
 
+@pytest.mark.slow
 def test_simulate_writes_plots_and_summary(cfg, runs, tmp_path):
     summary = MODEL.simulate(cfg, tmp_path)  # compiled rollouts are reused
     for name in ("three_phase_ideal", "three_phase_realistic", "fig5_ideal", "fig5_realistic"):
@@ -185,6 +188,7 @@ def _same_runs(monkeypatch, runs):
     monkeypatch.setattr(hx, "run_fig5", lambda cfg, realistic: runs[realistic][1])
 
 
+@pytest.mark.slow
 def test_simulate_without_out_writes_nothing(cfg, runs, tmp_path, monkeypatch):
     _same_runs(monkeypatch, runs)
     monkeypatch.chdir(tmp_path)
@@ -209,6 +213,7 @@ def figures(monkeypatch):
         plt.close(f)
 
 
+@pytest.mark.slow
 def test_realistic_rate_panels_show_the_applied_rates(runs, figures, tmp_path):
     """The rotor-rate panels draw the applied (clipped, quantized) rates: never above the top 10-bit level,
     although the commanded sqrt(u) of the Fig. 5 transients goes far beyond it."""
@@ -228,6 +233,7 @@ def test_realistic_rate_panels_show_the_applied_rates(runs, figures, tmp_path):
         assert max(np.max(ln.get_ydata()) for ln in solid) <= TOP_LEVEL_HZ + 1e-9
 
 
+@pytest.mark.slow
 def test_three_phase_rows_have_legends(runs, figures, tmp_path):
     hplots.plot_three_phase(runs[False][0], tmp_path / "three", "t")
     axs = figures[0].axes
@@ -238,6 +244,7 @@ def test_three_phase_rows_have_legends(runs, figures, tmp_path):
     assert all(ax.get_legend() is not None for ax in axs[:8])
 
 
+@pytest.mark.slow
 def test_sweep_small_and_resume_identical(tmp_path):
     conf = typed(load("hexarotor_tilt_small.yaml"))
     run_sweep(MODEL.study(conf), tmp_path, progress=False)
@@ -307,6 +314,7 @@ def _compare(new, old, skip=None):
             np.testing.assert_array_equal(b[keep], a[keep], err_msg=name)
 
 
+@pytest.mark.slow
 def test_regression_tilt_small_equals_the_numbers_before_the_package_move():
     """REGRESSION TEST against numbers stored from the code before the package move (``data/
     premove_tilt_small.nc``, written by the former hexarotor sweep from ``configs/hexarotor_tilt_small.yaml``).

@@ -30,6 +30,7 @@ def single():
     return mcdesign.sweep(PAPER_CONFIG, overrides=TINY, progress=False)
 
 
+@pytest.mark.slow
 def test_one_explicit_vehicle_is_a_zero_dimensional_result(single, paper_json):
     ds = single
     assert ds["log10_p_sat"].dims == () and ds["failures"].dims == ()
@@ -43,6 +44,7 @@ def test_one_explicit_vehicle_is_a_zero_dimensional_result(single, paper_json):
     assert ds.attrs["model"] == "monospinner" and np.isnan(ds.attrs["chosen_x"])
 
 
+@pytest.mark.slow
 def test_grid_over_noise_on_one_explicit_vehicle(single):
     cfg = load_yaml(PAPER_CONFIG)
     cfg["grid"] = {"noise.actuator": {"values": [0.1, 0.2, 0.4]}}

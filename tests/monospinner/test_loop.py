@@ -128,6 +128,7 @@ def _same_mc(a, b, exact=False):
             np.testing.assert_allclose(a[v].values, b[v].values, rtol=1e-9, atol=1e-12, err_msg=v)
 
 
+@pytest.mark.slow
 def test_failure_counts_do_not_depend_on_chunk_size(reference_sweep):
     tmp, ref = reference_sweep
     assert ref["failures"].values.max() > 0 and (ref["failures"].values >= 0).all()  # non-trivial counts
@@ -136,6 +137,7 @@ def test_failure_counts_do_not_depend_on_chunk_size(reference_sweep):
     _same_mc(ref, read_dataset(out / "results.nc"))
 
 
+@pytest.mark.slow
 def test_float32_failure_counts_within_two_of_float64(reference_sweep):
     tmp, ref = reference_sweep
     out = tmp / "f32"

@@ -190,6 +190,7 @@ def test_mjx_batched_fields_match_per_candidate_models(paper):
                                    tensor(m0.body_inertia[b], m0.body_iquat[b]), rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_mjx_sweep_stage_matches_native_on_smoke_grid(fig6):
     """The backend hook: the sweep's Monte Carlo stage with the MJX simulator vs the native engine on the same
     cells, keys and nominal controllers (cell_montecarlo, as mcdesign.monospinner.loop's stage evaluates a cell):

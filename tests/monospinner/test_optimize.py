@@ -68,6 +68,7 @@ def evaluate(comp, u, w):
 DESIGNS = np.array([[-0.32, -0.03], [-0.38, 0.08], [-0.2525, 0.065], [-0.2525, -0.04], [-0.251, -0.04]])
 
 
+@pytest.mark.slow
 def test_gradients_match_central_differences(comp):
     prob = comp.problem
     u = prob.to_u(DESIGNS)
@@ -91,6 +92,7 @@ def test_gradients_match_central_differences(comp):
     assert t["hover_sigma_min"][2] < 0.3 * t["hover_sigma_min"][0]  # the fold point really is near the fold
 
 
+@pytest.mark.slow
 def test_penalty_takes_over_near_thrust_limit(comp):
     """Along y = -0.04 towards the no-hover block the thrust fraction rises past the margin to 99 % (the block
     starts at the thrust limit, x = -0.25): the penalty grows and its gradient points back (dx < 0)."""
@@ -112,6 +114,7 @@ def test_no_hover_trials_are_rejected(comp):
     assert not t["valid"][0] and not t["hover_ok"][0]
 
 
+@pytest.mark.slow
 def test_optimizer_beats_grid_with_fewer_evaluations(comp):
     """Saturation objective on the 2-D space: Adam from 8 starts (one is the paper's design) reaches at least the
     best cell of a 0.02 m grid (399 cells, the same function) in 8 x 31 value+gradient evaluations."""
@@ -197,6 +200,7 @@ def test_failure_comparison_matches_scipy(kb, kr, n):
         assert c["test"]["significant"] and c["test"]["verdict"].startswith("reference")
 
 
+@pytest.mark.slow
 def test_command_writes_path_and_summary(comp, tmp_path):
     """``mcdesign optimize`` on the module's problem (same program: compiled once per CI run), few iterations."""
     import yaml

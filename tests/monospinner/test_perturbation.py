@@ -150,6 +150,7 @@ def test_each_inertia_model_takes_its_own_sizes():
     assert PerturbationConfig().as_dict()["inertia_model"] == "principal"
 
 
+@pytest.mark.slow
 def test_sweep_counts_the_nonphysical_draws_per_cell():
     over = ["montecarlo.perturbation.inertia_model=entries", "montecarlo.perturbation.inertia=0.3",
             "montecarlo.duration_s=0.2", "sweep.metrics=[montecarlo]", "design.x=[-0.32,-0.32]",

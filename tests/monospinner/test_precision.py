@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import xarray as xr
 
 from mcdesign.results import read_dataset
@@ -29,6 +30,7 @@ print(json.dumps({"x64": jax.config.jax_enable_x64}))
 """
 
 
+@pytest.mark.slow
 def test_a_run_without_x64_records_float32_and_falls_back_to_float64_per_cell(tmp_path):
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-c", SCRIPT, str(REPO / "configs" / "default.yaml"), str(out), *OVERRIDES],

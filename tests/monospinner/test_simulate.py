@@ -24,6 +24,8 @@ from mcdesign.monospinner.simulate import run_scenarios, simulate, summarize_sce
 
 from ..conftest import PAPER_CONFIG, monospinner_config
 
+pytestmark = pytest.mark.slow  # end to end: run by .ci/run after the README's command
+
 MC = {"duration_s": 6.0, "record_every": 10, "step": {"time_s": 0.2, "size_m": [0.0, 0.2, 0.0], "ramp_s": 0.3},
       "launch": {"rate_fraction": 0.3, "roll_pitch_deg": 20.0}}
 N, SEED = 2, 3

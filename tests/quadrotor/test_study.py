@@ -62,6 +62,7 @@ def fixed_runs(setup):
     return out
 
 
+@pytest.mark.slow
 def test_tracking_error_dynamics_equal_the_set_point_ones(setup, fixed_runs):
     """Same initial error (z_dB, Omega, omega~), a fixed and two moving references: the error trajectories
     agree to integration accuracy, although the vehicle's motion is entirely different."""
@@ -76,6 +77,7 @@ def test_tracking_error_dynamics_equal_the_set_point_ones(setup, fixed_runs):
     assert base["phi"][1][0] > math.radians(100) and base["phi"][1][-1] < math.radians(1e-3)
 
 
+@pytest.mark.slow
 def test_undesired_equilibrium_stays_exactly_and_a_1e6_offset_leaves_at_the_linear_rate(setup, fixed_runs):
     res, _ = fixed_runs["setpoint"]
     phi_exact, phi_off = res.trajectory["phi"][2], res.trajectory["phi"][3]
@@ -215,6 +217,7 @@ def tiny_sweep(tmp_path_factory):
     return cfg, ds, out
 
 
+@pytest.mark.slow
 def test_sweep_writes_the_grid_and_resume_gives_identical_results(tiny_sweep):
     cfg, ds0, out = tiny_sweep
     ds = read_dataset(out / "results.nc")
@@ -253,6 +256,7 @@ def test_sweep_writes_the_grid_and_resume_gives_identical_results(tiny_sweep):
     assert main(["plot", str(out)]) == 0 and (out / "quadrotor_sweep.png").exists()
 
 
+@pytest.mark.slow
 def test_sweep_matches_the_numbers_stored_before_the_package_move(tiny_sweep):
     """Regression test against numbers stored from the code before the package move (the old study module's
     own sweep driver, same tiny config): the shared driver, typed config and shared metrics must give the same
@@ -267,6 +271,7 @@ def test_sweep_matches_the_numbers_stored_before_the_package_move(tiny_sweep):
         np.testing.assert_allclose(ds[name].values, old[name].values, rtol=1e-9, atol=0)
 
 
+@pytest.mark.slow
 def test_recorded_trajectories_are_the_sweep_vehicles_of_the_first_cell(tiny_sweep):
     cfg, ds, out = tiny_sweep
     tr = dict(np.load(out / "trajectories.npz"))
@@ -277,6 +282,7 @@ def test_recorded_trajectories_are_the_sweep_vehicles_of_the_first_cell(tiny_swe
     np.testing.assert_allclose(tr["final_phi"], first["final_phi"].values, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_simulate_writes_plots_and_a_summary_consistent_with_the_runs(setup, fixed_runs, tmp_path):
     summary = qsim.simulate(setup, tmp_path)
     for name in ("setpoint", "tracking", "error_identity", "montecarlo"):
