@@ -189,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="discard the checkpoints, results and figures in --out (those of another config too)")
     s.add_argument("--break-lock", action="store_true",
                    help="remove the lock of --out left by a sweep that no longer runs (e.g. on another host)")
-    s.add_argument("--record", type=int, default=0, help="keep N closed-loop trajectories of the chosen design")
+    s.add_argument("--record", type=int, default=0, help="replay and record the first N vehicles of one cell (docs/results.md)")
     s.add_argument("--force", action="store_true",
                    help="run beyond the sanity limits on cells, vehicle-steps and steps per vehicle (a deliberately "
                         "large sweep)")

@@ -11,7 +11,7 @@ import numpy as np
 
 from .config import ConfigError
 
-__all__ = ["preload", "new_figure", "save_figure", "cell_edges", "axis_positions", "cell_mesh", "cell_rectangles", "draw_cells",
+__all__ = ["preload", "new_figure", "save_figure", "cell_edges", "cell_of", "axis_positions", "cell_mesh", "cell_rectangles", "draw_cells",
            "draw_no_hover", "legend_outside", "heatmap", "line_plot", "NO_HOVER_LABEL", "RASTER_CELLS"]
 
 #: The legend text of the cells without a hover solution, drawn by :func:`draw_no_hover` on every map.
@@ -91,6 +91,13 @@ def cell_edges(c: np.ndarray) -> np.ndarray:
         return np.array([c[0] - 0.5, c[0] + 0.5])
     d = np.diff(c)
     return np.concatenate([[c[0] - d[0] / 2], c[:-1] + d / 2, [c[-1] + d[-1] / 2]])
+
+
+def cell_of(c: np.ndarray, value: float) -> int:
+    """The index of the cell of centres ``c`` (n,) whose :func:`cell_edges` hold ``value``: the nearest centre,
+    the upper cell on a shared edge, and the first or last cell for a value outside the edges."""
+    c = np.asarray(c, dtype=float)
+    return int(np.clip(np.searchsorted(cell_edges(c), value, side="right") - 1, 0, c.size - 1))
 
 
 def axis_positions(values) -> tuple[np.ndarray, list[str] | None]:

@@ -2,7 +2,7 @@
 coordinate, checked by the IOOS compliance-checker; cells without a Monte Carlo as missing values, so that
 xarray's reductions are right; decimal grid coordinates; provenance (commit, package versions, the command or
 API call), a plain ``xarray.open_dataset``; the Clopper-Pearson interval of the failure fraction;
-per-vehicle outcomes (``--per-vehicle``); file permissions and stale temporaries; one-line errors for missing
+per-vehicle outcomes (``--per-vehicle``) and the recorded loops (``--record``) as replays of them; file permissions and stale temporaries; one-line errors for missing
 and corrupt results; the driver's gather over many cells; maps of many cells drawn as an image in the SVG, with
 the no-hover cells as a hatched region whose outline is the cells' boundaries."""
 
@@ -31,6 +31,7 @@ PROVENANCE = ("mcdesign_version", "git_commit", "jax_version", "jaxlib_version",
 # A 2 x 3 grid of which the x = -0.2 m column has no hover solution (Fig. 6), so no Monte Carlo
 PARTIAL = CHEAP + ["design.x=[-0.36,-0.2]", "design.y=[-0.08,0.0]", "design.resolution=0.08"]
 COUNTS = ("failures", "nonfinite", "inertia_draws_nonphysical")
+RECORDED = 3  # --record of the per-vehicle run: its first 3 of 4 vehicles
 
 
 def _one_line(err: str) -> str:
@@ -41,15 +42,15 @@ def _one_line(err: str) -> str:
 
 @pytest.fixture(scope="module")
 def per_vehicle_run(tmp_path_factory):
-    """One tiny Monte Carlo sweep through the CLI (3 x 3 cells, 4 vehicles, 0.3 s) with --per-vehicle, under
-    umask 022, into a folder holding a stale temporary of a killed write."""
+    """One tiny Monte Carlo sweep through the CLI (3 x 3 cells, 4 vehicles, 0.3 s, the engine) with
+    --per-vehicle and --record RECORDED, under umask 022, into a folder holding a stale temporary of a killed write."""
     out = tmp_path_factory.mktemp("pv") / "out"
     out.mkdir()
     stale = out / ".results.nc.abc123.tmp"
     stale.write_bytes(b"half a file")
     old = os.umask(0o022)
     try:
-        rc, so, err = run_cli(["-q", "sweep", SMOKE_MC, "--out", out, "--per-vehicle",
+        rc, so, err = run_cli(["-q", "sweep", SMOKE_MC, "--out", out, "--record", str(RECORDED), "--per-vehicle",
                                *[a for o in CHEAP for a in ("--set", o)]])
     finally:
         os.umask(old)
@@ -188,6 +189,39 @@ def test_per_vehicle_failures_add_up(per_vehicle_run):
         frac = ds["failure_fraction"].values
         assert np.all((lo[ran] <= frac[ran]) & (frac[ran] <= hi[ran]))
         assert np.all(np.isnan(frac[~ran]) & np.isnan(lo[~ran]))
+
+
+@pytest.mark.slow
+def test_recorded_loops_replay_the_sweep_vehicles_of_the_chosen_cell(per_vehicle_run):
+    """``--record N`` flies the first N of the sweep's own vehicles of the cell nearest ``design.chosen`` (the
+    engine both times): the same perturbed vehicles (their drawn masses and inertias, bit for bit), the same
+    failures and final distances as the sweep's per-vehicle rows of that cell."""
+    out, _ = per_vehicle_run
+    tr = dict(np.load(out / "trajectories.npz"))
+    with xr.open_dataset(out / "results.nc") as ds:
+        cx, cy = ds.attrs["chosen_x"], ds.attrs["chosen_y"]
+        ix, iy = int(np.argmin(np.abs(ds["x"].values - cx))), int(np.argmin(np.abs(ds["y"].values - cy)))
+        assert ds["failed"].dims == ("y", "x", "vehicle") and 0 < ix < ds.sizes["x"] - 1  # an inner cell
+        cell = ds.isel(x=ix, y=iy, vehicle=slice(0, RECORDED)).load()
+        assert int(tr["cell"]) == iy * ds.sizes["x"] + ix
+        assert (float(tr["x_value"]), float(tr["y_value"])) == (float(cell["x"]), float(cell["y"]))
+    assert tr["failed"].shape == (RECORDED,) and tr["s_E"].shape[:2] == (RECORDED, tr["t"].size)
+    np.testing.assert_array_equal(tr["vehicle_mass"], cell["vehicle_mass"].values)
+    np.testing.assert_array_equal(tr["vehicle_inertia_moments"], cell["vehicle_inertia_moments"].values)
+    np.testing.assert_array_equal(tr["failed"], cell["failed"].values.astype(bool))
+    np.testing.assert_allclose(tr["final_distance"], cell["final_distance"].values, rtol=1e-9, atol=0)
+
+
+def test_the_cell_of_a_point_is_its_nearest_grid_value():
+    """:func:`mcdesign.plots.cell_of` (the cell ``--record`` replays and the maps mark) against a brute-force
+    nearest centre, on an uneven axis, points outside the edges included (they go to the end cells)."""
+    from mcdesign.plots import cell_of
+
+    centres = np.array([-0.36, -0.32, -0.27, -0.20])
+    points = np.random.default_rng(3).uniform(-0.5, 0.0, 200)
+    nearest = np.argmin(np.abs(centres[None, :] - points[:, None]), axis=1)
+    assert [cell_of(centres, p) for p in points] == nearest.tolist()
+    assert cell_of(np.array([1.0]), 5.0) == 0
 
 
 @pytest.mark.slow

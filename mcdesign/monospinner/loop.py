@@ -17,7 +17,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from ..cache import exported_program
-from ..config import SEED_MAX, ConfigError
+from ..config import ConfigError
 from ..engine import monte_carlo, vehicle_keys
 from ..sweeps import Stage, shard
 from .analysis import design
@@ -297,10 +297,11 @@ def _fused_chunk(programs: _FusedPrograms, design_numbers, mc_numbers, n_steps: 
 def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_all: np.ndarray, seed: int, dtype, *,
                      simulate=None, name: str = "montecarlo", label: str = "Monte Carlo", per_vehicle: bool = False):
     """Sweep stage 3 (:class:`mcdesign.sweeps.Stage`): the Monte Carlo of every cell with a hover solution and a
-    controllable linear model, and ``record(n) -> dict`` recording ``n`` closed loops of ``design.chosen``.
+    controllable linear model, and ``record(n, cell, guess) -> dict`` replaying the first ``n`` of the sweep's
+    own vehicles of the global cell ``cell`` (same keys, same nominal design).
 
     ``xy_all`` (n_cells, 2) holds every cell's position (m). With ``dcfg=None`` the one cell is the explicit
-    vehicle of ``setup`` (``xy_all`` unused, ``record`` flies that vehicle). ``simulate(pp, cp, keys, mc_dtype, record) ->
+    vehicle of ``setup`` (``xy_all`` unused). ``simulate(pp, cp, keys, mc_dtype, record) ->
     (summary, rollouts)`` runs the vehicles of one cell; the default is the native engine
     (:func:`cell_montecarlo`); :mod:`mcdesign.monospinner.mjx` passes its MJX simulator.
 
@@ -317,25 +318,18 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
     plant, ctrl, scen = build(mc, setup.control, setup.opts)
     nveh = mc.vehicles
     sizes = {k: v for k, v in mc.settings()["perturbation"].items() if k != "inertia_model"}
-    chosen: np.ndarray | list[float] | None
     if dcfg is None:
-        vary, vehicle_numbers, chosen = None, {"params": setup.params()}, np.zeros(2)
+        vary, vehicle_numbers = None, {"params": setup.params()}
     else:
         comp, aero = setup.vehicle_data
-        vary, chosen = dcfg.vary, dcfg.chosen
+        vary = dcfg.vary
         vehicle_numbers = {"components": comp, "aero": jax.tree.map(jnp.asarray, aero), "z": jnp.asarray(dcfg.z)}
     design_numbers = DesignNumbers(vehicle_numbers, jax.tree.map(jnp.asarray, setup.control.params()),
                                    jax.tree.map(jnp.asarray, setup.noise))
     mc_numbers = {"perturbation": jax.tree.map(jnp.asarray, sizes), "root_key": jax.random.PRNGKey(seed)}
     structure = dataclasses.replace(plant, perturbation=MonospinnerPerturbation(inertia_model=plant.perturbation.inertia_model))
-    nominal = functools.partial(_nominal_fn(setup.opts, vary, dtype), design_numbers)
 
     statics = (setup.opts, vary, jnp.dtype(dtype), structure, scen, nveh, jnp.dtype(mc_dtype), bool(per_vehicle))
-
-    def simulate_recorded(pp, cp, keys):
-        if simulate is not None:
-            return simulate(pp, cp, keys, mc_dtype, record=True)
-        return cell_montecarlo(plant, ctrl, scen, pp, cp, keys, mc_dtype, record=True)
 
     def chunk_arguments(cells, done):
         xy = jnp.asarray(xy_all[cells], dtype)
@@ -361,12 +355,34 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
     stage = Stage(name, f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)", mc.chunk_cells, compute,
                   select=select)
 
-    def record(n: int) -> dict:
-        pp, cp, _ = nominal(jnp.asarray(chosen, dtype), None)
-        keys = vehicle_keys((seed + 1) % (SEED_MAX + 1), jnp.arange(1), n)[0]  # the sweep seed + 1 (wrapped)
-        _, res = jax.jit(simulate_recorded)(pp, cp, keys)
-        tr = jax.tree.map(np.asarray, res.trajectory)
+    nominal_cells = _nominal_program(setup.opts, vary, dtype)
+    plant_recorded = _perturbed(structure, mc_numbers)
+
+    def recorded_cell(xy, guess, cells, n: int):
+        pp, cp, _ = nominal_cells(design_numbers, xy, guess)
+        keys = vehicle_keys(mc_numbers["root_key"], cells, n)
+
+        def one(pp, cp, keys):
+            if simulate is not None:
+                _, res = simulate(pp, cp, keys, mc_dtype, record=True)
+            else:
+                _, res = cell_montecarlo(plant_recorded, ctrl, scen, pp, cp, keys, mc_dtype, record=True)
+            return res.trajectory, vehicle_outcomes(res), perturbation_draws(plant_recorded, pp, keys)
+
+        return jax.vmap(one)(pp, cp, keys)
+
+    def record(n: int, cell: int, guess) -> dict:
+        """The first ``n`` vehicles of the global cell ``cell`` (keys ``vehicle_keys(PRNGKey(seed), [cell], n)``,
+        the sweep's own: vehicle ``v``'s key does not depend on ``n``) flown by the cell's nominal design (at
+        ``xy_all[cell]``, the hover solve started from ``guess``, (3,) rad/s, as the chunk program starts it)
+        with the engine (or ``simulate``), recorded every ``record_every`` control periods: ``t`` (s), the
+        scenario's records with leading axes (vehicle, sample), ``failed``, ``final_distance`` (m) and the
+        :func:`perturbation_draws` of the ``n`` vehicles."""
+        args = (jnp.asarray(xy_all[cell], dtype)[None], jnp.asarray(guess, dtype)[None],
+                jnp.asarray([cell], jnp.int32))
+        tr, outcomes, draws = jax.device_get(jax.jit(recorded_cell, static_argnums=3)(*args, n))
+        tr, outcomes, draws = jax.tree.map(lambda a: np.asarray(a)[0], (tr, outcomes, draws))
         t = np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every
-        return {"t": t, **tr, "failed": np.asarray(res.failed)}
+        return {"t": t, **tr, **outcomes, **draws}
 
     return stage, record

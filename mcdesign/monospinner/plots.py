@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..binomial import clopper_pearson
-from ..plots import cell_edges, cell_mesh, draw_cells, draw_no_hover, legend_outside, new_figure, save_figure
+from ..plots import cell_edges, cell_mesh, cell_of, draw_cells, draw_no_hover, legend_outside, new_figure, save_figure
 
 __all__ = ["plot_results", "saturation_map", "failure_map", "interval_width_map", "failure_interval", "chosen_cell",
            "plot_time_history"]
@@ -26,8 +26,7 @@ def chosen_cell(ds) -> dict | None:
     xe, ye = cell_edges(x), cell_edges(y)
     if not (xe[0] <= cx <= xe[-1] and ye[0] <= cy <= ye[-1]):
         return None
-    i = int(np.clip(np.searchsorted(xe, cx, side="right") - 1, 0, x.size - 1))
-    j = int(np.clip(np.searchsorted(ye, cy, side="right") - 1, 0, y.size - 1))
+    i, j = cell_of(x, cx), cell_of(y, cy)
     return {"chosen": (cx, cy), "x": float(x[i]), "y": float(y[j]), "ix": i, "iy": j}
 
 

@@ -32,6 +32,7 @@ import xarray as xr
 from ..binomial import clopper_pearson
 from ..cache import exported_program
 from ..config import ConfigError
+from ..plots import cell_of
 from ..sweeps import Axis, Grid, Stage, shard
 from . import loop, mjx
 from .analysis import design
@@ -341,10 +342,31 @@ class MonospinnerStudy:
         r["design_precision"] = prec
         return r
 
+    def record_cell(self) -> tuple[int, float, float]:
+        """``(cell, x, y)``: the global index of the cell ``--record`` replays and its position (m, design frame
+        D): the grid cell of ``design.chosen`` (:func:`mcdesign.plots.cell_of` along x and y, the nearest grid
+        point, the cell the maps mark), or cell 0 at (NaN, NaN) for an explicit vehicle."""
+        if self.explicit:
+            return 0, float("nan"), float("nan")
+        dcfg = self.design_cfg
+        assert dcfg is not None and dcfg.chosen is not None  # a components vehicle has a design block (__init__)
+        xs, ys = dcfg.x_values, dcfg.y_values
+        ix, iy = cell_of(xs, float(dcfg.chosen[0])), cell_of(ys, float(dcfg.chosen[1]))
+        return iy * xs.size + ix, float(xs[ix]), float(ys[iy])  # axes (y, x), x fastest (Grid)
+
     def trajectories(self, n: int, results):
+        """``n`` recorded closed loops: the first ``n`` of the sweep's own vehicles (same keys, same nominal
+        design) of :meth:`record_cell`, flown by the engine (or MJX), with ``cell``, ``x_value``, ``y_value``
+        (m). With ``montecarlo.implementation: engine`` their ``failed`` and ``final_distance`` are the sweep's
+        per-vehicle outcomes of the cell; after a ``fused`` sweep the vehicles (perturbed parameters, initial
+        states) are the sweep's but the replay draws the engine's noise, not the kernel's
+        (:mod:`mcdesign.monospinner.fused`), so its outcomes are those of other noise on the same vehicles. A cell the Monte Carlo skipped (no hover, not controllable) is flown all
+        the same."""
         if self._record is None or (not self.explicit and self.design_cfg.chosen is None):
             raise ConfigError("--record", "recording needs the montecarlo metric and design.chosen")
-        return self._record(n)
+        cell, x, y = self.record_cell()
+        out = self._record(n, cell, np.asarray(results["omega_BE_B"])[cell])
+        return {**out, "cell": np.asarray(cell), "x_value": np.asarray(x), "y_value": np.asarray(y)}
 
     def to_dataset(self, grid: Grid, res):
         data_vars = {}

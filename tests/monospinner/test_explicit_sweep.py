@@ -4,7 +4,8 @@
 Independent checks: the saturation probability equals what ``mcdesign analyze --json`` reports for the same design
 (another program: the unbatched design of :func:`mcdesign.monospinner.analyze.analyze_config`); P(sat) grows with the
 actuator noise (a larger w_act std widens u_true, eqs. (50)-(54)); the grid group at the config's own noise equals
-the plain run (same seed and cell index: the same vehicles). Tiny Monte Carlo (2 vehicles, 50 steps), the shapes of
+the plain run (same seed and cell index: the same vehicles); ``--record`` replays the sweep's own vehicles of the one
+cell (their perturbation draws). Tiny Monte Carlo (2 vehicles, 50 steps), the shapes of
 tests/test_configs.py, so the programs are shared.
 """
 
@@ -26,8 +27,16 @@ def _dim(ds, path: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def single():
-    return mcdesign.sweep(PAPER_CONFIG, overrides=TINY, progress=False)
+def single_run(tmp_path_factory):
+    """The explicit vehicle's sweep (the fused implementation, ``auto``) with per-vehicle rows and ``--record 2``:
+    ``(folder, Dataset)``."""
+    out = tmp_path_factory.mktemp("explicit") / "out"
+    return out, mcdesign.sweep(PAPER_CONFIG, out=out, overrides=TINY, record=2, per_vehicle=True, progress=False)
+
+
+@pytest.fixture(scope="module")
+def single(single_run):
+    return single_run[1]
 
 
 @pytest.mark.slow
@@ -42,6 +51,22 @@ def test_one_explicit_vehicle_is_a_zero_dimensional_result(single, paper_json):
     k = int(ds["failures"])
     assert 0 <= k <= 2 and float(ds["failure_fraction"]) == k / 2
     assert ds.attrs["model"] == "monospinner" and np.isnan(ds.attrs["chosen_x"])
+
+
+@pytest.mark.slow
+def test_recorded_loops_of_the_explicit_vehicle_are_its_sweep_vehicles(single_run):
+    """``--record 2`` of an explicit vehicle replays vehicles 0 and 1 of its one cell (cell 0, no position): the
+    perturbation draws are those of the fused sweep's own vehicles. The replay runs the engine, whose noise
+    draws are not the kernel's, so ``failed`` is not compared here (tests/test_results_metadata.py compares it
+    for an engine sweep)."""
+    out, ds = single_run
+    assert ds.attrs["montecarlo_implementation"] == "fused"
+    tr = dict(np.load(out / "trajectories.npz"))
+    assert int(tr["cell"]) == 0 and np.isnan(tr["x_value"]) and np.isnan(tr["y_value"])
+    assert ds["vehicle_mass"].dims == ("vehicle",) and tr["failed"].shape == (2,)
+    np.testing.assert_array_equal(tr["vehicle_mass"], ds["vehicle_mass"].values[:2])
+    np.testing.assert_array_equal(tr["vehicle_inertia_moments"], ds["vehicle_inertia_moments"].values[:2])
+    assert np.unique(tr["vehicle_mass"]).size == 2  # two different vehicles
 
 
 @pytest.mark.slow
