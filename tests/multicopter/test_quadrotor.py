@@ -1,7 +1,8 @@
 """An X quadrotor healthy and with each failure set of the IJRR paper (one; two opposing; two adjacent; three):
 relaxed hovers found, checked by the independent numpy equations of :mod:`tests.multicopter.equations` to 1e-9,
 the healthy symmetric vehicle's ordinary hover (omega = 0, m g / 4 each), and controllability of the linear models
-(yaw kept where the vehicle does not spin, removed where it spins)."""
+(yaw kept where the vehicle does not spin, removed where it spins), and the thrust-ratio member of the relaxed-hover
+family."""
 
 from __future__ import annotations
 
@@ -126,3 +127,24 @@ def test_hover_differentiates_by_the_implicit_function_theorem(quadrotor):
     eps = 1e-5
     fd = (f_of(p.mass + eps) - f_of(p.mass - eps)) / (2 * eps)
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fd), rtol=1e-5, atol=1e-8)
+
+
+def test_thrust_ratio_member_of_the_one_failure_hover(failed_quadrotors):
+    """``hover.member: thrust_ratios`` with rotor 0 failed and the ratios (ignored, 1, 0.6, 0.9): the working
+    thrusts are in those ratios (f_i = rho_i t), the failed rotor's is 0, the entry of the failed rotor changes
+    nothing, and the hover satisfies (10) and (12) by the independent numpy equations to 1e-9."""
+    from mcdesign.multicopter.analyze import HOVER
+    from mcdesign.multicopter.dynamics import DEFAULT_OPTIONS
+
+    p = failed_quadrotors["one"]
+    rho = np.array([7.0, 1.0, 0.6, 0.9])
+    h = HOVER(p, DEFAULT_OPTIONS, thrust_ratios=jax.numpy.asarray(rho))
+    assert bool(h.ok), int(h.code)
+    f = np.asarray(h.f)
+    assert f[0] == 0.0
+    np.testing.assert_allclose(f[1:] / f[1], rho[1:] / rho[1], rtol=1e-9)
+    res = equilibrium_residuals(_numbers(p), h.omega_BE_B, f)
+    assert res["force"] < 1e-9 and res["torque"] < 1e-9, res
+    assert abs(float(h.omega)) > 5.0  # the unbalanced reaction torque of the missing rotor: it spins
+    other = HOVER(p, DEFAULT_OPTIONS, thrust_ratios=jax.numpy.asarray(np.array([0.1, 1.0, 0.6, 0.9])))
+    np.testing.assert_allclose(np.asarray(other.f), f, rtol=0, atol=1e-12)
