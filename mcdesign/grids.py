@@ -40,7 +40,7 @@ from .config import ConfigError, ConfigModel, apply_overrides, described, valida
 from .plots import heatmap, line_plot, save_figure
 from .sweeps import Axis, Grid, Stage
 
-__all__ = ["AxisSpec", "GridStudy", "axis_units", "dim_name", "stepped_count", "stepped_values", "decimals", "PREFERRED_VARIABLES"]
+__all__ = ["AxisSpec", "GridStudy", "axis_units", "schema_units", "dim_name", "stepped_count", "stepped_values", "decimals", "PREFERRED_VARIABLES"]
 
 MAX_GROUPS = 100_000
 """The most combinations of ``grid`` values one sweep takes (each is a validated config and a study)."""
@@ -54,6 +54,8 @@ _UNITS_BY_PATH = {"noise.actuator": "N", "noise.measurement": "m, rad, rad/s or 
                   "vehicle.max_thrust": "N", "vehicle.gravity": "m/s^2", "vehicle.motor_time_constant": "s",
                   "control.rate_hz": "Hz"}
 
+_CF_UNITS = {"deg": "degree"}  # the schema's short symbols as UDUNITS writes them (CF-1.10 3.1)
+
 
 def dim_name(path: str) -> str:
     """The dim (and coordinate) name of a ``grid:`` path in the results: the path with every character other than
@@ -63,12 +65,53 @@ def dim_name(path: str) -> str:
     return name if name[:1].isalpha() else f"grid_{name}"
 
 
-def axis_units(path: str) -> str:
-    """Units of a grid path (best knowledge: positions m, ``*_hz`` Hz, relative perturbations and costs 1)."""
+def schema_units(schema: type[pydantic.BaseModel], path: str) -> str | None:
+    """The units a config schema declares (:func:`mcdesign.config.described`) for the field that the dotted
+    ``path`` names or indexes into (``vehicle.com_offset_B.0``: the units of ``com_offset_B``); None where the
+    schema declares none or the path leaves it, and for names, choices and blocks (``n/a``)."""
+    root = schema.model_json_schema()
+    defs = root.get("$defs", {})
+
+    def branches(node: dict):
+        """The node and every branch it refers to (``$ref``, ``anyOf``, ``oneOf``, ``allOf``)."""
+        stack, seen = [node], []
+        while stack:
+            n = stack.pop()
+            if "$ref" in n:
+                stack.append(defs.get(n["$ref"].rsplit("/", 1)[-1], {}))
+            for key in ("anyOf", "oneOf", "allOf"):
+                stack.extend(n.get(key, []))
+            seen.append(n)
+        return seen
+
+    nodes, units = [root], None
+    for part in path.split("."):
+        found = []
+        for n in (b for node in nodes for b in branches(node)):
+            if part in n.get("properties", {}):
+                found.append(n["properties"][part])
+            elif part.isdigit():
+                items = n.get("prefixItems")
+                found += [items[int(part)]] if items and int(part) < len(items) else []
+                found += [n["items"]] if isinstance(n.get("items"), dict) else []
+        if not found:
+            return None
+        nodes = found
+        declared = {b["units"] for node in found for b in branches(node) if "units" in b}
+        units = next(iter(declared)) if len(declared) == 1 else units
+    return None if units in (None, "n/a") else _CF_UNITS.get(units, units)
+
+
+def axis_units(path: str, schema: type[pydantic.BaseModel] | None = None) -> str:
+    """Units of a grid path: those the config ``schema`` declares (:func:`schema_units`), else best knowledge
+    (positions and offsets m, ``*_hz`` Hz, relative perturbations and costs 1)."""
     if path in _UNITS_BY_PATH:
         return _UNITS_BY_PATH[path]
+    declared = None if schema is None else schema_units(schema, path)
+    if declared is not None:
+        return declared
     parts = path.split(".")
-    if "position" in parts:
+    if any("position" in q or "offset" in q for q in parts):
         return "m"
     if parts[0] == "montecarlo" and "perturbation" in parts:
         return "degree" if parts[-1].endswith("_deg") else "1"
@@ -215,7 +258,7 @@ class GridStudy:
         return total
 
     def axes(self):
-        outer = [Axis(d, v, {"long_name": p, "units": axis_units(p), "grid_path": p})
+        outer = [Axis(d, v, {"long_name": p, "units": axis_units(p, self.spec.schema), "grid_path": p})
                  for p, d, v in zip(self.paths, self.dims, self.values)]
         return outer + self.inner_axes
 
@@ -250,6 +293,9 @@ class GridStudy:
             ds = study.to_dataset(Grid(study.axes()), {k: v[g * n:(g + 1) * n] for k, v in results.items()})
             parts.append(ds.expand_dims({d: [v] for d, v in zip(self.dims, combo)}))
         out = xr.combine_by_coords(parts, combine_attrs="drop_conflicts")
+        # combining sorts every coordinate; a categorical axis (names: failed sets, inertia models) keeps the
+        # order the config gives
+        out = out.sel({d: v for d, v in zip(self.dims, self.values) if not np.issubdtype(v.dtype, np.number)})
         for a in self.axes()[: len(self.paths)]:
             out[a.name].attrs.update(a.attrs)
         out = out.transpose(*self.dims, *[a.name for a in self.inner_axes], ...)

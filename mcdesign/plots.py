@@ -12,7 +12,8 @@ import numpy as np
 from .config import ConfigError
 
 __all__ = ["preload", "new_figure", "save_figure", "cell_edges", "axis_positions", "cell_mesh", "cell_rectangles", "draw_cells",
-           "draw_no_hover", "legend_outside", "heatmap", "line_plot", "NO_HOVER_LABEL", "RASTER_CELLS"]
+           "draw_no_hover", "legend_outside", "heatmap", "line_plot", "annotate_cells", "vehicles_per_cell",
+           "NO_HOVER_LABEL", "RASTER_CELLS", "ANNOTATED_CELLS", "TICK_EVERY_VALUE"]
 
 #: The legend text of the cells without a hover solution, drawn by :func:`draw_no_hover` on every map.
 NO_HOVER_LABEL = "no hover solution"
@@ -197,12 +198,64 @@ def _values(ds, da, var: str) -> np.ndarray:
     return np.where(v < 0, np.nan, v) if _is_count(ds, var) else v
 
 
+#: Maps of at most this many cells per panel print each cell's value in it.
+ANNOTATED_CELLS = 120
+#: Numeric axes of at most this many values get one tick per value (at the cell centres).
+TICK_EVERY_VALUE = 12
+
+
+def vehicles_per_cell(ds) -> int | None:
+    """The Monte Carlo vehicles of every cell of a sweep's results (``montecarlo.vehicles`` of its resolved config,
+    ``config_yaml``); None where the file does not say or a ``grid:`` axis changes it."""
+    import json
+
+    import yaml
+
+    if "montecarlo.vehicles" in json.loads(ds.attrs.get("grid_json", "{}")):
+        return None
+    try:
+        n = (yaml.safe_load(ds.attrs.get("config_yaml", "")) or {}).get("montecarlo", {}).get("vehicles")
+    except (yaml.YAMLError, AttributeError):
+        return None
+    return int(n) if isinstance(n, int) else None
+
+
+def _value_label(ds, var: str) -> str:
+    """The label of a drawn variable; a count of failed vehicles says of how many."""
+    n = vehicles_per_cell(ds) if var == "failures" else None
+    return _label(ds, var) + (f", of {n}" if n else "")
+
+
+def _cell_text(v: float, integer: bool, n: int | None) -> str:
+    if not np.isfinite(v):
+        return ""
+    if integer:
+        return f"{v:.0f}/{n}" if n else f"{v:.0f}"
+    return f"{v:.3g}"
+
+
+def annotate_cells(ax, xs: np.ndarray, ys: np.ndarray, values: np.ndarray, mesh, *, of: int | None = None):
+    """Print each finite cell value of ``values`` (ny, nx) at its cell centre (``xs`` (nx,), ``ys`` (ny,)) in
+    black or white by the brightness of the cell's colour in ``mesh``; whole numbers as ``k`` (``k/of`` with
+    ``of``), others with 3 significant digits."""
+    z = np.asarray(values, dtype=float)
+    finite = z[np.isfinite(z)]
+    integer = bool(finite.size) and bool(np.all(finite == np.round(finite)))
+    for j, y in enumerate(ys):
+        for i, x in enumerate(xs):
+            text = _cell_text(z[j, i], integer, of)
+            if text:
+                r, g, b, _ = mesh.cmap(mesh.norm(z[j, i]))
+                dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.5
+                ax.text(x, y, text, ha="center", va="center", fontsize=8, color="white" if dark else "black")
+
+
 def _coord_text(d: str, v) -> str:
     return f"{d} = {v:g}" if np.issubdtype(np.asarray(v).dtype, np.number) else f"{d} = {v}"
 
 
 def _title(ds, var: str, note: str) -> str:
-    head = _label(ds, var)
+    head = _value_label(ds, var)
     title = ds.attrs.get("title")
     return (f"{title}: {head}" if title else head) + (f"\n({note})" if note else "")
 
@@ -212,7 +265,9 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
     (other dims at their first value, named in the title). Categorical dims (strings) get one labelled column
     or row per value; counts and fractions start their colour scale at 0 (negative counts, no Monte Carlo, are
     missing); where the Dataset has ``hover_ok`` on the same dims, cells without hover are drawn by
-    :func:`draw_no_hover`. Returns the Figure."""
+    :func:`draw_no_hover`. Maps of at most :data:`ANNOTATED_CELLS` cells print every value in its cell (a count
+    of failed vehicles as ``failures/vehicles``); a numeric axis of at most :data:`TICK_EVERY_VALUE` values has a
+    tick at every value. Returns the Figure."""
     import matplotlib.pyplot as plt
 
     for d in (x, y) + ((facet,) if facet else ()):
@@ -240,6 +295,12 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
     xs, xticks = axis_positions(ds[x].values)
     ys, yticks = axis_positions(ds[y].values)
     xe, ye = cell_edges(xs), cell_edges(ys)
+    if xticks is None and xs.size <= TICK_EVERY_VALUE:
+        xticks = [f"{v:g}" for v in xs]
+    if yticks is None and ys.size <= TICK_EVERY_VALUE:
+        yticks = [f"{v:g}" for v in ys]
+    annotate = xs.size * ys.size <= ANNOTATED_CELLS
+    of = vehicles_per_cell(ds) if var == "failures" else None
     mesh = None
     handles: list = []
     for a, i in zip(axes, facets):
@@ -247,6 +308,8 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
         z = _values(ds, sel(da).transpose(y, x), var)
         mesh = cell_mesh(a, xe, ye, z, vmin=lo, vmax=hi if hi > lo else lo + 1,
                          cmap="magma_r" if "fail" in var else "viridis")
+        if annotate:
+            annotate_cells(a, xs, ys, z, mesh, of=of)
         if hover is not None:
             h = draw_no_hover(a, xe, ye, ~np.asarray(sel(hover).transpose(y, x).values, bool))
             if h is not None and not handles:
@@ -261,7 +324,7 @@ def heatmap(ds, var: str, *, x: str, y: str, facet: str | None = None, ax=None):
             a.set_title(_coord_text(facet, ds[facet].values[i]), fontsize=9)
     assert mesh is not None  # one facet at least
     cb = fig.colorbar(mesh, ax=axes, shrink=0.9)
-    cb.set_label(_label(ds, var))
+    cb.set_label(_value_label(ds, var))
     if handles:
         legend_outside(axes[0], handles)
     fig.suptitle(_title(ds, var, note), fontsize=10)
@@ -301,7 +364,7 @@ def line_plot(ds, var: str, *, x: str, ax=None):
     if _is_count(ds, var):
         ax.set_ylim(bottom=0.0)
     ax.set_xlabel(_label(ds, x))
-    ax.set_ylabel(_label(ds, var))
+    ax.set_ylabel(_value_label(ds, var))
     ax.grid(alpha=0.3)
     if other or lo_hi is not None:
         legend_outside(ax, ncol=2)

@@ -162,3 +162,22 @@ def test_one_compile_per_rate(monkeypatch):
     lo, hi = (ds["std_u_montecarlo"].sel(noise_actuator=a).values for a in (0.1, 0.3))
     ok = np.isfinite(lo) & np.isfinite(hi)
     assert ok.any() and np.all(hi[ok] > lo[ok])
+
+
+def test_axis_units_are_the_schema_s_declared_units():
+    """A grid axis over a field (or an entry of a list field, or a field of a list's element) takes the units the
+    schema's field declares; names and choices (``n/a``) and unknown paths have none."""
+    from mcdesign.grids import schema_units
+    from mcdesign.multicopter.schema import MulticopterConfig, RotorConfig, VehicleConfig
+
+    def declared(model, name):
+        return model.model_fields[name].json_schema_extra["units"]
+
+    assert schema_units(MulticopterConfig, "vehicle.com_offset_B.0") == declared(VehicleConfig, "com_offset_B") == "m"
+    assert schema_units(MulticopterConfig, "vehicle.mass") == declared(VehicleConfig, "mass") == "kg"
+    assert schema_units(MulticopterConfig, "vehicle.rotors.2.max_thrust") == declared(RotorConfig, "max_thrust")
+    assert schema_units(MulticopterConfig, "vehicle.rotors.0.propeller_position_B.1") == \
+        declared(RotorConfig, "propeller_position_B")
+    assert declared(VehicleConfig, "failed_rotors") == "n/a"
+    assert schema_units(MulticopterConfig, "vehicle.failed_rotors") is None
+    assert schema_units(MulticopterConfig, "vehicle.no_such_field") is None

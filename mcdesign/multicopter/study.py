@@ -51,8 +51,11 @@ VARIABLES = {
     "log10_p_leave_rotor": ("rotor", _q("log10 of the probability per control step that the rotor leaves "
                                         "[0, f_max], (46)-(54) (NaN for failed rotors)", "1")),
     "std_u_rotor": ("rotor", _q("standard deviation of the rotor's thrust input u_true, (54)", "N")),
-    "failures": ("", _q("Monte Carlo vehicles that failed (NaN where none ran)", "1")),
+    "failures": ("", {**_q("Monte Carlo vehicles that failed", "1"),
+                      "comment": "NaN where no Monte Carlo ran (the design has no hover or is not controllable)"}),
     "median_final_distance": ("", _q("median final distance to the reference of the Monte Carlo vehicles", "m")),
+    "saturated_fraction": ("", _q("fraction of the Monte Carlo vehicles' control steps with a working rotor's "
+                                  "command at 0 or f_max", "1")),
 }
 
 
