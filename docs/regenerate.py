@@ -85,6 +85,8 @@ RUNS: dict[str, Run] = {
     "quadrotor_simulate": Run(("simulate", "configs/quadrotor_simulate.yaml", "--out", "{out}")),
     "hexarotor_tilt": _sweep("hexarotor_tilt"),
     "hexarotor_simulate": Run(("simulate", "configs/hexarotor_simulate.yaml", "--out", "{out}")),
+    "quadrotor_failures": _sweep("quadrotor_failures"),
+    "multicopter_com_offset": _sweep("multicopter_com_offset"),
     "derived": Run(("docs/regenerate.py", "derive", "{out}")),
     "fig6_paper": _sweep("fig6_saturation", where="gpu"),
     "fig7_paper": _sweep("fig7_montecarlo", where="gpu"),
@@ -94,7 +96,8 @@ RUNS: dict[str, Run] = {
 #: Rough relative lengths of the runs (the longest start first).
 LENGTH = {"optimize_4d": 10, "optimize_2d": 6, "sensitivity_inertia": 6, "reevaluate_4d_principal": 5,
           "reevaluate_4d_entries": 5, "reevaluate_2d_principal": 5, "hexarotor_tilt": 5, "sensitivity_rate": 5,
-          "sensitivity_actuator": 5, "sensitivity_axes": 4, "hexarotor_simulate": 3, "paper_sweep": 3}
+          "sensitivity_actuator": 5, "sensitivity_axes": 4, "hexarotor_simulate": 3, "paper_sweep": 3,
+          "quadrotor_failures": 3, "multicopter_com_offset": 2}
 
 
 def run_one(name: str, runs: Path, env: dict | None = None, timeout: float | None = None) -> tuple[str, int, float]:
@@ -643,6 +646,83 @@ def _hexarotor_tilt(folder: Path) -> dict[str, str]:
             "feasible_median_error": _range(feasible[np.isfinite(feasible)], "{:.2f}")}
 
 
+def _set_key(failed: str) -> str:
+    """A failed set of ``vehicle.failed_rotors`` as a part of a key: "none", "0", "0,2" -> "0_2"."""
+    return str(failed).replace(",", "_")
+
+
+def _multicopter_cell(cell, n: int) -> dict[str, str]:
+    """The numbers of one cell of a multicopter study: whether it hovers, the spin rate (rad/s), the any-rotor
+    saturation probability per step (log10), the largest hover thrust (N), the Monte Carlo failures of ``n``
+    with their 95 % interval, the median final distance (m) and the percentage of the vehicles' control steps
+    with a working rotor at 0 or f_max."""
+    import numpy as np
+    out = {"hover": "yes" if bool(cell["hover_ok"].item()) else "no",
+           "omega": f"{float(cell['omega_bar'].item()):.1f}",
+           "log10_p_sat": f"{float(cell['log10_p_sat'].item()):.1f}",
+           "largest_thrust": f"{float(cell['f_bar'].max()):.2f}"}
+    f = float(cell["failures"].item())
+    if np.isfinite(f) and f >= 0:
+        out.update(failures=f"{int(f)}", interval=_ci(int(f), n),
+                   median_distance=f"{float(cell['median_final_distance'].item()):.2f}",
+                   saturated_percent=_pct(float(cell["saturated_fraction"].item())))
+    return out
+
+
+@extractor("quadrotor_failures")
+def _quadrotor_failures(folder: Path) -> dict[str, str]:
+    """Per failed set (``SET``: ``none``, ``0``, ``0_2``, ...) and CoM offset along x (``xOFFSET``): the cell's
+    numbers (:func:`_multicopter_cell`); the cells with a hover; the failed set with the most failures at the
+    nominal geometry (offset 0) against the one with the next most (Fisher's two-sided test) and against itself
+    at the largest offset, and the other failed sets' failures at the nominal geometry together."""
+    import numpy as np
+    import yaml
+    ds = _results(folder)
+    n = _vehicles(ds)
+    fs, dx = _dim(ds, "vehicle.failed_rotors"), _dim(ds, "vehicle.com_offset_B.0")
+    out = {"vehicles": f"{n}", "duration_s": _key(yaml.safe_load(ds.attrs["config_yaml"])["montecarlo"]["duration_s"]),
+           "cells": f"{ds[fs].size * ds[dx].size}", "hover_cells": f"{int(ds['hover_ok'].sum())}",
+           "mc_cells": f"{int(np.isfinite(_counts(ds['failures'])).sum())}",
+           "offsets": " and ".join(f"{100 * float(v):g}" for v in ds[dx].values)}
+    for failed in ds[fs].values:
+        for offset in ds[dx].values:
+            cell = ds.sel({fs: failed, dx: offset})
+            for key, text in _multicopter_cell(cell, n).items():
+                out[f"{_set_key(failed)}.x{_key(offset)}.{key}"] = text
+    nominal = _counts(ds["failures"].sel({dx: 0.0}))
+    order = np.argsort(-np.where(np.isfinite(nominal), nominal, -1), kind="stable")
+    worst, second = (str(ds[fs].values[i]) for i in order[:2])
+    k_worst, k_second = int(nominal[order[0]]), int(nominal[order[1]])
+    largest = float(ds[dx].values.max())
+    k_offset = int(_counts(ds["failures"].sel({fs: worst, dx: largest})))
+    k_others, n_others = int(np.nansum(nominal) - k_worst), int((np.isfinite(nominal).sum() - 1) * n)
+    out.update({"worst": worst, "second": second, "second_failures": f"{k_second}",
+                "fisher_worst_second": _fisher(k_worst, k_second, n),
+                "fisher_worst_offset": _fisher(k_offset, k_worst, n),
+                "others_nominal_failures": f"{k_others}", "others_nominal_vehicles": f"{n_others}"})
+    return out
+
+
+@extractor("multicopter_com_offset")
+def _multicopter_com_offset(folder: Path) -> dict[str, str]:
+    """Per CoM offset (``xDX.yDY``, m): the cell's numbers (:func:`_multicopter_cell`); the failures over every
+    cell, and the cells with a hover."""
+    import numpy as np
+    ds = _results(folder)
+    n = _vehicles(ds)
+    dx, dy = _dim(ds, "vehicle.com_offset_B.0"), _dim(ds, "vehicle.com_offset_B.1")
+    f = _counts(ds["failures"])
+    out = {"vehicles": f"{n}", "cells": f"{ds[dx].size * ds[dy].size}", "hover_cells": f"{int(ds['hover_ok'].sum())}",
+           "failures_total": f"{int(np.nansum(f))}", "vehicles_total": f"{int(np.isfinite(f).sum()) * n}",
+           "offsets": ", ".join(f"{100 * float(v):g}" for v in ds[dx].values),
+           "omega": _range(np.abs(ds["omega_bar"].values.ravel()), "{:.1f}")}
+    for x in ds[dx].values:
+        for y in ds[dy].values:
+            for key, text in _multicopter_cell(ds.sel({dx: x, dy: y}), n).items():
+                out[f"x{_key(x)}.y{_key(y)}.{key}"] = text
+    return out
+
+
 @extractor("derived")
 def _derived(folder: Path) -> dict[str, str]:
     d = _json(folder, "derived.json")
@@ -737,6 +817,8 @@ FIGURES = {
     "sensitivity_actuator.png": "sensitivity_actuator/grid_failure_fraction.png",
     "quadrotor_sweep.png": "quadrotor_sweep/quadrotor_sweep.png",
     "hexarotor_tilt_heatmaps.png": "hexarotor_tilt/hexarotor_tilt_heatmaps.png",
+    "multicopter_failures.png": "quadrotor_failures/grid_failures.png",
+    "multicopter_com_offset.png": "multicopter_com_offset/grid_failures.png",
     **{f"quadrotor_{n}.png": f"quadrotor_simulate/quadrotor_{n}.png"
        for n in ("setpoint", "tracking", "error_identity", "montecarlo")},
     **{f"hexarotor_{n}_{tag}.png": f"hexarotor_simulate/hexarotor_{n}_{tag}.png"
