@@ -49,7 +49,8 @@ TINY = {
                                          "sweep.chunk_cells=2", "sweep.duration_s=6", "sweep.steady_window_s=[5, 6]"],
     # the shipped sizes, which tests/hexarotor/test_study.py simulates (its compiled rollouts)
     ("hexarotor_michieletto", "simulate"): [],
-    # every multicopter config: a Monte Carlo of 2 vehicles over 0.05 s per cell (the grids are small as shipped)
+    # every multicopter config: a Monte Carlo of 2 vehicles over 0.05 s per cell (the grids are small as shipped;
+    # a failure in flight moves to 0.02 s, see overrides)
     ("multicopter", "sweep"): ["montecarlo.vehicles=2", "montecarlo.duration_s=0.05"],
 }
 
@@ -75,7 +76,10 @@ def commands_of(path: Path) -> list[str]:
 def overrides(cfg: dict, command: str) -> list[str]:
     model = cfg.get("model", "monospinner")
     if model != "monospinner":
-        return TINY[(model, command)]
+        sets = list(TINY[(model, command)])
+        if (cfg.get("montecarlo") or {}).get("failure", {}).get("at_s") is not None:
+            sets.append("montecarlo.failure.at_s=0.02")  # a failure in flight within the tiny flight
+        return sets
     if command == "optimize":
         return TINY[(model, "optimize")] + TINY[(model, "design")]
     sets = list(TINY[(model, "montecarlo")])

@@ -13,12 +13,25 @@ Closed loop at the control rate (zero-order hold, ``substeps`` RK4 steps per per
   sum of the others), each drag coefficient, and per rotor a thrust-coefficient error ``1 + e_i``: the rotor
   makes ``(1 + e_i)`` times the thrust it is commanded, at the speed ``sqrt(f / ((1 + e_i) kappa_f))``;
 * failure: the final distance to the reference exceeds ``failure_distance``, or the lane diverged.
+
+Rotor failure in flight (:class:`FailureInFlightPlant`, :class:`SwitchedLQGController`,
+:class:`FailureInFlightScenario`): the vehicle starts in the healthy hover (every rotor working, the healthy
+design's equilibrium and gains); from the control instant ``t_fail`` on, the rotors of the failed set produce no
+thrust and no reaction torque and their propellers stop relative to the body (the model's failed rotor,
+:mod:`mcdesign.multicopter.vehicle`; their motor states follow the command 0 through (42) and act on nothing);
+until the control instant ``t_detect >= t_fail`` the healthy controller keeps commanding every rotor (the failed
+rotors' commands have no effect), from ``t_detect`` on the failed set's relaxed-hover design controls: its
+equilibrium, C frame, gains and measurement coordinates. Its estimator (49) starts at ``t_detect`` as every
+estimator starts a flight (:meth:`LQGController.init`): at the measured deviation from its equilibrium in its
+C/L coordinates, with zero velocity deviation and zero previous input. The position reference stays the same
+point of E. The perturbed vehicle is one vehicle: the failure changes only which rotors work.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -28,13 +41,16 @@ import numpy as np
 from ..engine import monte_carlo, vehicle_keys
 from ..rotations import inv3, quat_to_rotmat
 from ..sweeps import Stage
+from .analyze import design_of
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, inertial_dynamics, inertial_to_cl
 from .linear import StateLayout
 from .saturation import discrete_controller, measurement_std
 from .vehicle import MulticopterParams, effective_inertia
 
 __all__ = ["PlantParams", "ControllerParams", "MulticopterPlant", "LQGController", "HoverScenario",
-           "Perturbation", "nominal_closed_loop", "montecarlo_stage"]
+           "Perturbation", "nominal_closed_loop", "FailureInFlightParams", "SwitchedControllerParams",
+           "FailureInFlightPlant", "SwitchedLQGController", "FailureInFlightScenario", "failure_in_flight_closed_loop",
+           "control_instant", "montecarlo_stage"]
 
 
 class PlantParams(NamedTuple):
@@ -196,9 +212,165 @@ def nominal_closed_loop(layout: StateLayout, d, noise: dict, control: dict):
     return pp, cp, dc.ok
 
 
+class FailureInFlightParams(NamedTuple):
+    """Plant parameters of a failure in flight: the healthy and the failed-set designs' :class:`PlantParams` (the
+    same physical vehicle: their vehicles differ only in ``active``), and the failure instant ``fail_time`` [s]."""
+
+    healthy: PlantParams
+    failed: PlantParams
+    fail_time: jax.Array
+
+
+class SwitchedControllerParams(NamedTuple):
+    """Controller parameters of a failure in flight: the healthy and the failed-set designs'
+    :class:`ControllerParams` and the switching instant ``detect_time`` [s]."""
+
+    healthy: ControllerParams
+    failed: ControllerParams
+    detect_time: jax.Array
+
+
+def _after(t, instant, dt: float):
+    """``t >= instant`` for control instants ``t`` and ``instant`` (multiples of ``dt`` [s]), robust to rounding."""
+    return t >= instant - 0.5 * dt
+
+
+@dataclasses.dataclass(frozen=True)
+class FailureInFlightPlant:
+    """Plant (1)-(8) + motors (42) whose failed set stops at ``fail_time`` (see the module docstring).
+
+    ``healthy`` and ``failed`` are the :class:`MulticopterPlant` of the two designs (their layouts; the same model
+    options, perturbation and noise switch); ``dt`` [s] is the control period. The command is
+    ``{"f": thrusts (N,), "t": its control instant}``; the input ``{"f": thrusts, "failed": bool}`` carries
+    whether the failed set has failed. The measurement holds both designs' measurements (47)-(48), with the noise
+    of the same key: the controller reads one of them per step.
+    """
+
+    healthy: MulticopterPlant
+    failed: MulticopterPlant
+    dt: float
+
+    def _vehicle(self, params: FailureInFlightParams, failed):
+        pick = lambda a, b: jnp.where(failed, a, b)  # noqa: E731
+        return (jax.tree.map(pick, params.failed.vehicle, params.healthy.vehicle),
+                pick(params.failed.inertia_inv, params.healthy.inertia_inv))
+
+    def dynamics(self, params: FailureInFlightParams, x, u):
+        v, inertia_inv = self._vehicle(params, u["failed"])
+        x_dot = inertial_dynamics(v, x, u["f"], self.healthy.opts, inertia_inv)
+        motors = jnp.where(v.active > 0, x_dot[13:], -x[13:] / v.motor_time_constant)
+        return jnp.concatenate([x_dot[:13], motors])
+
+    def actuate(self, params: FailureInFlightParams, command, key):
+        failed = _after(command["t"], params.fail_time, self.dt)
+        f = jnp.where(failed, self.failed.actuate(params.failed, command["f"], key),
+                      self.healthy.actuate(params.healthy, command["f"], key))
+        return {"f": f, "failed": failed}
+
+    def measure(self, params: FailureInFlightParams, x, key):
+        return {"healthy": self.healthy.measure(params.healthy, x, key),
+                "failed": self.failed.measure(params.failed, x, key)}
+
+    def perturb(self, params: FailureInFlightParams, key):
+        healthy = self.healthy.perturb(params.healthy, key)
+        v = healthy.vehicle._replace(active=params.failed.vehicle.active)
+        failed = params.failed._replace(vehicle=v, thrust_gain=healthy.thrust_gain,
+                                        inertia_inv=inv3(effective_inertia(v)))
+        return params._replace(healthy=healthy, failed=failed)
+
+
+@dataclasses.dataclass(frozen=True)
+class SwitchedLQGController:
+    """The healthy design's :class:`LQGController` until ``detect_time``, the failed set's from then on (its
+    estimator started at ``detect_time`` by :meth:`LQGController.init` from that step's measurement); ``dt`` [s]
+    is the control period. State: both designs' ``(x_hat, u_prev)``, each frozen while the other controls."""
+
+    dt: float
+
+    def init(self, p: SwitchedControllerParams, y0, ref0):
+        lqg = LQGController()
+        return lqg.init(p.healthy, y0["healthy"], ref0), lqg.init(p.failed, y0["failed"], ref0)
+
+    def step(self, p: SwitchedControllerParams, state, y, ref, t):
+        lqg = LQGController()
+        healthy, failed = state
+        detected = _after(t, p.detect_time, self.dt)
+        switching = detected & ~_after(t, p.detect_time + self.dt, self.dt)
+        restart = lqg.init(p.failed, y["failed"], ref)
+        failed_from = jax.tree.map(lambda a, b: jnp.where(switching, a, b), restart, failed)
+        healthy_new, f_healthy = lqg.step(p.healthy, healthy, y["healthy"], ref, t)
+        failed_new, f_failed = lqg.step(p.failed, failed_from, y["failed"], ref, t)
+        keep = lambda flag, new, old: jax.tree.map(lambda a, b: jnp.where(flag, a, b), new, old)  # noqa: E731
+        state = (keep(~detected, healthy_new, healthy), keep(detected, failed_new, failed))
+        return state, {"f": jnp.where(detected, f_failed, f_healthy), "t": jnp.asarray(t, f_healthy.dtype)}
+
+
+@dataclasses.dataclass(frozen=True)
+class FailureInFlightScenario:
+    """The :class:`HoverScenario` ``hover`` (its period, steps and failure test) started in the healthy hover of
+    a :class:`FailureInFlightPlant`."""
+
+    hover: HoverScenario = HoverScenario()
+
+    @property
+    def dt(self) -> float:
+        return self.hover.dt
+
+    @property
+    def n_steps(self) -> int:
+        return self.hover.n_steps
+
+    @property
+    def substeps(self) -> int:
+        return self.hover.substeps
+
+    @property
+    def record_every(self) -> int:
+        return self.hover.record_every
+
+    def initial_state(self, params: FailureInFlightParams, key):
+        return self.hover.initial_state(params.healthy, key)
+
+    def reference(self, t):
+        return self.hover.reference(t)
+
+    def step_stats(self, params: FailureInFlightParams, x, command, u, t):
+        active = jnp.where(u["failed"], params.failed.vehicle.active, params.healthy.vehicle.active)
+        f_max = params.healthy.vehicle.max_thrust
+        sat = jnp.any((active > 0) & ((u["f"] >= f_max) | (u["f"] <= 0)))
+        return {"saturated": sat.astype(x.dtype)}
+
+    def final_stats(self, params: FailureInFlightParams, x, ref):
+        return self.hover.final_stats(params.healthy, x, ref)
+
+    def diverged(self, params: FailureInFlightParams, x):
+        return self.hover.diverged(params.healthy, x)
+
+    def record(self, params: FailureInFlightParams, x, command, t):
+        return self.hover.record(params.healthy, x, command["f"], t)
+
+
+def control_instant(time_s: float, dt: float) -> float:
+    """The first control instant (a multiple of ``dt`` [s]) at or after ``time_s`` [s]."""
+    return math.ceil(round(time_s / dt, 9)) * dt
+
+
+def failure_in_flight_closed_loop(healthy: tuple, failed: tuple, noise: dict, control: dict, fail_time: float,
+                                  detect_time: float):
+    """Plant and controller parameters of a failure in flight from the ``(layout, NominalDesign)`` pairs of the
+    healthy vehicle and of the failed set (:func:`nominal_closed_loop` of each), the failure and switching
+    instants ``fail_time <= detect_time`` [s]; ``ok``: both designs' controllers exist."""
+    pp_h, cp_h, ok_h = nominal_closed_loop(*healthy, noise, control)
+    pp_f, cp_f, ok_f = nominal_closed_loop(*failed, noise, control)
+    dtype = pp_h.x_bar.dtype
+    pp = FailureInFlightParams(pp_h, pp_f, jnp.asarray(fail_time, dtype))
+    cp = SwitchedControllerParams(cp_h, cp_f, jnp.asarray(detect_time, dtype))
+    return pp, cp, ok_h & ok_f
+
+
 @functools.lru_cache(maxsize=16)
-def _program(plant: MulticopterPlant, scen: HoverScenario):
-    ctrl = LQGController()
+def _program(plant, scen):
+    ctrl = SwitchedLQGController(scen.dt) if isinstance(plant, FailureInFlightPlant) else LQGController()
 
     def run(pp, cp, keys):
         res = monte_carlo(plant, ctrl, scen, pp, cp, keys)
@@ -221,14 +393,26 @@ def montecarlo_stage(study):
     noise = {"measurement": jnp.asarray(np.asarray(cfg.noise.measurement, np.float64)),
              "actuator": float(cfg.noise.actuator), "extra_rate_process_noise": float(cfg.noise.extra_rate_process_noise)}
     control = {"rate_hz": float(cfg.control.rate_hz), "lqr_costs": cfg.control.costs()}
-    scen = HoverScenario(dt=dt, n_steps=n_steps, substeps=mc.substeps, failure_distance=mc.failure_distance)
+    in_flight = mc.fails_in_flight
+    hover = HoverScenario(dt=dt, n_steps=n_steps, substeps=mc.substeps, failure_distance=mc.failure_distance)
+    scen: HoverScenario | FailureInFlightScenario = FailureInFlightScenario(hover) if in_flight else hover
 
     def closed_loop():
         p, h, d, keep = study._design
+        opts = cfg.vehicle.model_options()
         layout = StateLayout(p.active.shape[0], keep)
-        plant = MulticopterPlant(layout, cfg.vehicle.model_options(), pert, mc.noise)
-        pp, cp, ok = nominal_closed_loop(layout, d, noise, control)
-        return plant, pp, cp, bool(ok)
+        plant = MulticopterPlant(layout, opts, pert, mc.noise)
+        if not in_flight:
+            pp, cp, ok = nominal_closed_loop(layout, d, noise, control)
+            return plant, pp, cp, bool(ok)
+        healthy = cfg.model_copy(update={"vehicle": cfg.vehicle.model_copy(update={"failed_rotors": []})})
+        p_h, h_h, d_h, keep_h = design_of(healthy)
+        layout_h = StateLayout(p.active.shape[0], keep_h)
+        at, delay = mc.failure.at_s, mc.failure.detection_delay_s
+        pp, cp, ok = failure_in_flight_closed_loop((layout_h, d_h), (layout, d), noise, control,
+                                                   control_instant(at, dt), control_instant(at + delay, dt))
+        plant = FailureInFlightPlant(MulticopterPlant(layout_h, opts, pert, mc.noise), plant, dt)
+        return plant, pp, cp, bool(ok) and bool(h_h.ok) and bool(d_h.controllable)
 
     def compute(cells, done):
         plant, pp, cp, ok = closed_loop()
@@ -244,8 +428,8 @@ def montecarlo_stage(study):
     def record(n: int) -> dict:
         plant, pp, cp, _ = closed_loop()
         keys = vehicle_keys(study.seed + 1, jnp.arange(1), n)[0]
-        res = jax.jit(lambda pp, cp, k: monte_carlo(plant, LQGController(), scen, pp, cp, k, record=True))(pp, cp,
-                                                                                                          keys)
+        ctrl = SwitchedLQGController(dt) if in_flight else LQGController()
+        res = jax.jit(lambda pp, cp, k: monte_carlo(plant, ctrl, scen, pp, cp, k, record=True))(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)
         return {"t": np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every, **tr,
                 "failed": np.asarray(res.failed)}

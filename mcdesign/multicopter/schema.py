@@ -22,7 +22,7 @@ from ..monospinner.schema import Block, NoiseConfig, check_inertia, config_error
 from .vehicle import MulticopterParams
 
 __all__ = ["MulticopterConfig", "VehicleConfig", "RotorConfig", "HoverConfig", "ControlConfig", "LqrCosts",
-           "SweepConfig", "MonteCarloConfig", "PerturbationConfig", "parse_failed"]
+           "SweepConfig", "MonteCarloConfig", "PerturbationConfig", "FailureConfig", "parse_failed"]
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -218,9 +218,22 @@ class PerturbationConfig(Block):
         "relative half-range of each rotor's thrust (the thrust-coefficient error, one draw per rotor)", "1", 0.05)
 
 
+class FailureConfig(Block):
+    """When the rotors of ``vehicle.failed_rotors`` fail in the Monte Carlo: from the start (``at_s: null``, the
+    vehicles fly the failed set's relaxed hover from t = 0), or at ``at_s`` during the healthy hover, with the
+    controller switched to the failed set's relaxed-hover design ``detection_delay_s`` later. Both times are
+    rounded up to control instants (multiples of ``1 / control.rate_hz``)."""
+
+    at_s: NonNegative | None = described(
+        "time at which the failed rotors stop during the healthy hover; null: failed from the start", "s", None)
+    detection_delay_s: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = described(
+        "time from the failure to the switch to the failed set's relaxed-hover controller", "s", 0.05)
+
+
 class MonteCarloConfig(Block):
     """The nonlinear Monte Carlo: ``vehicles`` perturbed vehicles per cell flown ``duration_s`` from the nominal
-    hover; a vehicle fails when its final distance to the reference exceeds ``failure_distance``."""
+    hover (or, with ``failure.at_s``, from the healthy hover through a failure in flight); a vehicle fails when
+    its final distance to the reference exceeds ``failure_distance``."""
 
     vehicles: Annotated[int, Field(ge=1, le=1_000_000)] = described("perturbed vehicles per cell", "1", 100)
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = described(
@@ -230,6 +243,22 @@ class MonteCarloConfig(Block):
     chunk_cells: Annotated[int, Field(ge=1)] = described("cells per compiled Monte Carlo call", "1", 8)
     noise: bool = described("simulate measurement and actuator noise", "n/a", True)
     perturbation: PerturbationConfig = described("the random perturbations", "n/a", PerturbationConfig())
+    failure: FailureConfig | None = described(
+        "when the failed rotors fail: from the start (no block, or at_s: null) or at a time during the healthy "
+        "hover", "n/a", None)
+
+    @pydantic.model_validator(mode="after")
+    def _failure_within_flight(self):
+        f = self.failure
+        if f is not None and f.at_s is not None and f.at_s > self.duration_s:
+            raise config_error("failure.at_s", f"must not exceed montecarlo.duration_s ({self.duration_s:g} s), "
+                                               f"got {f.at_s:g}")
+        return self
+
+    @property
+    def fails_in_flight(self) -> bool:
+        """Whether the failed rotors fail during the flight (``failure.at_s`` set)."""
+        return self.failure is not None and self.failure.at_s is not None
 
 
 class MulticopterConfig(Block):
