@@ -24,7 +24,9 @@ rotors' commands have no effect), from ``t_detect`` on the failed set's relaxed-
 equilibrium, C frame, gains and measurement coordinates. Its estimator (49) starts at ``t_detect`` as every
 estimator starts a flight (:meth:`LQGController.init`): at the measured deviation from its equilibrium in its
 C/L coordinates, with zero velocity deviation and zero previous input. The position reference stays the same
-point of E. The perturbed vehicle is one vehicle: the failure changes only which rotors work.
+point of E. The perturbed vehicle is one vehicle: the failure changes only which rotors work. The body rate is
+continuous through the failure: the stopped propellers' angular momentum relative to the body is dropped, not
+passed to the body.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ driver :func:`mcdesign.sweeps.run_sweep`.
 
 Stages per cell: ``design`` (relaxed hover, linear model, PBH, LQR and, with the saturation metric, (46)-(54)
 per rotor and for any rotor) and, with the montecarlo metric, ``montecarlo``
-(:func:`mcdesign.multicopter.loop.montecarlo_cell`) where the design has a hover and is controllable.
+(:func:`mcdesign.multicopter.loop.montecarlo_stage`) where the design has a hover and is controllable: the
+failed set from the start, or (``montecarlo.failure.at_s``) failing at a time during the healthy hover.
 """
 
 from __future__ import annotations
