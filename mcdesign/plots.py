@@ -4,10 +4,12 @@ optional dependency at import time), and the backend is never changed: a noteboo
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+import yaml
 
 from .config import ConfigError
 
@@ -214,10 +216,6 @@ TICK_EVERY_VALUE = 12
 def vehicles_per_cell(ds) -> int | None:
     """The Monte Carlo vehicles of every cell of a sweep's results (``montecarlo.vehicles`` of its resolved config,
     ``config_yaml``); None where the file does not say or a ``grid:`` axis changes it."""
-    import json
-
-    import yaml
-
     if "montecarlo.vehicles" in json.loads(ds.attrs.get("grid_json", "{}")):
         return None
     try:
