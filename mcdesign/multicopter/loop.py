@@ -429,12 +429,12 @@ def montecarlo_stage(study):
 
     def record(n: int) -> dict:
         plant, pp, cp, _ = closed_loop()
-        keys = vehicle_keys(study.seed + 1, jnp.arange(1), n)[0]
+        keys = vehicle_keys(study.seed, jnp.arange(1), n)[0]  # the first n of the sweep's own vehicles (cell 0)
         ctrl = SwitchedLQGController(dt) if in_flight else LQGController()
         res = jax.jit(lambda pp, cp, k: monte_carlo(plant, ctrl, scen, pp, cp, k, record=True))(pp, cp, keys)
         tr = jax.tree.map(np.asarray, res.trajectory)
         return {"t": np.arange(tr["f"].shape[1]) * scen.dt * scen.record_every, **tr,
-                "failed": np.asarray(res.failed)}
+                "failed": np.asarray(res.failed), "cell": np.int64(0)}
 
     stage = Stage("montecarlo", f"Monte Carlo ({mc.vehicles} vehicles x {n_steps} steps)", 1, compute,
                   select=select)
