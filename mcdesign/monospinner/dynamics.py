@@ -278,21 +278,24 @@ def _R_LE(omega_bar, t):
     return rot_z(omega_bar * t)
 
 
-def cl_to_inertial(x_cl: Float[Array, "13"], R_CB, omega_bar, t=0.0) -> Float[Array, "14"]:
-    """Map a C/L state (with ``f_P``) at time ``t`` to the inertial state (the L frame has yaw ``omega_bar t``)."""
+def cl_to_inertial(x_cl: Float[Array, " S"], R_CB, omega_bar, t=0.0) -> Float[Array, " S+1"]:
+    """Map a C/L state ``(s^C, v^C, (phi, theta, psi), omega^C, f)`` at time ``t`` to the inertial state (the L
+    frame has yaw ``omega_bar t``); ``f`` the motor thrusts, ``f_P`` here, one per rotor of a multicopter
+    (:mod:`mcdesign.multicopter.dynamics`), carried over unchanged."""
     s, v, eul, w = x_cl[0:3], x_cl[3:6], x_cl[6:9], x_cl[9:12]
     R_CE = euler_ypr_to_rotmat(eul[0], eul[1], eul[2]) @ _R_LE(omega_bar, t)
     R_EB = R_CE.T @ R_CB
-    return jnp.concatenate([R_CE.T @ s, R_CE.T @ v, rotmat_to_quat(R_EB), R_CB.T @ w, x_cl[12:13]])
+    return jnp.concatenate([R_CE.T @ s, R_CE.T @ v, rotmat_to_quat(R_EB), R_CB.T @ w, x_cl[12:]])
 
 
-def inertial_to_cl(x: Float[Array, "14"], R_CB, omega_bar, t=0.0) -> Float[Array, "13"]:
-    """Map an inertial state to the nominal C/L coordinates of (32) at time ``t`` (inverse of the above)."""
+def inertial_to_cl(x: Float[Array, " S+1"], R_CB, omega_bar, t=0.0) -> Float[Array, " S"]:
+    """Map an inertial state ``(s^E, v^E, q_EB, omega_BE^B, f)`` to the nominal C/L coordinates of (32) at time
+    ``t``, the motor thrusts ``f`` unchanged (inverse of :func:`cl_to_inertial`)."""
     s, v, q, w = x[0:3], x[3:6], quat_normalize(x[6:10]), x[10:13]
     R_CE = R_CB @ quat_to_rotmat(q).T
     R_CL = R_CE @ _R_LE(omega_bar, t).T
     theta = -jnp.arcsin(jnp.clip(R_CL[0, 2], -1.0, 1.0))
     phi = jnp.arctan2(R_CL[1, 2], R_CL[2, 2])
     psi = jnp.arctan2(R_CL[0, 1], R_CL[0, 0])
-    return jnp.concatenate([R_CE @ s, R_CE @ v, jnp.stack([phi, theta, psi]), R_CB @ w, x[13:14]])
+    return jnp.concatenate([R_CE @ s, R_CE @ v, jnp.stack([phi, theta, psi]), R_CB @ w, x[13:]])
 

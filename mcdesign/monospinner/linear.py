@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..control import augment
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_dynamics_thrust_input
 from .hover import Equilibrium
 from .vehicle import VehicleParams
@@ -53,12 +54,10 @@ def reduce_yaw(A, B):
 
 
 def motor_augment(A11, B1, tau_mot):
-    """(42)-(43): append ``delta f_P`` with ``f_dot = (f_com - f_P) / tau_mot``."""
-    n = A11.shape[0]
-    A_c = jnp.zeros((n + 1, n + 1), A11.dtype)
-    A_c = A_c.at[:n, :n].set(A11).at[:n, n].set(B1).at[n, n].set(-1.0 / tau_mot)
-    B_c = jnp.zeros(n + 1, A11.dtype).at[n].set(1.0 / tau_mot)
-    return A_c, B_c
+    """(42)-(43): append ``delta f_P`` with ``f_dot = (f_com - f_P) / tau_mot``, the one-input case of
+    :func:`mcdesign.control.augment.motor_augment` (``B1`` (n,), ``B_c`` (n + 1,))."""
+    A_c, B_c = augment.motor_augment(A11, B1[:, None], tau_mot)
+    return A_c, B_c[:, 0]
 
 
 class LqrWeights(NamedTuple):

@@ -1,23 +1,23 @@
 """Closed-form probability of input saturation through the Kalman filter + LQR loop (Section 5.2.1, (46)-(54)).
 
-For one nominal design (hover, A_c, B_c of :mod:`mcdesign.monospinner.analysis`) at control period ``dt``:
+For one nominal design (hover, A_c, B_c of :mod:`mcdesign.monospinner.analysis`) at control period ``dt``, the
+loop of :mod:`mcdesign.control.lqg` (which :mod:`mcdesign.multicopter.saturation` calls too) with the one input:
 
 * (46) ZOH discretization ``A_d, B_d`` of ``(A_c, B_c)``;
-* (47)-(48) measurements: every state of (58) but the velocity, ``C_d = [[I3, 0, 0], [0, 0, I6]]`` (9 x 12);
+* (47)-(48) measurements: every state of (58) but the velocity (:data:`MEASURED`),
+  ``C_d = [[I3, 0, 0], [0, 0, I6]]`` (9 x 12);
 * (49) steady-state Kalman filter gain ``K_f`` for process noise ``sigma_act^2 B_d B_d^T`` (plus an optional
-  extra process noise on the body rates, a documented robustness knob, default 0) and measurement noise
-  ``diag(sigma_meas^2)``;
+  extra process noise on the body rates :data:`RATES`, a documented robustness knob, default 0) and measurement
+  noise ``diag(sigma_meas^2)``;
 * (50) ``u_true = -K_d x_hat + w_act`` with the discrete LQR gain ``K_d`` for the same Q and R as (44);
-* (51)-(53) the extended system in ``x_tilde = (x, x_hat)``, ``w_tilde[k] = (w_meas[k+1], w_act[k])``. Eq. (52)
-  as printed feeds the estimator the *true* input ``B_d w_act`` (``estimator_input="true"``); physically the
-  estimator knows only the command, which replaces ``B_d`` by ``K_f C_d B_d`` in the ``w_act`` column
-  (``estimator_input="command"``);
-* (54a) the discrete Lyapunov equation for ``P_x_tilde``, (54b) ``Var(u_true) = C P C^T + D P_w D^T``;
-* ``P(f_bar + u_true > max_thrust)`` and ``P(f_bar + u_true < 0)`` for the Gaussian thrust, as log10 (through
-  ``log_ndtr``, so 1e-45 is still a number).
+* (51)-(53) the extended system in ``x_tilde = (x, x_hat)``, the estimator fed the true input as (52) prints it
+  (``estimator_input="true"``) or the command (``"command"``);
+* (54a) the discrete Lyapunov equation for ``P_x_tilde``, (54b) ``Var(u_true)``;
+* ``P(f_bar + u_true > max_thrust)`` and ``P(f_bar + u_true < 0)`` for the Gaussian thrust, as log10.
 
-Everything is a pure JAX function that jits, vmaps over designs and differentiates (implicitly through hover,
-Riccati and Lyapunov solves).
+Here ``B_d``, ``K_d``, ``C_tilde`` and ``D_tilde`` (one column or row of :mod:`mcdesign.control.lqg`'s) are vectors
+and the results scalars. Everything is a pure JAX function that jits, vmaps over designs and differentiates
+(implicitly through hover, Riccati and Lyapunov solves).
 """
 
 from __future__ import annotations
@@ -27,17 +27,18 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import log_ndtr
 from jaxtyping import Array, Float
 
-from ..control import dare, discretize_zoh, dlyap
+from ..control import lqg
+from ..control.lqg import spectral_radius
 from .linear import LqrWeights, lqr_weights
 
-__all__ = ["NoiseParams", "ControlParams", "MEASURED", "measurement_matrix", "DiscreteController", "discrete_controller", "SaturationResult",
-           "extended_system", "saturation", "saturation_report", "spectral_radius"]
+__all__ = ["NoiseParams", "ControlParams", "MEASURED", "RATES", "measurement_matrix", "DiscreteController",
+           "discrete_controller", "SaturationResult", "extended_system", "saturation", "saturation_report",
+           "spectral_radius"]
 
 MEASURED = (0, 1, 2, 6, 7, 8, 9, 10, 11)  # (s_x, s_y, s_z, phi, theta, p, q, r, f_P) in state order (58)
-_LN10 = float(np.log(10.0))
+RATES = (8, 9, 10)  # (p, q, r) in state order (58)
 
 
 class NoiseParams(NamedTuple):
@@ -59,7 +60,7 @@ class ControlParams(NamedTuple):
 
 def measurement_matrix(dtype=jnp.float64):
     """(48): ``C_d`` (9 x 12)."""
-    return jnp.eye(12, dtype=dtype)[jnp.array(MEASURED)]
+    return lqg.measurement_matrix(MEASURED, 12, dtype)
 
 
 class DiscreteController(NamedTuple):
@@ -73,64 +74,25 @@ class DiscreteController(NamedTuple):
     ok: jax.Array  # bool: both Riccati solves converged
 
 
-def _solve_dare(A, B, Q, R):
-    """DARE solution and gain (SDA, no eigenvalues: runs on any backend)."""
-    X, _, G, info = dare(A, B, Q, R, return_info=True)
-    return X, G, info.converged
+def _loop_controller(A_c, B_c, dt, costs: LqrWeights, meas_std, act_std, extra_rate_noise) -> lqg.DiscreteController:
+    """:func:`mcdesign.control.lqg.discrete_controller` of the one-input pair ``(A_c, B_c (12,))``."""
+    Q, R = lqr_weights(costs, A_c.dtype)
+    return lqg.discrete_controller(A_c, B_c[:, None], dt, Q, R, measurement_matrix(A_c.dtype), RATES, meas_std,
+                                   act_std, extra_rate_noise)
 
 
 def discrete_controller(A_c, B_c, dt, costs: LqrWeights, meas_std, act_std, extra_rate_noise=0.0) -> DiscreteController:
     """(46), (49), (50): ZOH model, steady-state Kalman filter gain and discrete LQR gain at period ``dt``."""
-    dtype = A_c.dtype
-    A_d, B_d = discretize_zoh(A_c, B_c[:, None], dt)
-    C = measurement_matrix(dtype)
-    Q, R = lqr_weights(costs, dtype)
-    _, Kd, ok_lqr = _solve_dare(A_d, B_d, Q, R)
-    # Kalman filter: process noise G w with G = [B_d, E_rates], Var(w) = diag(act^2, extra^2 I3).
-    E_rates = jnp.zeros((12, 3), dtype).at[8:11].set(jnp.eye(3, dtype=dtype))
-    G = jnp.concatenate([B_d, E_rates], axis=1)
-    QN = jnp.diag(jnp.concatenate([jnp.atleast_1d(act_std) ** 2, jnp.full(3, extra_rate_noise, dtype) ** 2]))
-    RN = jnp.diag(jnp.asarray(meas_std, dtype) ** 2)
-    P, _, ok_kf = _solve_dare(A_d.T, C.T, G @ QN @ G.T, RN)
-    PCt = P @ C.T
-    Kf = jnp.linalg.solve(C @ PCt + RN, PCt.T).T
-    return DiscreteController(A_d, B_d[:, 0], C, Kd[0], Kf, ok_lqr & ok_kf)
+    dc = _loop_controller(A_c, B_c, dt, costs, meas_std, act_std, extra_rate_noise)
+    return DiscreteController(dc.A_d, dc.B_d[:, 0], dc.C_d, dc.K_d[0], dc.K_f, dc.ok)
 
 
 def extended_system(dc: DiscreteController, estimator_input: str = "true"):
     """(51)-(53): ``(A_tilde (24x24), B_tilde (24x10), C_tilde (24,), D_tilde (10,))`` for
     ``x_tilde = (x, x_hat)``, ``w_tilde = (w_meas (9), w_act)``."""
-    A, B, C, Kd, Kf = dc.A_d, dc.B_d, dc.C_d, dc.K_d, dc.K_f
-    dtype = A.dtype
-    n = A.shape[0]
-    I = jnp.eye(n, dtype=dtype)
-    BK = jnp.outer(B, Kd)
-    At = jnp.block([[A, -BK], [Kf @ C @ A, (I - Kf @ C) @ A - BK]])
-    if estimator_input == "true":
-        b_act_est = B  # (52) as printed
-    elif estimator_input == "command":
-        b_act_est = Kf @ (C @ B)
-    else:
-        raise ValueError(f"estimator_input must be 'true' or 'command', got {estimator_input!r}")
-    Bt = jnp.block([[jnp.zeros((n, 9), dtype), B[:, None]], [Kf, b_act_est[:, None]]])
-    Ct = jnp.concatenate([jnp.zeros(n, dtype), -Kd])
-    Dt = jnp.zeros(10, dtype).at[9].set(1.0)
-    return At, Bt, Ct, Dt
-
-
-def spectral_radius(A, squarings: int = 24):
-    """Spectral radius by Gelfand's formula on repeated normalized squarings (no eigenvalues, so it runs on
-    GPUs, where JAX has no nonsymmetric eig): ``rho = lim ||A^(2^k)||^(2^-k)``; with 24 squarings
-    (``A^16777216``) the Frobenius-norm bias is below ``(n cond)^(2^-24)``, i.e. about 1e-6 relative."""
-    def body(carry, _):
-        M, logr, w = carry
-        nrm = jnp.linalg.norm(M)
-        nrm = jnp.maximum(nrm, jnp.finfo(M.dtype).tiny)
-        M = M / nrm
-        return (M @ M, logr + w * jnp.log(nrm), 0.5 * w), None
-
-    (M, logr, w), _ = jax.lax.scan(body, (A, jnp.zeros((), A.dtype), jnp.ones((), A.dtype)), None, length=squarings)
-    return jnp.exp(logr + w * jnp.log(jnp.maximum(jnp.linalg.norm(M), jnp.finfo(A.dtype).tiny)))
+    loop = lqg.DiscreteController(dc.A_d, dc.B_d[:, None], dc.C_d, dc.K_d[None], dc.K_f, dc.ok)
+    At, Bt, Ct, Dt = lqg.extended_system(loop, estimator_input)
+    return At, Bt, Ct[0], Dt[0]
 
 
 class SaturationResult(NamedTuple):
@@ -143,22 +105,14 @@ class SaturationResult(NamedTuple):
 
 def saturation(f_bar, max_thrust, A_c, B_c, dt, costs, meas_std, act_std, extra_rate_noise=0.0,
                estimator_input: str = "true") -> SaturationResult:
-    """(46)-(54) for one design (vmap over designs)."""
-    dc = discrete_controller(A_c, B_c, dt, costs, meas_std, act_std, extra_rate_noise)
-    At, Bt, Ct, Dt = extended_system(dc, estimator_input)
-    dtype = At.dtype
-    Pw = jnp.diag(jnp.concatenate([jnp.asarray(meas_std, dtype) ** 2, jnp.atleast_1d(act_std) ** 2]))
-    Px, info = dlyap(At, Bt @ Pw @ Bt.T, return_info=True)
-    var_u = Ct @ Px @ Ct + Dt @ Pw @ Dt
-    std = jnp.sqrt(jnp.maximum(var_u, 0.0))
-    ok = dc.ok & info.converged & jnp.isfinite(std) & (std > 0)
-    safe = jnp.where(ok, std, 1.0)
-    lp_sat = log_ndtr(-(max_thrust - f_bar) / safe) / _LN10
-    lp_neg = log_ndtr(-f_bar / safe) / _LN10
-    rho = spectral_radius(At)
-    nan = jnp.asarray(jnp.nan, dtype)
-    return SaturationResult(jnp.where(ok, std, nan), jnp.where(ok, lp_sat, nan), jnp.where(ok, lp_neg, nan), rho,
-                            ok & (rho < 1))
+    """(46)-(54) for one design (vmap over designs): :func:`mcdesign.control.lqg.saturation_probability` of the
+    one rotor."""
+    dc = _loop_controller(A_c, B_c, dt, costs, meas_std, act_std, extra_rate_noise)
+    one = lambda a: jnp.reshape(a, (1,))  # noqa: E731
+    r = lqg.saturation_probability(dc, one(f_bar), one(max_thrust), jnp.ones(1, A_c.dtype), meas_std, act_std,
+                                   estimator_input)
+    return SaturationResult(r.std_u[0], r.log10_p_sat[0], r.log10_p_below_zero[0], r.spectral_radius,
+                            r.ok & (r.spectral_radius < 1))
 
 
 def saturation_of_design(d, noise: NoiseParams, control: ControlParams,

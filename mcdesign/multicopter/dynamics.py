@@ -24,7 +24,10 @@ left-handed rotor every expression is the Monospinner's.
 State layouts (flat vectors), ``N`` rotors:
 
 * inertial (13 + N): ``s^E (3), v^E (3), q_EB (4, scalar first), omega_BE^B (3), f (N)``;
-* C/L thrust-input (12): order (32), the N thrusts are the input (the linearization model of (33)).
+* C/L thrust-input (12): order (32), the N thrusts are the input (the linearization model of (33));
+* C/L with motors (12 + N): order (32) followed by ``f (N)``. The conversions to and from the inertial state are
+  the Monospinner's :func:`mcdesign.monospinner.dynamics.cl_to_inertial` and
+  :func:`mcdesign.monospinner.dynamics.inertial_to_cl`, which carry any number of motor thrusts.
 """
 
 from __future__ import annotations
@@ -32,15 +35,12 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..monospinner.dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
+from ..monospinner.dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, drag_torque, inertial_to_cl
 from ..rotations import (
     euler_rates_matrix,
     euler_ypr_to_rotmat,
     quat_derivative,
-    quat_normalize,
     quat_to_rotmat,
-    rot_z,
-    rotmat_to_quat,
 )
 from .vehicle import MulticopterParams, effective_inertia
 
@@ -130,22 +130,3 @@ def cl_dynamics_thrust_input(p: MulticopterParams, x: Float[Array, "12"], f: Flo
     z = jnp.zeros_like(omega_bar)
     eul_dot = euler_rates_matrix(phi, theta) @ (w - R_CL @ jnp.stack([z, z, omega_bar]))  # (30)-(31)
     return jnp.concatenate([s_dot, v_dot, eul_dot, w_dot_C])
-
-
-def cl_to_inertial(x_cl: Float[Array, " S"], R_CB, omega_bar, t=0.0) -> Float[Array, " S"]:
-    """A C/L state ``(s^C, v^C, (phi, theta, psi), omega^C, f (N))`` at time ``t`` as the inertial state (the L
-    frame has yaw ``omega_bar t``)."""
-    s, v, eul, w = x_cl[0:3], x_cl[3:6], x_cl[6:9], x_cl[9:12]
-    R_CE = euler_ypr_to_rotmat(eul[0], eul[1], eul[2]) @ rot_z(omega_bar * t)
-    return jnp.concatenate([R_CE.T @ s, R_CE.T @ v, rotmat_to_quat(R_CE.T @ R_CB), R_CB.T @ w, x_cl[12:]])
-
-
-def inertial_to_cl(x: Float[Array, " S"], R_CB, omega_bar, t=0.0) -> Float[Array, " S"]:
-    """The inertial state in the nominal C/L coordinates of (32) at time ``t`` (inverse of :func:`cl_to_inertial`)."""
-    s, v, q, w = x[0:3], x[3:6], quat_normalize(x[6:10]), x[10:13]
-    R_CE = R_CB @ quat_to_rotmat(q).T
-    R_CL = R_CE @ rot_z(omega_bar * t).T
-    theta = -jnp.arcsin(jnp.clip(R_CL[0, 2], -1.0, 1.0))
-    phi = jnp.arctan2(R_CL[1, 2], R_CL[2, 2])
-    psi = jnp.arctan2(R_CL[0, 1], R_CL[0, 0])
-    return jnp.concatenate([R_CE @ s, R_CE @ v, jnp.stack([phi, theta, psi]), R_CB @ w, x[13:]])

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..control.augment import motor_augment
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_dynamics_thrust_input
 from .hover import Equilibrium
 from .vehicle import MulticopterParams
@@ -93,16 +94,6 @@ def linearize(p: MulticopterParams, eq: Equilibrium, opts: ModelOptions = DEFAUL
     order = np.array(StateLayout(eq.f.shape[-1], keep_yaw).body)
     A_c, B_c = motor_augment(A[order][:, order], B[order], p.motor_time_constant)
     return LinearModel(A, B, A[9:12, 9:12], B[9:12], A_c, B_c)
-
-
-def motor_augment(A11, B1, tau_mot):
-    """(42)-(43) per rotor: append ``delta f_i`` with ``f_i_dot = (f_com,i - f_i) / tau_mot,i``."""
-    n, N = B1.shape
-    A_c = jnp.zeros((n + N, n + N), A11.dtype)
-    idx = n + jnp.arange(N)
-    A_c = A_c.at[:n, :n].set(A11).at[:n, n:].set(B1).at[idx, idx].set(-1.0 / tau_mot)
-    B_c = jnp.zeros((n + N, N), A11.dtype).at[idx, jnp.arange(N)].set(1.0 / tau_mot)
-    return A_c, B_c
 
 
 def lqr_weights(layout: StateLayout, position=1.0, roll_pitch=10.0, input=1.0, others=0.0, yaw=1.0,
