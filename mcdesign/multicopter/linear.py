@@ -27,14 +27,12 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..control.augment import motor_augment
+from ..monospinner.linear import REDUCED, YAW
 from .dynamics import DEFAULT_OPTIONS, ModelOptions, cl_dynamics_thrust_input
 from .hover import Equilibrium
 from .vehicle import MulticopterParams
 
 __all__ = ["StateLayout", "LinearModel", "linearize", "motor_augment", "lqr_weights", "YAW", "REDUCED"]
-
-YAW = 8  # index of psi in (32)
-REDUCED = (0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11)  # (32) without psi
 
 
 class StateLayout(NamedTuple):
