@@ -19,13 +19,17 @@ it into a measurement and an actuation key, so a lane's noise depends only on it
 depend on batch layout, chunking or device count. :func:`vehicle_keys` derives the per-vehicle keys of a sweep
 from the seed and global (cell, vehicle) indices.
 
+Sweep chunks: :func:`montecarlo_chunk` is the Monte Carlo of a chunk of cells for every model (the nominal design
+of each cell, the keys of its vehicles, the vmapped per-cell simulation); :func:`chunk_designs` is its first
+half, for drivers that fly the vehicles some other way (the Monospinner's fused kernel).
+
 Non-finite or diverged lanes are frozen at their last finite state and reported failed: a NaN never leaves
 its lane.
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +41,8 @@ PyTree = Any
 State = PyTree  # the plant's continuous state (a pytree of arrays)
 Time = Float[Array, ""] | float  # s
 
-__all__ = ["Plant", "Controller", "Scenario", "RolloutResult", "rollout", "vehicle_keys", "monte_carlo"]
+__all__ = ["Plant", "Controller", "Scenario", "RolloutResult", "rollout", "vehicle_keys", "monte_carlo",
+           "ChunkDesigns", "chunk_designs", "montecarlo_chunk"]
 
 
 @runtime_checkable
@@ -217,3 +222,51 @@ def monte_carlo(plant: Plant, controller: Controller, scenario: Scenario, nomina
     if x0 is None:
         return jax.vmap(lambda k: one(k, None))(keys)
     return jax.vmap(one)(keys, x0)
+
+
+NominalCell = Callable[..., tuple[PyTree, PyTree, Bool[Array, ""]]]
+"""``(*cell_args) -> (plant_params, controller_params, ok)``: the nominal vehicle and controller of one cell from
+that cell's arguments (traced), and whether the design succeeded (bool)."""
+
+SimulateCell = Callable[[PyTree, PyTree, PRNGKeyArray], dict]
+"""``(plant_params, controller_params, keys (n_vehicles, 2)) -> dict``: the per-cell summaries of one cell's
+vehicles (typically :func:`monte_carlo` and reductions over its vehicle axis)."""
+
+
+class ChunkDesigns(NamedTuple):
+    """The nominal designs of a chunk of cells and their vehicles' keys (leading axis: the chunk's cells)."""
+
+    plant_params: PyTree
+    controller_params: PyTree
+    ok: Bool[Array, " cells"]
+    keys: PRNGKeyArray  # (n_cells, n_vehicles, 2): vehicle_keys(root_key, cells, n_vehicles)
+
+
+def chunk_designs(nominal_cell: NominalCell, root_key: int | jax.Array, cells: jax.Array, n_vehicles: int,
+                  *cell_args: PyTree) -> ChunkDesigns:
+    """The nominal design of each cell of a chunk and the keys of its vehicles.
+
+    ``nominal_cell``: the model's design of one cell (:data:`NominalCell`), vmapped over the leading axis of every
+    ``cell_args`` leaf; ``root_key``: the sweep's seed or its ``PRNGKey`` (a traced argument, so sweeps that
+    differ only in the seed share one compilation); ``cells``: the chunk's global cell indices ``(n_cells,)``;
+    ``n_vehicles``: vehicles per cell (static). The keys are :func:`vehicle_keys` of the global indices, so a
+    cell's vehicles do not depend on which chunk, or which other cells, it runs with.
+    """
+    pp, cp, ok = jax.vmap(nominal_cell)(*cell_args)
+    return ChunkDesigns(pp, cp, ok, vehicle_keys(root_key, cells, n_vehicles))
+
+
+def montecarlo_chunk(nominal_cell: NominalCell, simulate_cell: SimulateCell, root_key: int | jax.Array,
+                     cells: jax.Array, n_vehicles: int, *cell_args: PyTree, ok_name: str | None = "ok") -> dict:
+    """The Monte Carlo of a chunk of sweep cells: per cell ``simulate_cell`` of its nominal design and its
+    vehicles' keys (:func:`chunk_designs`; arguments as there), vmapped over the cells.
+
+    ``simulate_cell``: the model's per-cell simulation (:data:`SimulateCell`). Returns its summaries with a
+    leading cell axis and, under the name ``ok_name`` (none with ``None``), each cell's design flag ``ok``. The
+    cells are flown whatever their flag (a driver selects the cells worth flying before it builds the chunk).
+    Jit this with the model's static objects closed over; ``root_key``, ``cells`` and ``cell_args`` may be
+    traced.
+    """
+    d = chunk_designs(nominal_cell, root_key, cells, n_vehicles, *cell_args)
+    out = jax.vmap(simulate_cell)(d.plant_params, d.controller_params, d.keys)
+    return out if ok_name is None else {**out, ok_name: d.ok}

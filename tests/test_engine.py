@@ -8,7 +8,7 @@ import numpy as np
 import scipy.linalg
 
 import mcdesign  # noqa: F401  (float64)
-from mcdesign.engine import Controller, Plant, Scenario, monte_carlo, rollout, vehicle_keys
+from mcdesign.engine import Controller, Plant, Scenario, monte_carlo, montecarlo_chunk, rollout, vehicle_keys
 
 
 @dataclass(frozen=True)
@@ -118,3 +118,32 @@ def test_the_pairs_satisfy_the_protocols_and_time_is_explicit():
     np.testing.assert_allclose(both.trajectory[:, 0], x0[:, 0])  # the first record is the given state
     np.testing.assert_allclose(both.trajectory[1, :], 0.0, atol=1e-15)  # a lane at rest stays at rest
     np.testing.assert_allclose(both.final_state[0], res.final_state, rtol=1e-12)  # x0 = the scenario's state
+
+
+def test_montecarlo_chunk_does_not_depend_on_chunking():
+    """Cells 3 and 7 in one chunk give what they give in two chunks of one cell, and what a direct
+    ``monte_carlo`` of each cell's design gives with the keys fold_in(fold_in(PRNGKey(seed), cell), vehicle)."""
+    plant, ctrl, sc = DoubleIntegrator(noise=0.5), StateFeedback(), Step(n_steps=50)
+    seed, n = 11, 4
+
+    def nominal_cell(gain):  # the design of a cell: its position gain (1/s^2); ok where the gain stabilizes
+        return {"m": jnp.ones(())}, {"K": jnp.stack([gain, jnp.ones(())])}, gain > 0
+
+    def simulate_cell(pp, cp, keys):
+        r = monte_carlo(plant, ctrl, sc, pp, cp, keys)
+        return {"x": r.final_state[:, 0], "u2": r.step_stats["u2"]}
+
+    chunk = jax.jit(lambda cells, gains: montecarlo_chunk(nominal_cell, simulate_cell, seed, cells, n, gains))
+    both = chunk(jnp.array([3, 7]), jnp.array([2.0, -1.0]))
+    one = [chunk(jnp.array([c]), jnp.array([g])) for c, g in ((3, 2.0), (7, -1.0))]
+    for i, single in enumerate(one):
+        for name in ("x", "u2", "ok"):
+            np.testing.assert_array_equal(np.asarray(both[name][i]), np.asarray(single[name][0]))
+    np.testing.assert_array_equal(np.asarray(both["ok"]), [True, False])
+    for i, (cell, gain) in enumerate(((3, 2.0), (7, -1.0))):
+        root = jax.random.fold_in(jax.random.PRNGKey(seed), cell)
+        keys = jnp.stack([jax.random.fold_in(root, v) for v in range(n)])
+        direct = monte_carlo(plant, ctrl, sc, {"m": 1.0}, {"K": jnp.array([gain, 1.0])}, keys)
+        np.testing.assert_allclose(np.asarray(both["x"][i]), np.asarray(direct.final_state[:, 0]), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(both["u2"][i]), np.asarray(direct.step_stats["u2"]), rtol=1e-12)
+    assert not np.allclose(np.asarray(both["x"][0]), np.asarray(both["x"][0][0]))  # the vehicles differ

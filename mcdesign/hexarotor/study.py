@@ -41,6 +41,10 @@ def _jit_sweep_chunk(plant, ctrl, scenario):
 
     Each lane is ``monte_carlo`` of one vehicle (its key split into perturbation and rollout keys, as the engine
     does); a flat batch compiles several times faster on CPU than a vmap over cells of a vmap over vehicles.
+    This is why the chunk is not the engine's :func:`mcdesign.engine.montecarlo_chunk` (which vmaps a per-cell
+    simulation over the cells), nor are the cells' nominal designs traced (the analysis of Assumption 1 runs on
+    the host and raises :class:`AssumptionError`); the keys are the same
+    :func:`mcdesign.engine.vehicle_keys` of the seed and the global cell index.
     """
     def lane(pp, cp, key):
         r = jax.tree.map(lambda a: a[0], monte_carlo(plant, ctrl, scenario, pp, cp, key[None]))

@@ -1,8 +1,9 @@
 """The Monospinner's Monte Carlo sweep stage (Section 5.2.2): the per-cell summaries of a batch of rollouts and
-the chunk programs that design each cell (hover, linear model, LQG controller) and fly its perturbed vehicles
-with the engine (:func:`mcdesign.engine.monte_carlo`) or the fused driver (:mod:`mcdesign.monospinner.fused`),
-both on the step functions of :mod:`~mcdesign.monospinner.plant`, :mod:`~mcdesign.monospinner.controller` and
-:mod:`~mcdesign.monospinner.scenarios`.
+the model's parts of the chunk programs (the engine's :func:`mcdesign.engine.montecarlo_chunk` and
+:func:`mcdesign.engine.chunk_designs` own the chunk: cells, vehicle keys, vmaps), which design each cell (hover,
+linear model, LQG controller) and fly its perturbed vehicles with the engine (:func:`mcdesign.engine.monte_carlo`)
+or the fused driver (:mod:`mcdesign.monospinner.fused`), both on the step functions of
+:mod:`~mcdesign.monospinner.plant`, :mod:`~mcdesign.monospinner.controller` and :mod:`~mcdesign.monospinner.scenarios`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from jax.sharding import Mesh, PartitionSpec
 
 from ..cache import exported_program
 from ..config import ConfigError
-from ..engine import monte_carlo, vehicle_keys
+from ..engine import chunk_designs, monte_carlo, montecarlo_chunk
 from ..sweeps import Stage, shard
 from .analysis import design
 from .controller import ControllerParams, LQGController, nominal_closed_loop
@@ -126,7 +127,8 @@ class DesignNumbers(NamedTuple):
 def _nominal_fn(opts: ModelOptions, vary: str | None, dtype):
     """``(numbers: DesignNumbers, xy (2,), guess) -> (PlantParams, ControllerParams, ok)``: the nominal design
     of one cell (the varied point at ``xy``, m; with ``vary=None`` the explicit vehicle, ``xy`` unused) and its
-    discrete controller (46), (49), (50) at ``numbers.control.period_s``."""
+    discrete controller (46), (49), (50) at ``numbers.control.period_s``. Every number, the control rate included,
+    is an argument (traced inside the chunk programs, which vmap it over the chunk's cells)."""
     def nominal(numbers: DesignNumbers, xy, guess):
         vehicle = numbers.vehicle
         if vary is None:
@@ -140,17 +142,6 @@ def _nominal_fn(opts: ModelOptions, vary: str | None, dtype):
         return pp, cp, ok & d.hover.ok
 
     return nominal
-
-
-def _nominal_program(opts: ModelOptions, vary: str | None, dtype):
-    """:func:`_nominal_fn` over a chunk of cells: ``(numbers, xy (n, 2), guess (n, 3))``; every number, the
-    control rate included, is an argument (traced inside :func:`_chunk_program`)."""
-    nominal = _nominal_fn(opts, vary, dtype)
-
-    def nominal_cells(numbers, xy, guess):
-        return jax.vmap(lambda a, g: nominal(numbers, a, g))(xy, guess)
-
-    return nominal_cells
 
 
 PROGRESS_PARTS = 10
@@ -167,15 +158,17 @@ def _perturbed(plant: MonospinnerPlant, numbers) -> MonospinnerPlant:
     return dataclasses.replace(plant, perturbation=dataclasses.replace(plant.perturbation, **numbers["perturbation"]))
 
 
-def _draw_outputs(plant_n: MonospinnerPlant, pp: PlantParams, ok, keys, mc_dtype, per_vehicle: bool) -> dict:
-    """The chunk's outputs that come from the vehicles drawn, not from their rollouts: ``mc_controller_ok``,
+def _cell_draws(plant_n: MonospinnerPlant, pp: PlantParams, keys, mc_dtype, per_vehicle: bool) -> dict:
+    """The outputs of one cell that come from the vehicles drawn (``keys``, ``(V, 2)``), not from their rollouts:
     ``inertia_draws_nonphysical`` and with ``per_vehicle`` the :func:`perturbation_draws`."""
-    s = {"mc_controller_ok": ok,
-         "inertia_draws_nonphysical": jax.vmap(lambda p, k: nonphysical_count(plant_n, p, k))(_cast(pp, mc_dtype),
-                                                                                                keys)}
+    s = {"inertia_draws_nonphysical": nonphysical_count(plant_n, _cast(pp, mc_dtype), keys)}
     if per_vehicle:
-        s.update(jax.vmap(lambda p, k: perturbation_draws(plant_n, p, k))(pp, keys))
+        s.update(perturbation_draws(plant_n, pp, keys))
     return s
+
+
+OK_NAME = "mc_controller_ok"
+"""The chunk output holding each cell's design flag (hover found, controller designed)."""
 
 
 def _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle) -> str:
@@ -186,18 +179,18 @@ def _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle) -> 
 @functools.lru_cache(maxsize=32)
 def _chunk_program(opts: ModelOptions, vary: str | None, dtype, plant: MonospinnerPlant,
                    scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool, simulate=None):
-    """The engine's Monte Carlo chunk as one program: the nominal designs (:func:`_nominal_program`) and the
-    rollouts of their vehicles (``simulate``, default :func:`cell_montecarlo`),
+    """The engine's Monte Carlo chunk (:func:`mcdesign.engine.montecarlo_chunk`) as one program: the nominal
+    designs (:func:`_nominal_fn`), the keys of their vehicles and the rollouts (``simulate``, default
+    :func:`cell_montecarlo`) with their summaries and :func:`_cell_draws`,
     ``(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> dict``. The perturbation sizes
     (``mc_numbers["perturbation"]``, replacing those of ``plant``) and the seed's root key
     (``mc_numbers["root_key"]``) are arguments, so sweeps and grid groups that differ only in them share one
     compilation. With the native plant it is an :func:`mcdesign.cache.exported_program` (a later run skips
     tracing it)."""
-    nominal_cells = _nominal_program(opts, vary, dtype)
+    nominal = _nominal_fn(opts, vary, dtype)
     ctrl = LQGController()
 
-    def montecarlo_chunk(design_numbers, mc_numbers, xy, guess, cells):
-        pp, cp, ok = nominal_cells(design_numbers, xy, guess)
+    def chunk(design_numbers, mc_numbers, xy, guess, cells):
         plant_n = _perturbed(plant, mc_numbers)
         if simulate is None:
             def sim(pp, cp, keys, mc_dtype, record=False):
@@ -207,12 +200,13 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, plant: Monospinn
 
         def simulate_cell(pp, cp, keys):
             summary, res = sim(pp, cp, keys, mc_dtype)
-            return {**summary, **(vehicle_outcomes(res) if per_vehicle else {})}
+            return {**summary, **(vehicle_outcomes(res) if per_vehicle else {}),
+                    **_cell_draws(plant_n, pp, keys, mc_dtype, per_vehicle)}
 
-        keys = vehicle_keys(mc_numbers["root_key"], cells, nveh)
-        return {**jax.vmap(simulate_cell)(pp, cp, keys), **_draw_outputs(plant_n, pp, ok, keys, mc_dtype, per_vehicle)}
+        return montecarlo_chunk(functools.partial(nominal, design_numbers), simulate_cell, mc_numbers["root_key"],
+                                cells, nveh, xy, guess, ok_name=OK_NAME)
 
-    program = jax.jit(montecarlo_chunk)
+    program = jax.jit(chunk)
     if simulate is not None:
         return program
     return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, plant, scen, nveh,
@@ -224,8 +218,9 @@ class _FusedPrograms(NamedTuple):
     be exported), so that the horizon runs in parts with progress between them:
 
     * ``start(design_numbers, mc_numbers, xy (n, 2), guess (n, 3), cells (n,)) -> {"run", "draws"}``: the
-      nominal designs, the perturbed vehicles and the initial carry (:func:`mcdesign.monospinner.fused.fused_start`,
-      as a dict of its fields) and the :func:`_draw_outputs`;
+      nominal designs and vehicle keys (:func:`mcdesign.engine.chunk_designs`), the perturbed vehicles and the
+      initial carry (:func:`mcdesign.monospinner.fused.fused_start`, as a dict of its fields) and the per-cell
+      :func:`_cell_draws` with the design flag (:data:`OK_NAME`);
     * ``advance(run, start_step, stop_step) -> run``: :func:`mcdesign.monospinner.fused.fused_advance`, split over
       the local devices with ``shard_map``;
     * ``finish(run) -> dict``: the per-cell :func:`summarize` (and with ``per_vehicle`` the :func:`vehicle_outcomes`).
@@ -239,15 +234,16 @@ class _FusedPrograms(NamedTuple):
 def _fused_programs(opts: ModelOptions, vary: str | None, dtype, plant: MonospinnerPlant,
                     scen: MonospinnerScenario, nveh: int, mc_dtype, per_vehicle: bool) -> _FusedPrograms:
     """The :class:`_FusedPrograms` of one static structure (arguments as :func:`_chunk_program`'s)."""
-    nominal_cells = _nominal_program(opts, vary, dtype)
+    nominal = _nominal_fn(opts, vary, dtype)
     key = _static_key(opts, vary, dtype, plant, scen, nveh, mc_dtype, per_vehicle)
 
     def montecarlo_start(design_numbers, mc_numbers, xy, guess, cells):
-        pp, cp, ok = nominal_cells(design_numbers, xy, guess)
+        pp, cp, ok, keys = chunk_designs(functools.partial(nominal, design_numbers), mc_numbers["root_key"], cells,
+                                         nveh, xy, guess)
         plant_n = _perturbed(plant, mc_numbers)
-        keys = vehicle_keys(mc_numbers["root_key"], cells, nveh)
         run = fused_start(plant_n, scen, pp, cp, keys, mc_dtype)
-        return {"run": run._asdict(), "draws": _draw_outputs(plant_n, pp, ok, keys, mc_dtype, per_vehicle)}
+        draws = jax.vmap(lambda p, k: _cell_draws(plant_n, p, k, mc_dtype, per_vehicle))(pp, keys)
+        return {"run": run._asdict(), "draws": {**draws, OK_NAME: ok}}
 
     def montecarlo_advance(run, first, stop):
         return fused_advance(plant, scen, FusedRun(**run), first, stop, mc_dtype)._asdict()
@@ -355,12 +351,12 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
     stage = Stage(name, f"{label} ({nveh} vehicles x {scen.n_steps} steps per cell)", mc.chunk_cells, compute,
                   select=select)
 
-    nominal_cells = _nominal_program(setup.opts, vary, dtype)
+    nominal = _nominal_fn(setup.opts, vary, dtype)
     plant_recorded = _perturbed(structure, mc_numbers)
 
     def recorded_cell(xy, guess, cells, n: int):
-        pp, cp, _ = nominal_cells(design_numbers, xy, guess)
-        keys = vehicle_keys(mc_numbers["root_key"], cells, n)
+        pp, cp, _, keys = chunk_designs(functools.partial(nominal, design_numbers), mc_numbers["root_key"], cells, n,
+                                        xy, guess)
 
         def one(pp, cp, keys):
             if simulate is not None:
@@ -372,12 +368,12 @@ def montecarlo_stage(setup, dcfg: DesignConfig | None, mc: MonteCarloConfig, xy_
         return jax.vmap(one)(pp, cp, keys)
 
     def record(n: int, cell: int, guess) -> dict:
-        """The first ``n`` vehicles of the global cell ``cell`` (keys ``vehicle_keys(PRNGKey(seed), [cell], n)``,
-        the sweep's own: vehicle ``v``'s key does not depend on ``n``) flown by the cell's nominal design (at
-        ``xy_all[cell]``, the hover solve started from ``guess``, (3,) rad/s, as the chunk program starts it)
-        with the engine (or ``simulate``), recorded every ``record_every`` control periods: ``t`` (s), the
-        scenario's records with leading axes (vehicle, sample), ``failed``, ``final_distance`` (m) and the
-        :func:`perturbation_draws` of the ``n`` vehicles."""
+        """The first ``n`` vehicles of the global cell ``cell`` (keys of :func:`mcdesign.engine.chunk_designs`,
+        ``vehicle_keys(PRNGKey(seed), [cell], n)``, the sweep's own: vehicle ``v``'s key does not depend on ``n``)
+        flown by the cell's nominal design (at ``xy_all[cell]``, the hover solve started from ``guess``, (3,) rad/s,
+        as the chunk program starts it) with the engine (or ``simulate``), recorded every ``record_every`` control
+        periods: ``t`` (s), the scenario's records with leading axes (vehicle, sample), ``failed``,
+        ``final_distance`` (m) and the :func:`perturbation_draws` of the ``n`` vehicles."""
         args = (jnp.asarray(xy_all[cell], dtype)[None], jnp.asarray(guess, dtype)[None],
                 jnp.asarray([cell], jnp.int32))
         tr, outcomes, draws = jax.device_get(jax.jit(recorded_cell, static_argnums=3)(*args, n))

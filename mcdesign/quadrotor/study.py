@@ -1,7 +1,8 @@
 """The quadrotor design study (Fritsch, "Fast Tracking Control for the Thrust Direction of a Quadrotor
 Helicopter") for the shared driver :func:`mcdesign.sweeps.run_sweep`: a grid over two controller parameters
 (``sweep.x``, ``sweep.y``), one stage ``montecarlo`` of ``sweep.vehicles`` perturbed vehicles per cell from random
-starts (keys :func:`mcdesign.engine.vehicle_keys` of ``sweep.seed`` and the global cell index), and the results
+starts (the engine's chunk program :func:`mcdesign.engine.montecarlo_chunk`: keys
+:func:`mcdesign.engine.vehicle_keys` of ``sweep.seed`` and the global cell index), and the results
 vocabulary of ``docs/results.md`` (``failures``, ``failure_fraction``, per-vehicle ``failed``).
 """
 
@@ -19,7 +20,7 @@ import xarray as xr
 
 from ..binomial import failure_variables
 from ..config import ConfigError
-from ..engine import monte_carlo, vehicle_keys
+from ..engine import monte_carlo, montecarlo_chunk, vehicle_keys
 from ..metrics import last_exit_time
 from ..sweeps import Axis, Grid, Stage, shard
 from . import controller as td
@@ -45,19 +46,26 @@ _METRICS = {  # per-vehicle variable: (units, long name)
 
 
 @functools.lru_cache(maxsize=8)
-def _sweep_runner(loop: Loop, scenario: TrackingScenario, xname: str, yname: str):
-    """Jitted: per cell (x value, y value, vehicle keys) the per-vehicle metrics and phi records of one Monte
-    Carlo."""
+def _sweep_runner(loop: Loop, scenario: TrackingScenario, xname: str, yname: str, n_vehicles: int):
+    """Jitted: the engine's Monte Carlo chunk (:func:`mcdesign.engine.montecarlo_chunk`),
+    ``(root_key, cells (n,), nominal, gains, x values (n,), y values (n,)) -> dict``: per cell the per-vehicle
+    metrics and phi records of ``n_vehicles`` perturbed vehicles flown with the cell's gains."""
     ep, ec = loop.engine()
 
-    def cell(nominal: QuadrotorParams, gains: td.ThrustDirectionGains, xval, yval, keys):
-        epp, ecp = loop.params(nominal, cell_gains(gains, {xname: xval, yname: yval}))
+    def simulate_cell(epp, ecp, keys):
         res = monte_carlo(ep, ec, scenario, epp, ecp, keys, record=True)
         return {"failed": res.failed, "phi": res.trajectory["phi"], "time_outside": res.step_stats["time_outside"],
                 "final_phi": res.final_stats["phi"], "excess_tau_tilde_xy": res.step_stats["excess_xy"],
                 "excess_tau_tilde_z": res.step_stats["excess_z"], "torque_sq": res.step_stats["torque_sq"]}
 
-    return jax.jit(jax.vmap(cell, in_axes=(None, None, 0, 0, 0)))
+    def chunk(root_key, cells, nominal: QuadrotorParams, gains: td.ThrustDirectionGains, xval, yval):
+        def nominal_cell(x, y):  # every cell's design exists: the sweep varies controller gains only
+            epp, ecp = loop.params(nominal, cell_gains(gains, {xname: x, yname: y}))
+            return epp, ecp, jnp.array(True)
+
+        return montecarlo_chunk(nominal_cell, simulate_cell, root_key, cells, n_vehicles, xval, yval, ok_name=None)
+
+    return jax.jit(chunk)
 
 
 class QuadrotorStudy:
@@ -117,10 +125,11 @@ class QuadrotorStudy:
 
     def _compute(self, grid: Grid, cells: np.ndarray) -> dict:
         sw = self.sweep
-        run = _sweep_runner(self.loop, self.scenario, sw.x.param, sw.y.param)
+        run = _sweep_runner(self.loop, self.scenario, sw.x.param, sw.y.param, sw.vehicles)
         xv, yv = (jnp.asarray(grid.values(a.param)[cells]) for a in (sw.x, sw.y))
-        keys = vehicle_keys(self.seed, jnp.asarray(cells), sw.vehicles)
-        out = jax.tree.map(np.asarray, run(self.nominal, self.gains, *shard((xv, yv, keys))))
+        cells_sharded, xv, yv = shard((jnp.asarray(cells), xv, yv))
+        out = jax.tree.map(np.asarray, run(jax.random.PRNGKey(self.seed), cells_sharded, self.nominal, self.gains,
+                                           xv, yv))
         out["settle_time"] = last_exit_time(out.pop("phi") >= self.tol, self.record_dt)
         return out
 
