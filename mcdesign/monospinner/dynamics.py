@@ -49,7 +49,7 @@ from .vehicle import VehicleParams
 
 __all__ = ["ModelOptions", "DEFAULT_OPTIONS", "BodyTerms", "body_terms", "unstack_terms", "cross", "sym_matvec",
            "quat_rotation", "symmetric_entries", "unstack", "tiny", "drag_terms", "angular_acceleration",
-           "inertial_derivative", "drag_torque", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
+           "inertial_derivative", "drag_torque", "gravity_E", "cl_kinematics", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
            "cl_dynamics_thrust_input", "cl_to_inertial", "inertial_to_cl", "propeller_speed", "thrust_from_speed"]
 
 
@@ -238,20 +238,32 @@ def inertial_dynamics(p: VehicleParams, x: Float[Array, "14"], f_com, opts: Mode
     return jnp.stack(inertial_derivative(b, unstack(x), f_com, opts, tiny(x.dtype)))
 
 
-def _gravity_E(p: VehicleParams):
+class HasGravity(Protocol):
+    """Parameters with the gravitational acceleration ``gravity`` [m/s^2] (a Monospinner or multicopter vehicle)."""
+
+    @property
+    def gravity(self) -> Float[Array, ""]: ...
+
+
+def gravity_E(p: HasGravity) -> Float[Array, "3"]:
+    """``g^E = (0, 0, -g)`` [m/s^2]."""
     z = jnp.zeros_like(p.gravity)
-    return jnp.array([z, z, -p.gravity])
+    return jnp.stack([z, z, -p.gravity])
 
 
-def _cl_kinematics(p, x12, f, R_CB, omega_bar, w_dot_C):
-    s, v, eul, w = x12[0:3], x12[3:6], x12[6:9], x12[9:12]
+def cl_kinematics(x: Float[Array, "12"], thrust_C: Float[Array, "3"], mass, g_E: Float[Array, "3"], omega_bar,
+                  w_dot_C: Float[Array, "3"]) -> Float[Array, "12"]:
+    """(21), (23), (30)-(31) in state order (32), with ``omega_dot_CE^C = w_dot_C`` [rad/s^2] of (2) appended: the
+    C/L-frame state derivative of any rotor count. ``thrust_C`` [N] is the total thrust force in C, ``mass`` [kg],
+    ``g_E`` [m/s^2] gravity in E (:func:`gravity_E`; ``R^CE g^E = R^CL g^E``, the yaw of L about the vertical does
+    not change it), ``omega_bar`` [rad/s] the signed spin rate of the L frame about the vertical (16)."""
+    s, v, eul, w = x[0:3], x[3:6], x[6:9], x[9:12]
     phi, theta, psi = eul[0], eul[1], eul[2]
     R_CL = euler_ypr_to_rotmat(phi, theta, psi)
-    n_C = R_CB @ p.n_P_B
     s_dot = v - jnp.cross(w, s)  # (21)
-    v_dot = n_C * (f / p.mass) + R_CL @ _gravity_E(p) - jnp.cross(w, v)  # (23); R^CE g^E = R^CL g^E
+    v_dot = thrust_C / mass + R_CL @ g_E - jnp.cross(w, v)  # (23)
     z = jnp.zeros_like(omega_bar)
-    w_CL = w - R_CL @ jnp.array([z, z, omega_bar])  # (30)
+    w_CL = w - R_CL @ jnp.stack([z, z, omega_bar])  # (30)
     eul_dot = euler_rates_matrix(phi, theta) @ w_CL  # (31)
     return jnp.concatenate([s_dot, v_dot, eul_dot, w_dot_C])
 
@@ -261,7 +273,7 @@ def cl_dynamics_thrust_input(p: VehicleParams, x: Float[Array, "12"], f, R_CB, o
     """(21), (23), (31), (2) with the thrust ``f`` as input (no spin-up torque): the model of (33)."""
     w_B = R_CB.T @ x[9:12]
     w_dot_C = R_CB @ angular_acceleration_B(p, w_B, f, 0.0, dataclasses.replace(opts, spinup_torque=False))
-    return _cl_kinematics(p, x, f, R_CB, omega_bar, w_dot_C)
+    return cl_kinematics(x, R_CB @ p.n_P_B * f, p.mass, gravity_E(p), omega_bar, w_dot_C)
 
 
 def cl_dynamics(p: VehicleParams, x: Float[Array, "13"], f_com, R_CB, omega_bar,
@@ -271,7 +283,8 @@ def cl_dynamics(p: VehicleParams, x: Float[Array, "13"], f_com, R_CB, omega_bar,
     f_dot = (f_com - f) / p.motor_time_constant
     w_B = R_CB.T @ x[9:12]
     w_dot_C = R_CB @ angular_acceleration_B(p, w_B, f, f_dot, opts)
-    return jnp.concatenate([_cl_kinematics(p, x[:12], f, R_CB, omega_bar, w_dot_C), f_dot[None]])
+    return jnp.concatenate([cl_kinematics(x[:12], R_CB @ p.n_P_B * f, p.mass, gravity_E(p), omega_bar, w_dot_C),
+                            f_dot[None]])
 
 
 def _R_LE(omega_bar, t):

@@ -35,13 +35,16 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..monospinner.dynamics import DEFAULT_OPTIONS, ModelOptions, cl_to_inertial, drag_torque, inertial_to_cl
-from ..rotations import (
-    euler_rates_matrix,
-    euler_ypr_to_rotmat,
-    quat_derivative,
-    quat_to_rotmat,
+from ..monospinner.dynamics import (
+    DEFAULT_OPTIONS,
+    ModelOptions,
+    cl_kinematics,
+    cl_to_inertial,
+    drag_torque,
+    gravity_E,
+    inertial_to_cl,
 )
+from ..rotations import quat_derivative, quat_to_rotmat
 from .vehicle import MulticopterParams, effective_inertia
 
 __all__ = ["ModelOptions", "DEFAULT_OPTIONS", "rotor_spin", "thrust_force_B", "rotor_torque_B", "angular_momentum_B",
@@ -95,12 +98,6 @@ def angular_acceleration_B(p: MulticopterParams, omega_B, f, f_dot=None, opts: M
     return jnp.linalg.solve(effective_inertia(p), rhs)
 
 
-def gravity_E(p: MulticopterParams) -> Float[Array, "3"]:
-    """``g^E = (0, 0, -g)`` [m/s^2]."""
-    z = jnp.zeros_like(p.gravity)
-    return jnp.stack([z, z, -p.gravity])
-
-
 def inertial_dynamics(p: MulticopterParams, x: Float[Array, " S"], f_com: Float[Array, " N"],
                       opts: ModelOptions = DEFAULT_OPTIONS, inertia_inv=None):
     """(1)-(8) + (42): time derivative of ``(s^E, v^E, q_EB, omega_BE^B, f)``; the commanded thrusts ``f_com``
@@ -119,14 +116,6 @@ def cl_dynamics_thrust_input(p: MulticopterParams, x: Float[Array, "12"], f: Flo
                              opts: ModelOptions = DEFAULT_OPTIONS):
     """(21), (23), (31), (2) in state order (32) with the N thrusts as input (no spin-up torque): the model the
     linearization (33) differentiates. ``omega_bar`` [rad/s] is the signed spin rate of the L frame about the
-    vertical (16)."""
-    s, v, eul, w = x[0:3], x[3:6], x[6:9], x[9:12]
-    phi, theta, psi = eul[0], eul[1], eul[2]
-    w_B = R_CB.T @ w
-    w_dot_C = R_CB @ angular_acceleration_B(p, w_B, f, None, opts)
-    R_CL = euler_ypr_to_rotmat(phi, theta, psi)
-    s_dot = v - jnp.cross(w, s)  # (21)
-    v_dot = R_CB @ thrust_force_B(p, f) / p.mass + R_CL @ gravity_E(p) - jnp.cross(w, v)  # (23)
-    z = jnp.zeros_like(omega_bar)
-    eul_dot = euler_rates_matrix(phi, theta) @ (w - R_CL @ jnp.stack([z, z, omega_bar]))  # (30)-(31)
-    return jnp.concatenate([s_dot, v_dot, eul_dot, w_dot_C])
+    vertical (16) (:func:`mcdesign.monospinner.dynamics.cl_kinematics`, the kinematics of every rotor count)."""
+    w_dot_C = R_CB @ angular_acceleration_B(p, R_CB.T @ x[9:12], f, None, opts)
+    return cl_kinematics(x, R_CB @ thrust_force_B(p, f), p.mass, gravity_E(p), omega_bar, w_dot_C)
