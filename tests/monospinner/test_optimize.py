@@ -108,6 +108,7 @@ def test_penalty_takes_over_near_thrust_limit(comp):
     assert np.all(np.diff(val[active]) > 0) and np.all(g[active, 0] > 0)  # descent moves x back (left)
 
 
+@pytest.mark.slow
 def test_no_hover_trials_are_rejected(comp):
     prob = comp.problem
     _, t, _ = evaluate(comp, prob.to_u(np.array([[-0.15, -0.1]])), SAT)  # inside the no-hover block
