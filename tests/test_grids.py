@@ -156,7 +156,7 @@ def test_one_compile_per_rate(monkeypatch):
     finally:
         logger.removeHandler(log)
     assert ds["failures"].dims[:3] == ("control_rate_hz", "noise_actuator", "montecarlo_perturbation_inertia")
-    assert 1 <= log.names["jit(montecarlo_chunk)"] <= 2, log.names  # the nominal designs and their Monte Carlo
+    assert 1 <= log.names["jit(montecarlo_cells)"] <= 2, log.names  # the nominal designs and their Monte Carlo
     assert log.names["jit(design_cells)"] <= 1 and log.names["jit(nominal_cells)"] == 0, log.names
     # the traced numbers are used: more actuator noise, larger Monte Carlo std(u), at both rates
     lo, hi = (ds["std_u_montecarlo"].sel(noise_actuator=a).values for a in (0.1, 0.3))

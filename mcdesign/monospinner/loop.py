@@ -190,7 +190,7 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, plant: Monospinn
     nominal = _nominal_fn(opts, vary, dtype)
     ctrl = LQGController()
 
-    def chunk(design_numbers, mc_numbers, xy, guess, cells):
+    def montecarlo_cells(design_numbers, mc_numbers, xy, guess, cells):
         plant_n = _perturbed(plant, mc_numbers)
         if simulate is None:
             def sim(pp, cp, keys, mc_dtype, record=False):
@@ -206,7 +206,7 @@ def _chunk_program(opts: ModelOptions, vary: str | None, dtype, plant: Monospinn
         return montecarlo_chunk(functools.partial(nominal, design_numbers), simulate_cell, mc_numbers["root_key"],
                                 cells, nveh, xy, guess, ok_name=OK_NAME)
 
-    program = jax.jit(chunk)
+    program = jax.jit(montecarlo_cells)
     if simulate is not None:
         return program
     return exported_program(program, "monospinner-montecarlo", _static_key(opts, vary, dtype, plant, scen, nveh,
