@@ -9,7 +9,6 @@ error into a :class:`ConfigError` whose ``field`` is the dotted path of the offe
 
 from __future__ import annotations
 
-import copy
 import difflib
 import os
 import re
@@ -24,7 +23,7 @@ import yaml
 from pydantic_core import ErrorDetails, PydanticUndefined
 
 __all__ = ["ConfigError", "ResultsError", "OutputError", "ConfigModel", "Seed", "SEED_MAX", "load_yaml",
-           "parse_scalar", "apply_overrides", "validate_config", "field_name", "keys_at", "unknown_key_message",
+           "parse_scalar", "apply_overrides", "set_paths", "validate_config", "field_name", "keys_at", "unknown_key_message",
            "described"]
 
 
@@ -225,12 +224,11 @@ def parse_scalar(text: str) -> Any:
 
 
 def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
-    """A copy of ``cfg`` with each ``dotted.key=value`` set (``--set``). Integer parts index lists
-    (``vehicle.components.points.electronics.position.0=-0.3``); missing mappings are created, so the schema
-    then names any unknown key; an index outside its list, or a path through a scalar, is an error naming it."""
+    """A copy of ``cfg`` with each ``dotted.key=value`` set (``--set``; the value read as YAML, see
+    :func:`set_paths`)."""
     if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Iterable):
         raise ConfigError("overrides", f"must be a list of 'dotted.key=value' strings, got {type(overrides).__name__}")
-    out = copy.deepcopy(dict(cfg))
+    pairs = []
     for item in overrides:
         if not isinstance(item, str):
             raise ConfigError("overrides", f"each override must be a 'dotted.key=value' string, got {item!r}")
@@ -238,6 +236,18 @@ def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
         key = key.strip()
         if not eq or not key or any(not p for p in key.split(".")):
             raise ConfigError(item, "--set needs the form dotted.key=value")
+        pairs.append((key, parse_scalar(text)))
+    return set_paths(cfg, pairs)
+
+
+def set_paths(cfg: Mapping, pairs: Iterable[tuple[str, Any]]) -> dict:
+    """A copy of ``cfg`` with each ``dotted.key`` of ``pairs`` set to its value. Integer parts index lists
+    (``vehicle.components.points.electronics.position.0=-0.3``); missing mappings are created, so the schema
+    then names any unknown key; an index outside its list, or a path through a scalar, is an error naming it.
+    Only the mappings and lists along the paths are copied; the rest is shared with ``cfg`` (neither is changed
+    later: validation reads them), so a ``grid:`` sweep's many cells cost a few small copies each."""
+    out = dict(cfg)
+    for key, value in pairs:
         parts = key.split(".")
         node: Any = out
         for i, part in enumerate(parts):
@@ -246,18 +256,18 @@ def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
             if isinstance(node, list):
                 if not part.lstrip("-").isdigit() or not -len(node) <= int(part) < len(node):
                     raise ConfigError(here, f"no list entry {part!r} (the list has {len(node)} entries)")
-                idx = int(part)
-                if last:
-                    node[idx] = parse_scalar(text)
-                else:
-                    node = node[idx]
+                slot: Any = int(part)
             elif isinstance(node, dict):
-                if last:
-                    node[part] = parse_scalar(text)
-                else:
-                    if node.get(part) is None:
-                        node[part] = {}
-                    node = node[part]
+                slot = part
+                if not last and node.get(part) is None:
+                    node[part] = {}
             else:
                 raise ConfigError(".".join(parts[:i]), f"is a value ({node!r}), it has no key {part!r}")
+            if last:
+                node[slot] = value
+            else:
+                child = node[slot]
+                node[slot] = list(child) if isinstance(child, list) else dict(child) if isinstance(child, dict) \
+                    else child
+                node = node[slot]
     return out

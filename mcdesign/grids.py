@@ -36,7 +36,7 @@ import numpy as np
 import pydantic
 import xarray as xr
 
-from .config import ConfigError, ConfigModel, apply_overrides, described, validate_config
+from .config import ConfigError, ConfigModel, described, set_paths, validate_config
 from .plots import heatmap, line_plot, save_figure
 from .sweeps import Axis, Grid, Stage
 
@@ -216,9 +216,8 @@ class GridStudy:
         self.groups = list(itertools.product(*[v.tolist() for v in self.values]))
         self.studies = []
         for combo in self.groups:
-            sets = [f"{p}={json.dumps(v)}" for p, v in zip(self.paths, combo)]
             try:
-                cfg = validate_config(spec.schema, apply_overrides(base, sets))
+                cfg = validate_config(spec.schema, set_paths(base, zip(self.paths, combo)))
             except ConfigError as e:
                 raise ConfigError(f"grid.{e.field}", f"{e.message} (at {_group_label(self.paths, combo)})") from None
             self.studies.append(spec.study(cfg, **study_options))
@@ -230,6 +229,9 @@ class GridStudy:
                 raise ConfigError("grid", f"the model's own grid changes with {_group_label(self.paths, combo)}; "
                                           "grid values must not change the design block")
         self.n_inner = Grid(self.inner_axes).n
+        grouped = getattr(self.studies[0], "grouped_stages", None)
+        # the stages that run every group's cell at once (sweeps.GroupedStudy), or none
+        self.grouped_stages = list(grouped(self.studies) or []) if self.n_inner == 1 and grouped else []
         for p, d in zip(self.paths, self.dims):
             if d in [a.name for a in self.inner_axes]:
                 raise ConfigError(f"grid.{p}", f"its dim name {d} is a dim of the model's own grid")
@@ -263,12 +265,16 @@ class GridStudy:
         return outer + self.inner_axes
 
     def stages(self, grid: Grid):
+        """Every group's stages, each on its block of cells; a model whose studies have one cell and offer
+        ``grouped_stages(studies)`` (:class:`mcdesign.sweeps.GroupedStudy`) runs those over every group's cell at
+        once (one vmapped program per chunk of groups) and the rest per group; its ``grouped_dataset`` then reads
+        the results back in one go."""
         n = self.n_inner
-        stages = []
+        stages = list(self.grouped_stages)
         for g, (study, combo) in enumerate(zip(self.studies, self.groups)):
             inner_grid = Grid(study.axes())
             lo = g * n
-            for st in study.stages(inner_grid):
+            for st in (study.stages(inner_grid, grouped=True) if self.grouped_stages else study.stages(inner_grid)):
                 stages.append(self._wrap(st, lo, n, _group_label(self.paths, combo), g))
         return stages
 
@@ -288,14 +294,17 @@ class GridStudy:
 
     def to_dataset(self, grid: Grid, results):
         n = self.n_inner
-        parts = []
-        for g, (study, combo) in enumerate(zip(self.studies, self.groups)):
-            ds = study.to_dataset(Grid(study.axes()), {k: v[g * n:(g + 1) * n] for k, v in results.items()})
-            parts.append(ds.expand_dims({d: [v] for d, v in zip(self.dims, combo)}))
-        out = xr.combine_by_coords(parts, combine_attrs="drop_conflicts")
-        # combining sorts every coordinate; a categorical axis (names: failed sets, inertia models) keeps the
-        # order the config gives
-        out = out.sel({d: v for d, v in zip(self.dims, self.values) if not np.issubdtype(v.dtype, np.number)})
+        if self.grouped_stages:
+            out = self.studies[0].grouped_dataset(self.studies, grid, results)
+        else:
+            parts = []
+            for g, (study, combo) in enumerate(zip(self.studies, self.groups)):
+                ds = study.to_dataset(Grid(study.axes()), {k: v[g * n:(g + 1) * n] for k, v in results.items()})
+                parts.append(ds.expand_dims({d: [v] for d, v in zip(self.dims, combo)}))
+            out = xr.combine_by_coords(parts, combine_attrs="drop_conflicts")
+            # combining sorts every coordinate; a categorical axis (names: failed sets, inertia models) keeps the
+            # order the config gives
+            out = out.sel({d: v for d, v in zip(self.dims, self.values) if not np.issubdtype(v.dtype, np.number)})
         for a in self.axes()[: len(self.paths)]:
             out[a.name].attrs.update(a.attrs)
         out = out.transpose(*self.dims, *[a.name for a in self.inner_axes], ...)

@@ -119,12 +119,17 @@ class Progress:
                 when = f"done in {now - self.t0:.1f} s"
             else:
                 when = "time left unknown yet" if left is None else f"{left:.0f} s left"
-            logger.info("%s: %.4g/%.4g %ss (%.0f %%), %s, %s", self.label, self.done, self.total, self.unit,
-                        100.0 * self.done / self.total, rate, when)
+            logger.info("%s: %s/%s %ss (%.0f %%), %s, %s", self.label, _count(self.done), _count(self.total),
+                        self.unit, 100.0 * self.done / self.total, rate, when)
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def _count(x: float) -> str:
+    """A count as the reader expects it: whole numbers in full (``10000``), parts of a chunk to 4 digits."""
+    return str(int(round(x))) if abs(x - round(x)) < 1e-6 else f"{x:.4g}"
 
 
 def _notebook_bars() -> bool:

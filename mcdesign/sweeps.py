@@ -54,7 +54,7 @@ from .results import atomic_write_bytes, load_npz, read_attributes, remove_stale
 from .timing import Timer
 from .version import __version__
 
-__all__ = ["Axis", "Grid", "Stage", "Study", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
+__all__ = ["Axis", "Grid", "Stage", "Study", "GroupedStudy", "CheckpointStore", "OutputLock", "run_sweep", "shard", "pad_rows",
            "padded_chunk_size", "config_hash", "check_output_folder", "provenance", "git_commit", "package_versions",
            "PROVENANCE_PACKAGES", "check_workload", "memory_bytes", "check_memory", "check_limit", "LIMITS",
            "claim_output_folder"]
@@ -146,6 +146,21 @@ class Study(Protocol):
         """``n`` recorded closed loops of the study's chosen cell (``--record N``), or None."""
 
     def plot(self, ds, out: Path) -> list[Path]: ...
+
+
+@runtime_checkable
+class GroupedStudy(Study, Protocol):
+    """A :class:`Study` of one cell whose first stages can run many studies' cells together (the groups of a
+    ``grid:`` sweep, :class:`mcdesign.grids.GridStudy`): ``grouped_stages(studies)`` returns stages over the
+    groups' cells (cell ``i`` the one of ``studies[i]``), or None where the studies do not fit one program; then
+    ``stages(grid, grouped=True)`` is the rest of each study's stages, and ``grouped_dataset(studies, grid,
+    results)`` the Dataset of all the groups (``grid`` their dims), equal to combining each one's ``to_dataset``."""
+
+    def grouped_stages(self, studies: Sequence["GroupedStudy"]) -> Sequence[Stage] | None: ...
+
+    def grouped_dataset(self, studies: Sequence["GroupedStudy"], grid: Grid, results: Arrays): ...
+
+    def stages(self, grid: Grid, *, grouped: bool = False) -> Sequence[Stage]: ...
 
 
 # ------------------------------------------------------------------------------------------------------------

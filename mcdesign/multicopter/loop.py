@@ -400,7 +400,7 @@ def montecarlo_stage(study):
     scen: HoverScenario | FailureInFlightScenario = FailureInFlightScenario(hover) if in_flight else hover
 
     def closed_loop():
-        p, h, d, keep = study._design
+        p, h, d, keep = study.design
         opts = cfg.vehicle.model_options()
         layout = StateLayout(p.active.shape[0], keep)
         plant = MulticopterPlant(layout, opts, pert, mc.noise)

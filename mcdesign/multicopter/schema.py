@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pydantic
@@ -138,22 +139,27 @@ class VehicleConfig(Block):
         return ModelOptions(drag=self.drag_model, spinup_torque=self.spinup_torque)
 
     def params(self, dtype=None) -> MulticopterParams:
-        """The :class:`~mcdesign.multicopter.vehicle.MulticopterParams` (default float64)."""
+        """The :class:`~mcdesign.multicopter.vehicle.MulticopterParams` as JAX arrays (default float64)."""
         dtype = dtype or jnp.float64
+        return jax.tree.map(lambda a: jnp.asarray(a, dtype), self.host_params())
+
+    def host_params(self) -> MulticopterParams:
+        """:meth:`params` as float64 NumPy arrays (cheap to build and stack for many configs)."""
         rot = self.rotors
         col = lambda key: np.array([getattr(r, key) for r in rot], np.float64)  # noqa: E731
         n = np.array([r.thrust_direction_B for r in rot], np.float64)
         active = np.ones(len(rot))
         active[list(self.failed)] = 0.0
-        a = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)  # noqa: E731
-        return MulticopterParams(
+        a = lambda x: np.asarray(x, np.float64)  # noqa: E731
+        leaves: dict[str, Any] = dict(  # NumPy leaves in the JAX-typed tuple (params() converts them)
             mass=a(self.mass), inertia_B=a(self.inertia_B), drag_B=a(self.drag_coefficients_B), gravity=a(self.gravity),
             r_P_B=a(np.array([r.propeller_position_B for r in rot]) - np.asarray(self.com_offset_B)),
             n_P_B=a(n / np.linalg.norm(n, axis=1, keepdims=True)),
             handedness=a([1.0 if r.handedness == "left" else -1.0 for r in rot]),
-            thrust_coefficient=a(col("thrust_coefficient")), torque_to_thrust=a(col("torque_to_thrust")),
-            propeller_inertia=a(col("propeller_inertia")), motor_time_constant=a(col("motor_time_constant")),
-            max_thrust=a(col("max_thrust")), active=a(active))
+            thrust_coefficient=col("thrust_coefficient"), torque_to_thrust=col("torque_to_thrust"),
+            propeller_inertia=col("propeller_inertia"), motor_time_constant=col("motor_time_constant"),
+            max_thrust=col("max_thrust"), active=active)
+        return MulticopterParams(**leaves)
 
 
 class HoverConfig(Block):

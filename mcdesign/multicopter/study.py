@@ -21,13 +21,13 @@ from ..cf import bool_attrs, flag_attrs
 from ..config import ConfigError
 from ..grids import plot_grid
 from ..sweeps import Stage
-from .analyze import design_of, saturation_of
+from .analyze import design_of, design_rows
 from .hover import HOVER_REASONS
 from .loop import montecarlo_stage
 from .schema import MulticopterConfig
-from .vehicle import n_rotors
 
 __all__ = ["MulticopterStudy"]
+
 
 
 def _q(long_name: str, units: str) -> dict:
@@ -73,6 +73,7 @@ class MulticopterStudy:
             raise ConfigError("noise", "the saturation metric needs a noise block")
         self.montecarlo = "montecarlo" in metrics
         self._record = None
+        self._design = None
 
     def axes(self):
         return []
@@ -88,46 +89,60 @@ class MulticopterStudy:
                                  bytes_per_cell_run="montecarlo.vehicles")
         return out
 
-    def _design_cell(self) -> dict:
-        cfg = self.config
-        p, h, d, keep = design_of(cfg)
-        N = n_rotors(p)
-        nan = np.full(N, np.nan)
-        out = {"hover_ok": np.asarray(h.ok), "hover_code": np.asarray(h.code, np.int32),
-               "omega_bar_BE_B": np.asarray(h.omega_BE_B), "omega_bar": np.asarray(h.omega),
-               "f_bar": np.asarray(h.f), "Omega_bar": np.asarray(h.Omega),
-               "failed_count": np.asarray(len(cfg.vehicle.failed), np.int32),
-               "controllable": np.asarray(d.controllable), "lqr_ok": np.asarray(d.lqr_ok)}
-        if "saturation" in cfg.sweep.metrics:
-            if bool(h.ok):
-                s = saturation_of(cfg, d, keep)
-                out.update(log10_p_sat=np.asarray(s.log10_p_any), log10_p_sat_lower=np.asarray(s.log10_p_any_lower),
-                           log10_p_leave_rotor=np.asarray(s.log10_p_leave), std_u_rotor=np.asarray(s.std_u))
-            else:
-                out.update(log10_p_sat=np.asarray(np.nan), log10_p_sat_lower=np.asarray(np.nan),
-                           log10_p_leave_rotor=nan, std_u_rotor=nan)
-        self._design = (p, h, d, keep)
-        return out
+    @property
+    def design(self):
+        """``(params, hover, design, keep_yaw)`` of the config's vehicle (:func:`design_of`), computed once, for the
+        Monte Carlo stage and the recording."""
+        if self._design is None:
+            self._design = design_of(self.config)
+        return self._design
 
-    def stages(self, grid):
+    def _design_stage(self, studies) -> Stage:
+        """One stage of the design rows (:func:`design_rows`) of ``studies``' cells, cell ``i`` the one of
+        ``studies[i]``, in chunks of ``sweep.chunk_size`` designs per vmapped call."""
+        configs = [s.config for s in studies]
+
         def compute(cells, done):
-            one = self._design_cell()
-            return {k: np.repeat(np.asarray(v)[None], len(cells), axis=0) for k, v in one.items()}
+            return design_rows([configs[i] for i in np.asarray(cells)])
 
-        stages = [Stage("design", "multicopter design + saturation", 1, compute)]
+        return Stage("design", "multicopter design + saturation", self.config.sweep.chunk_size, compute)
+
+    def stages(self, grid, *, grouped: bool = False):
+        """The stages of this study's one cell; ``grouped``: without the design stage, which
+        :meth:`grouped_stages` runs for every group of a ``grid:`` sweep at once."""
+        stages = [] if grouped else [self._design_stage([self])]
         if self.montecarlo:
             stage, self._record = montecarlo_stage(self)
             stages.append(stage)
         return stages
 
+    @staticmethod
+    def grouped_stages(studies) -> list[Stage] | None:
+        """The stages that run the cells of many studies (a ``grid:`` sweep's groups, one cell each) together: the
+        design stage, vmapped over the groups (:func:`design_rows`); None where the groups' rotor counts or metrics
+        differ (their rows differ in shape), which leaves every group its own design stage."""
+        shapes = {(len(s.config.vehicle.rotors), tuple(s.config.sweep.metrics)) for s in studies}
+        return [studies[0]._design_stage(studies)] if len(shapes) == 1 else None
+
     def to_dataset(self, grid, results) -> xr.Dataset:
+        return self._dataset(grid, results, self.config.montecarlo.vehicles)
+
+    @staticmethod
+    def grouped_dataset(studies, grid, results) -> xr.Dataset:
+        """The Dataset of :meth:`grouped_stages`' sweep in one go (``grid``: the groups' dims, cell ``i`` the one of
+        ``studies[i]``), equal to combining every study's :meth:`to_dataset`."""
+        vehicles = np.array([s.config.montecarlo.vehicles for s in studies])
+        return studies[0]._dataset(grid, results, vehicles)
+
+    def _dataset(self, grid, results, vehicles) -> xr.Dataset:
+        """``vehicles``: the Monte Carlo's vehicle count, one, or one per cell."""
         data = {}
         for k, v in results.items():
             extra, attrs = VARIABLES.get(k, ("", _q(k, "1")))
             dims = (*grid.dims, *((extra,) if extra else ()))
             data[k] = (dims, grid.reshape(v), attrs)
         if "failures" in results:
-            n = self.config.montecarlo.vehicles
+            n = grid.reshape(vehicles) if np.ndim(vehicles) else vehicles
             k = grid.reshape(results["failures"]).astype(float)
             lower, upper = clopper_pearson(k, n, 0.95)
             data["failure_fraction"] = (grid.dims, np.where(k >= 0, k / n, np.nan),
