@@ -669,6 +669,11 @@ def _multicopter_cell(cell, n: int) -> dict[str, str]:
     return out
 
 
+def _listed(items: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
 @extractor("quadrotor_failures")
 def _quadrotor_failures(folder: Path) -> dict[str, str]:
     """Per failed set (``SET``: ``none``, ``0``, ``0_2``, ...) and CoM offset along x (``xOFFSET``): the cell's
@@ -683,7 +688,8 @@ def _quadrotor_failures(folder: Path) -> dict[str, str]:
     out = {"vehicles": f"{n}", "duration_s": _key(yaml.safe_load(ds.attrs["config_yaml"])["montecarlo"]["duration_s"]),
            "cells": f"{ds[fs].size * ds[dx].size}", "hover_cells": f"{int(ds['hover_ok'].sum())}",
            "mc_cells": f"{int(np.isfinite(_counts(ds['failures'])).sum())}",
-           "offsets": " and ".join(f"{100 * float(v):g}" for v in ds[dx].values)}
+           "offsets": _listed([f"{100 * float(v):g}" for v in ds[dx].values]),
+           "largest_offset": f"{100 * float(ds[dx].values.max()):g}"}
     for failed in ds[fs].values:
         for offset in ds[dx].values:
             cell = ds.sel({fs: failed, dx: offset})

@@ -30,4 +30,4 @@ montecarlo:
   duration_s: 5.0
 grid:
   vehicle.failed_rotors: {values: [none, "0", "0,2", "0,1", "0,1,2"]}   # the failed set, a categorical axis
-  vehicle.com_offset_B.0: {values: [0.0, 0.02]}                          # m
+  vehicle.com_offset_B.0: {values: [0.0, 0.01, 0.02, 0.03]}              # m
