@@ -95,6 +95,8 @@ def lqr_weights(layout: StateLayout, position=1.0, roll_pitch=10.0, input=1.0, o
     """Section 4's diagonal LQR costs of (44) in the order of ``layout``: ``position`` [m^-2 s^-1] on s^C,
     ``roll_pitch`` and (if kept) ``yaw`` [rad^-2 s^-1], ``others`` on the remaining states, and ``input`` on every
     thrust [N^-2 s^-1]. Returns ``(Q (n x n), R (N x N))``."""
+    position, roll_pitch, input, others, yaw = (jnp.asarray(w, dtype) for w in (position, roll_pitch, input, others,
+                                                                                 yaw))  # traced float64 weights too
     q = jnp.full(layout.n, others, dtype).at[0:3].set(position).at[6:8].set(roll_pitch)
     if layout.keep_yaw:
         q = q.at[8].set(yaw)
