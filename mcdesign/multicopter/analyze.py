@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..sweeps import pad_rows
 from .analysis import design_at, report
 from .hover import solve_hover
 from .linear import StateLayout
@@ -96,9 +97,8 @@ def _bucket(n: int, size: int) -> int:
 
 
 def _pad(tree, size: int):
-    """Every leaf padded to ``size`` rows by repeating its last row (the padding's results are dropped)."""
-    return jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[-1:], size - a.shape[0], axis=0)]) if
-                        a.shape[0] < size else a, tree)
+    """Every leaf padded to ``size`` rows (:func:`mcdesign.sweeps.pad_rows`; the padding's results are dropped)."""
+    return jax.tree.map(lambda a: pad_rows(a, size), tree)
 
 
 def design_rows(configs: Sequence) -> dict[str, np.ndarray]:
