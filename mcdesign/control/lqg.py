@@ -149,14 +149,26 @@ def saturation_probability(dc: DiscreteController, f_bar, max_thrust, active, me
     spectral radius of ``A_tilde`` is reported next to it."""
     At, Bt, Ct, Dt = extended_system(dc, estimator_input)
     dtype = At.dtype
-    N = dc.B_d.shape[1]
+    n, N = dc.B_d.shape
     meas = jnp.asarray(meas_std, dtype)
     Pw = jnp.diag(jnp.concatenate([meas ** 2, jnp.full(N, act_std, dtype) ** 2]))
-    Px, info = dlyap(At, Bt @ Pw @ Bt.T, return_info=True, iterations=iterations)
-    cov = Ct @ Px @ Ct.T + Dt @ Pw @ Dt.T
+    # (54a) in the coordinates (x, e = x - x_hat), congruent by T = [[I, 0], [I, -I]] = T^-1: there A_tilde is
+    # block upper triangular, [[A_d - B_d K_d, B_d K_d], [0, (I - K_f C_d) A_d]], so P_x_tilde takes three
+    # n-dimensional Stein solves (e, then the x-e block, then x) instead of one in 2n dimensions.
+    F11, F12, F22 = dc.A_d - dc.B_d @ dc.K_d, dc.B_d @ dc.K_d, dc.A_d - dc.K_f @ (dc.C_d @ dc.A_d)
+    Bx, Be = Bt[:n], Bt[:n] - Bt[n:]
+    Cx, Ce = Ct[:, :n] + Ct[:, n:], -Ct[:, n:]
+    Pee, i_ee = dlyap(F22, Be @ Pw @ Be.T, return_info=True, iterations=iterations)
+    Pxe, i_xe = dlyap(F11, F12 @ Pee @ F22.T + Bx @ Pw @ Be.T, B=F22, return_info=True, iterations=iterations)
+    cross = F11 @ Pxe @ F12.T
+    Pxx, i_xx = dlyap(F11, cross + cross.T + F12 @ Pee @ F12.T + Bx @ Pw @ Bx.T, return_info=True,
+                      iterations=iterations)
+    CPxe = Cx @ Pxe @ Ce.T
+    cov = Cx @ Pxx @ Cx.T + CPxe + CPxe.T + Ce @ Pee @ Ce.T + Dt @ Pw @ Dt.T
     std = jnp.sqrt(jnp.maximum(jnp.diag(cov), 0.0))
     working = active > 0
-    ok = dc.ok & info.converged & jnp.all(jnp.isfinite(std)) & jnp.all(jnp.where(working, std > 0, True))
+    converged = i_ee.converged & i_xe.converged & i_xx.converged
+    ok = dc.ok & converged & jnp.all(jnp.isfinite(std)) & jnp.all(jnp.where(working, std > 0, True))
     safe = jnp.where(ok & (std > 0), std, 1.0)
     lp_sat = log_ndtr(-(max_thrust - f_bar) / safe) / _LN10
     lp_neg = log_ndtr(-f_bar / safe) / _LN10

@@ -2,8 +2,10 @@
 
 Every solver here
 
-* is a fixed-count ``lax.fori_loop`` (no data-dependent ``while``): under ``jax.vmap`` a while loop runs
-  as long as its slowest lane, and a fixed count gives predictable compile-once, run-anywhere cost;
+* runs a fixed budget of doubling steps (derived below) and leaves early once every lane of the batch has
+  converged: a lane stops at the first step after which its doubled matrix is below ``eps (1 + ||M_0||)``
+  (so every further update would be below rounding, ``O(eps^2)`` relative) and is frozen there, so that a
+  lane's result does not depend on the other lanes of its batch, and a batch never runs more than the budget;
 * is written for a single system and vectorized over arbitrary leading batch axes with
   ``jnp.vectorize`` (inputs broadcast against each other like NumPy gufuncs);
 * follows the input dtype (float32 or float64);
@@ -30,8 +32,11 @@ equations, ``A`` itself for ``dlyap``, the Cayley-transformed closed loop for ``
   ``~n * eps32 ~ 1e-6``), so more steps would not buy accuracy.
 
 The count does not depend on the state dimension: the rate depends only on ``rho``; the size only
-changes the per-step cost (a handful of n x n products and one n x n LU). Once a lane has converged
-its updates underflow to exactly zero, so the surplus steps are harmless. ``iterations=`` overrides.
+changes the per-step cost (a handful of n x n products and one n x n LU). The count is a budget: a lane
+whose doubled matrix has reached ``eps (1 + ||M_0||)`` (one step after its update fell below ``eps``
+relative) stops there, and a batch stops with its slowest lane (``jax.vmap`` of a ``lax.while_loop``
+freezes the lanes that are done). A lane that never contracts (not stabilizable, or the budget too small)
+runs the whole budget and is reported as not converged. ``iterations=`` overrides the budget.
 """
 
 from __future__ import annotations
@@ -53,8 +58,8 @@ class SolveInfo(NamedTuple):
     converged:  True where the doubling iteration contracted (the relevant closed loop is stable),
                 the solution is finite and the relative residual is below tolerance.
     residual:   relative residual ``||F(X)||_F / (sum of the Frobenius norms of the terms of F)``.
-    iterations: first doubling step after which the relative update was below ~eps (the loop itself
-                always runs the fixed count).
+    iterations: first doubling step after which the relative update was below ~eps (the loop runs until
+                every lane of the batch is one step or so past that, or the budget is spent).
     """
 
     converged: Bool[Array, "*batch"]
@@ -68,7 +73,7 @@ class SolveInfo(NamedTuple):
 
 
 def default_iterations(dtype) -> int:
-    """Fixed doubling-step count for ``dtype`` (see the module docstring for the derivation)."""
+    """The doubling-step budget for ``dtype`` (see the module docstring for the derivation)."""
     return 30 if jnp.finfo(dtype).bits >= 64 else 24
 
 
@@ -116,28 +121,60 @@ def _inv(M):
 # ----------------------------------------------------------------------------------------------------
 
 
-def _smith(F, W, iters):
-    """Return ``sum_{j < 2**iters} F^j W F^jT`` and ``||F^(2**iters)||_F``; W need not be symmetric."""
+def _doubling(body, init, iters, size=None):
+    """Run ``body`` (one doubling step of a carry whose first entry is the doubled matrix ``M_k``) at most
+    ``iters`` times, stopping once ``size(carry) <= eps (1 + size(init))`` (see the module docstring;
+    ``size`` defaults to ``||M_k||_F``). Returns the final carry and the number of steps taken."""
+    size = size or (lambda c: _fro(c[0]))
+    thr = jnp.finfo(init[0].dtype).eps * (1.0 + lax.stop_gradient(size(init)))
 
-    def body(_, c):
-        Fk, Xk = c
-        return Fk @ Fk, Xk + Fk @ Xk @ Fk.T
+    def cond(c):
+        k, carry = c
+        return (k < iters) & (size(carry) > thr)
 
-    Fk, X = lax.fori_loop(0, iters, body, (F, W))
-    return X, _fro(Fk)
+    def step(c):
+        k, carry = c
+        return k + 1, body(k, carry)
+
+    k, carry = lax.while_loop(cond, step, (jnp.array(0, jnp.int32), init))
+    return carry, k
 
 
-def _stein_solve(F, W, iters):
-    """Solve ``X - F X F^T = W`` for X, linear in W, with the exact adjoint for reverse mode."""
+def _smith(F, W, iters, G=None):
+    """Return ``X = sum_{j < 2**k} F^j W G^jT`` (``G`` defaults to ``F``), the size of the doubled matrices
+    ``max(||F^(2**k)||_F, ||G^(2**k)||_F)`` and the ``k <= iters`` doubling steps :func:`_doubling` takes. W
+    need not be symmetric or square (F n x n, G m x m, W n x m); X is linear in W (the step count depends on
+    F and G only)."""
+    if G is None:
+        def body(_, c):
+            Fk, Xk = c
+            return Fk @ Fk, Xk + Fk @ Xk @ Fk.T
+
+        (Fk, X), k = _doubling(body, (F, W), iters)
+        return X, _fro(Fk), k
+
+    def pair(_, c):
+        Fk, Gk, Xk = c
+        return Fk @ Fk, Gk @ Gk, Xk + Fk @ Xk @ Gk.T
+
+    size = lambda c: jnp.maximum(_fro(c[0]), _fro(c[1]))  # noqa: E731
+    (Fk, Gk, X), k = _doubling(pair, (F, G, W), iters, size)
+    return X, size((Fk, Gk)), k
+
+
+def _stein_solve(F, W, iters, G=None):
+    """Solve ``X - F X G^T = W`` for X (``G`` defaults to ``F``), linear in W, with the exact adjoint for
+    reverse mode (the transposed operator is ``Y -> Y - F^T Y G``)."""
+    Gm = F if G is None else G
 
     def matvec(X):
-        return X - F @ X @ F.T
+        return X - F @ X @ Gm.T
 
     def solve(_, b):
-        return _smith(F, b, iters)[0]
+        return _smith(F, b, iters, G)[0]
 
     def transpose_solve(_, b):
-        return _smith(F.T, b, iters)[0]
+        return _smith(F.T, b, iters, None if G is None else G.T)[0]
 
     return lax.custom_linear_solve(matvec, W, solve, transpose_solve)
 
@@ -187,67 +224,58 @@ def _clyap_solve(Acl, W, iters, gamma=None):
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _dlyap_x(iters, A, Q):
-    X, fnorm = _smith(A, Q, iters)
-    return X, jnp.stack([fnorm, jnp.zeros((), A.dtype)])
+def _dlyap_x(iters, A, Q, B):
+    X, fnorm, k = _smith(A, Q, iters, B)
+    return X, jnp.stack([fnorm, k.astype(A.dtype)])
 
 
 @_dlyap_x.defjvp
 def _dlyap_x_jvp(iters, primals, tangents):
-    A, Q = primals
-    dA, dQ = tangents
-    X, aux = _dlyap_x(iters, A, Q)
-    W = dA @ X @ A.T + A @ X @ dA.T + dQ
-    dX = _stein_solve(A, W, iters)
+    A, Q, B = primals
+    dA, dQ, dB = tangents
+    X, aux = _dlyap_x(iters, A, Q, B)
+    if B is None:
+        W = dA @ X @ A.T + A @ X @ dA.T + dQ
+    else:
+        W = dA @ X @ B.T + A @ X @ dB.T + dQ
+    dX = _stein_solve(A, W, iters, B)
     return (X, aux), (dX, jnp.zeros_like(aux))
 
 
-def _dlyap_single(A, Q, iters):
-    n = A.shape[-1]
-    tol_a, tol_r = _tols(A.dtype, n)
-    X, aux = _dlyap_x(iters, A, Q)
-    AXA = A @ X @ A.T
-    res = _fro(AXA - X + Q) / (_fro(AXA) + _fro(X) + _fro(Q) + jnp.finfo(A.dtype).tiny)
+def _dlyap_single(A, Q, B, iters):
+    tol_a, tol_r = _tols(A.dtype, A.shape[-1])
+    X, aux = _dlyap_x(iters, A, Q, B)
+    AXB = A @ X @ (A if B is None else B).T
+    res = _fro(AXB - X + Q) / (_fro(AXB) + _fro(X) + _fro(Q) + jnp.finfo(A.dtype).tiny)
     res = lax.stop_gradient(res)
-    conv = jnp.all(jnp.isfinite(X)) & (lax.stop_gradient(aux[0]) <= tol_a * (1.0 + _fro(A))) & (res <= tol_r)
+    scale = 1.0 + (_fro(A) if B is None else jnp.maximum(_fro(A), _fro(B)))
+    conv = jnp.all(jnp.isfinite(X)) & (lax.stop_gradient(aux[0]) <= tol_a * scale) & (res <= tol_r)
     X = jnp.where(conv, X, jnp.nan)
-    it = _doubling_steps_needed(A, iters)
-    return X, conv, res, it
-
-
-def _doubling_steps_needed(F, iters):
-    """First k with ||F^(2^k)|| <= eps*(1+||F||) (cheap diagnostic, not differentiated)."""
-    F = lax.stop_gradient(F)
-    thr = jnp.finfo(F.dtype).eps * (1.0 + _fro(F))
-
-    def body(k, c):
-        Fk, first = c
-        Fk = Fk @ Fk
-        first = jnp.where((first < 0) & (_fro(Fk) <= thr), k + 1, first)
-        return Fk, first
-
-    _, first = lax.fori_loop(0, iters, body, (F, jnp.array(-1, jnp.int32)))
-    return jnp.where(first < 0, iters, first).astype(jnp.int32)
+    return X, conv, res, aux[1].astype(jnp.int32)
 
 
 def dlyap(
     A: Float[Array, "*batch n n"],
-    Q: Float[Array, "*batch n n"],
+    Q: Float[Array, "*batch n m"],
     *,
+    B: Float[Array, "*batch m m"] | None = None,
     return_info: bool = False,
     iterations: int | None = None,
 ):
-    """Solve the discrete Lyapunov (Stein) equation ``A X A^T - X + Q = 0`` (python-control's ``dlyap``).
+    """Solve the discrete Lyapunov (Stein) equation ``A X A^T - X + Q = 0`` (python-control's ``dlyap``), or
+    with ``B`` the Stein-Sylvester equation ``A X B^T - X + Q = 0``.
 
     Args:
       A: ``(*batch, n, n)``, must be Schur stable (spectral radius < 1).
-      Q: ``(*batch, n, n)``; need not be symmetric (X is symmetric iff Q is).
+      Q: ``(*batch, n, n)`` (with ``B``: ``(*batch, n, m)``); need not be symmetric (without ``B``, X is
+        symmetric iff Q is).
+      B: ``(*batch, m, m)``, Schur stable; default: the Lyapunov case ``B = A``.
       return_info: also return a :class:`SolveInfo`.
-      iterations: override the fixed doubling count (default :func:`default_iterations`).
+      iterations: override the doubling budget (default :func:`default_iterations`).
 
     Returns:
-      ``X`` of shape ``(*batch, n, n)`` (broadcast batch of A and Q), or ``(X, info)``. Where A is not
-      Schur stable (the series ``sum A^j Q A^jT`` does not converge) X is NaN and ``converged`` False;
+      ``X`` of the shape of ``Q`` (broadcast batch of A, Q and B), or ``(X, info)``. Where A (or B) is not
+      Schur stable (the series ``sum A^j Q B^jT`` does not converge) X is NaN and ``converged`` False;
       this solver does not handle the (rare, non-covariance) unstable-but-solvable case.
 
     Algorithm: Smith's doubling ``X <- X + A_k X A_k^T, A_k <- A_k^2``: after k steps X holds the first
@@ -255,14 +283,19 @@ def dlyap(
     no factorization, trivially batched. A Bartels-Stewart (Schur) method would be more accurate for A
     with eigenvalues very close to the unit circle, but needs a Schur decomposition (CPU-only in JAX,
     sequential, not batch-friendly). The equation is linear, so the tangent is another dlyap:
-    ``dX = dlyap(A, dA X A^T + A X dA^T + dQ)``.
+    ``dX = dlyap(A, dA X B^T + A X dB^T + dQ, B=B)``. With ``B`` each step costs three products
+    (``A_k^2``, ``B_k^2``, ``A_k X B_k^T``) of the two sizes.
     """
-    dtype = float_dtype(A, Q)
+    dtype = float_dtype(A, Q, B)
     A = jnp.asarray(A, dtype)
     Q = jnp.asarray(Q, dtype)
     iters = default_iterations(dtype) if iterations is None else int(iterations)
-    fn = jnp.vectorize(partial(_dlyap_single, iters=iters), signature="(n,n),(n,n)->(n,n),(),(),()")
-    X, conv, res, it = fn(A, Q)
+    if B is None:
+        fn = jnp.vectorize(lambda A, Q: _dlyap_single(A, Q, None, iters), signature="(n,n),(n,n)->(n,n),(),(),()")
+        X, conv, res, it = fn(A, Q)
+    else:
+        fn = jnp.vectorize(partial(_dlyap_single, iters=iters), signature="(n,n),(n,m),(m,m)->(n,m),(),(),()")
+        X, conv, res, it = fn(A, Q, jnp.asarray(B, dtype))
     if return_info:
         return X, SolveInfo(conv, res, it)
     return X
@@ -321,13 +354,38 @@ def _sda(A0, G0, H0, iters):
         first = jnp.where((first < 0) & small, k + 1, first)
         return A1, G1, H1, first
 
-    Ak, Gk, Hk, first = lax.fori_loop(0, iters, body, (A0, _sym(G0), _sym(H0), jnp.array(-1, jnp.int32)))
-    first = jnp.where(first < 0, iters, first)
+    (Ak, Gk, Hk, first), steps = _doubling(body, (A0, _sym(G0), _sym(H0), jnp.array(-1, jnp.int32)), iters)
+    first = jnp.where(first < 0, steps, first)
     return Hk, _fro(Ak), first
 
 
 def _aux(anorm, first, dtype):
     return jnp.stack([anorm.astype(dtype), first.astype(dtype)])
+
+
+def _refine_tol(dtype):
+    """The relative residual above which a doubling solution gets Newton corrections: ``64 eps`` (a
+    well-scaled SDA solution sits at a few eps and is left as it is)."""
+    return 64.0 * float(jnp.finfo(dtype).eps)
+
+
+def _refine(newton_step, residual, X, max_steps: int):
+    """At most ``max_steps`` Newton corrections ``X <- newton_step(X)`` while ``residual(X)`` (relative) is
+    above :func:`_refine_tol`. A ``lax.while_loop``: under ``jax.vmap`` a batch whose lanes all meet the
+    tolerance skips the corrections, and a lane that meets it is frozen."""
+    tol = _refine_tol(X.dtype)
+
+    def cond(c):
+        k, _, r = c
+        return (k < max_steps) & (r > tol)
+
+    def body(c):
+        k, X, _ = c
+        Xn = newton_step(X)
+        return k + 1, Xn, residual(Xn)
+
+    _, X, _ = lax.while_loop(cond, body, (jnp.array(0, jnp.int32), X, residual(X)))
+    return X
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -351,7 +409,8 @@ def _dare_reduce(A, B, Q, R, S):
 def _dare_x(iters, A, B, Q, R, S):
     At, G, H = _dare_reduce(A, B, Q, R, S)
     X, anorm, first = _sda(At, G, H, iters)
-    X = _dare_newton_step(A, B, Q, R, S, X, iters)
+    X = _refine(lambda X: _dare_newton_step(A, B, Q, R, S, X, iters),
+                lambda X: _dare_residual(A, B, Q, R, S, X)[0], X, 1)
     return X, _aux(anorm, first, A.dtype)
 
 
@@ -360,12 +419,13 @@ def _dare_newton_step(A, B, Q, R, S, X, iters):
 
     SDA is forward stable but not self-correcting; with badly scaled Q/R its relative residual can be
     ~1e-9 (float64). One Newton step on the original (not cross-term-reduced) equation, whose Stein
-    solve reuses Smith doubling, brings it back to ~eps (measured: 3e-8 -> 6e-14 relative error).
+    solve reuses Smith doubling, brings it back to ~eps (measured: 3e-8 -> 6e-14 relative error); it is
+    taken where the relative residual is above 64 eps (:func:`_refine`).
     """
     G = _dare_gain(A, B, R, S, X)
     Acl = A - B @ G
     Fx = A.T @ X @ A - X - (A.T @ X @ B + S) @ G + _sym(Q)
-    D, _ = _smith(Acl.T, _sym(Fx), iters)
+    D = _smith(Acl.T, _sym(Fx), iters)[0]
     Xn = _sym(X + D)
     return jnp.where(jnp.all(jnp.isfinite(Xn)), Xn, X)
 
@@ -373,6 +433,16 @@ def _dare_newton_step(A, B, Q, R, S, X, iters):
 def _dare_gain(A, B, R, S, X):
     Rt = _sym(R) + B.T @ X @ B
     return _solve(Rt, B.T @ X @ A + S.T)
+
+
+def _dare_residual(A, B, Q, R, S, X):
+    """The relative residual of the DARE at X (not differentiated) and the gain G of X."""
+    G = _dare_gain(A, B, R, S, X)
+    AXA = A.T @ X @ A
+    cross = (A.T @ X @ B + S) @ G
+    Fx = AXA - X - cross + _sym(Q)
+    res = _fro(Fx) / (_fro(AXA) + _fro(X) + _fro(cross) + _fro(Q) + jnp.finfo(A.dtype).tiny)
+    return lax.stop_gradient(res), G
 
 
 @_dare_x.defjvp
@@ -398,12 +468,7 @@ def _dare_single(A, B, Q, R, S, iters):
     n = A.shape[-1]
     tol_a, tol_r = _tols(A.dtype, n)
     X, aux = _dare_x(iters, A, B, Q, R, S)
-    G = _dare_gain(A, B, R, S, X)
-    AXA = A.T @ X @ A
-    cross = (A.T @ X @ B + S) @ G
-    Fx = AXA - X - cross + _sym(Q)
-    res = _fro(Fx) / (_fro(AXA) + _fro(X) + _fro(cross) + _fro(Q) + jnp.finfo(A.dtype).tiny)
-    res = lax.stop_gradient(res)
+    res, G = _dare_residual(A, B, Q, R, S, X)
     anorm = lax.stop_gradient(aux[0])
     conv = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(G)) & (anorm <= tol_a * (1.0 + _fro(A))) & (res <= tol_r)
     X = jnp.where(conv, X, jnp.nan)
@@ -433,7 +498,7 @@ def dare(
       A: ``(*batch, n, n)``; B: ``(*batch, n, m)``; Q: ``(*batch, n, n)``; R: ``(*batch, m, m)``, invertible;
       S: ``(*batch, n, m)`` cross weight, default 0. Only the symmetric parts of Q and R are used.
       return_info: also return a :class:`SolveInfo`.
-      iterations: override the fixed doubling count.
+      iterations: override the doubling budget.
 
     Returns:
       ``(X, L, G)`` (+ ``info``): X ``(*batch, n, n)`` the stabilizing solution, L ``(*batch, n)`` complex
@@ -513,7 +578,8 @@ def _care_x(iters, A, B, Q, R, S):
     X, anorm, first = _sda(A0, G0, H0, iters)
     X = c * X
     # The Cayley step (an inverse of M - g I) loses accuracy for badly scaled Q/R (measured relative error
-    # up to ~5e-6 before refinement); two Newton-Kleinman steps bring it back to ~1e-14.
+    # up to ~5e-6 before refinement, and its relative residual is no guide to that error); two Newton-Kleinman
+    # steps bring it back to ~1e-14.
     X = lax.fori_loop(0, _CARE_NEWTON_STEPS, lambda _, X: _care_newton_step(A, B, Q, R, S, X, iters, gamma), X)
     return X, jnp.stack([anorm, first.astype(A.dtype), gamma])
 
@@ -533,6 +599,16 @@ def _care_gain(B, R, S, X):
     return _solve(_sym(R), B.T @ X + S.T)
 
 
+def _care_residual(A, B, Q, R, S, X):
+    """The relative residual of the CARE at X (not differentiated) and the gain G of X."""
+    G = _care_gain(B, R, S, X)
+    AX = A.T @ X
+    cross = (X @ B + S) @ G
+    Fx = AX + AX.T - cross + _sym(Q)
+    res = _fro(Fx) / (2 * _fro(AX) + _fro(cross) + _fro(Q) + jnp.finfo(A.dtype).tiny)
+    return lax.stop_gradient(res), G
+
+
 @_care_x.defjvp
 def _care_x_jvp(iters, primals, tangents):
     A, B, Q, R, S = primals
@@ -550,12 +626,7 @@ def _care_single(A, B, Q, R, S, iters):
     n = A.shape[-1]
     tol_a, tol_r = _tols(A.dtype, n)
     X, aux = _care_x(iters, A, B, Q, R, S)
-    G = _care_gain(B, R, S, X)
-    AX = A.T @ X
-    cross = (X @ B + S) @ G
-    Fx = AX + AX.T - cross + _sym(Q)
-    res = _fro(Fx) / (2 * _fro(AX) + _fro(cross) + _fro(Q) + jnp.finfo(A.dtype).tiny)
-    res = lax.stop_gradient(res)
+    res, G = _care_residual(A, B, Q, R, S, X)
     anorm = lax.stop_gradient(aux[0])
     # A_K is the Cayley-transformed closed loop raised to 2**K (dimensionless): compare with 1.
     conv = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(G)) & (anorm <= tol_a) & (res <= tol_r)
@@ -583,7 +654,7 @@ def care(
       A: ``(*batch, n, n)``; B: ``(*batch, n, m)``; Q: ``(*batch, n, n)``; R: ``(*batch, m, m)``, invertible;
       S: ``(*batch, n, m)`` cross weight, default 0. Only the symmetric parts of Q and R are used.
       return_info: also return a :class:`SolveInfo`.
-      iterations: override the fixed doubling count.
+      iterations: override the doubling budget.
 
     Returns:
       ``(X, L, G)`` (+ ``info``): X ``(*batch, n, n)``, L ``(*batch, n)`` complex closed-loop eigenvalues

@@ -38,8 +38,12 @@ def keep_yaw_for(choice: str, omega) -> bool:
 
 
 def _noise_numbers(config):
+    """``(measurement (9,), actuator, extra rate noise)`` of a config's noise block (host numbers; zeros without
+    one)."""
     n = config.noise
-    return (jnp.asarray(np.asarray(n.measurement, np.float64)), float(n.actuator), float(n.extra_rate_process_noise))
+    if n is None:
+        return np.zeros(9), 0.0, 0.0
+    return np.asarray(n.measurement, np.float64), float(n.actuator), float(n.extra_rate_process_noise)
 
 
 def design_of(config, dtype=None):
@@ -143,10 +147,10 @@ def _design_rows(opts, member, estimator_input, configs, size) -> dict[str, np.n
         N = h.f.shape[1]
         rows.update(log10_p_sat=np.full(n, np.nan), log10_p_sat_lower=np.full(n, np.nan),
                     log10_p_leave_rotor=np.full((n, N), np.nan), std_u_rotor=np.full((n, N), np.nan))
-    noise = [_noise_numbers(c) if c.noise is not None else (np.zeros(9), 0.0, 0.0) for c in configs]
+    noise = [_noise_numbers(c) for c in configs]
     data = {"costs": _stack([c.control.costs() for c in configs]),
             "dt": np.array([1.0 / c.control.rate_hz for c in configs]),
-            "meas": np.stack([np.asarray(m, np.float64) for m, _, _ in noise]),
+            "meas": np.stack([m for m, _, _ in noise]),
             "act": np.array([a for _, a, _ in noise]), "extra": np.array([e for _, _, e in noise])}
     for keep_yaw in (False, True):
         idx = np.flatnonzero(keep == keep_yaw)

@@ -464,6 +464,53 @@ def test_grad_dlyap_fd_and_jacfwd():
         assert abs(g[k][idx] - fd) <= 1e-6 * max(abs(fd), 1e-6), (k, idx, g[k][idx], fd)
 
 
+def test_dlyap_stein_sylvester_form():
+    """``dlyap(A, Q, B=B)`` solves A X B^T - X + Q = 0 (A 4 x 4, B 3 x 3, Q 4 x 3) as the Kronecker system
+    (I - B (x) A) vec X = vec Q does (numpy), and its jacfwd equals its grad (the implicit tangent)."""
+    rng = np.random.default_rng(21)
+    A = rng.standard_normal((4, 4))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    B = rng.standard_normal((3, 3))
+    B *= 0.97 / max(abs(np.linalg.eigvals(B)))
+    Q = rng.standard_normal((4, 3))
+    vec = np.linalg.solve(np.eye(12) - np.kron(B, A), Q.reshape(-1, order="F"))
+    X, info = jax.jit(lambda A, Q, B: dlyap(A, Q, B=B, return_info=True))(A, Q, B)
+    assert bool(info.converged)
+    np.testing.assert_allclose(X, vec.reshape((4, 3), order="F"), rtol=1e-12, atol=1e-14)
+    W = rng.standard_normal((4, 3))
+    f = lambda A, Q, B: jnp.sum(dlyap(A, Q, B=B) * W)  # noqa: E731
+    g = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(A, Q, B)
+    jf = jax.jit(jax.jacfwd(f, argnums=(0, 1, 2)))(A, Q, B)
+    for a, b in zip(jf, g):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    # d/dB_ij of the Kronecker solution by central differences (the solve is exact to rounding)
+    h = 1e-6
+    for idx in [(0, 0), (1, 2), (2, 1)]:
+        vals = []
+        for step in (h, -h):
+            Bp = B.copy()
+            Bp[idx] += step
+            Xp = np.linalg.solve(np.eye(12) - np.kron(Bp, A), Q.reshape(-1, order="F")).reshape((4, 3), order="F")
+            vals.append(np.sum(Xp * W))
+        fd = (vals[0] - vals[1]) / (2 * h)
+        assert abs(g[2][idx] - fd) <= 1e-7 * max(1.0, abs(fd)), (idx, g[2][idx], fd)
+
+
+def test_doubling_lane_is_frozen_at_its_own_step_count():
+    """A batch runs until its slowest lane has converged; a fast lane stops at its own step count and gives
+    what it gives alone (rho = 0.5 needs about 6 doubling steps, rho = 0.9999 about 19)."""
+    rng = np.random.default_rng(22)
+    A = np.stack([np.diag([0.5, 0.4, -0.3]), np.diag([0.9999, 0.2, 0.1])]) + 1e-3 * rng.standard_normal((2, 3, 3))
+    Q = np.eye(3)
+    solve = jax.jit(lambda A, Q: dlyap(A, Q, return_info=True))
+    Xb, ib = solve(A, Q)
+    Xf, i_f = solve(A[0], Q)
+    assert int(ib.iterations[0]) == int(i_f.iterations) < int(ib.iterations[1]) <= 30
+    np.testing.assert_allclose(Xb[0], Xf, rtol=1e-14, atol=0)
+    for k in range(2):
+        np.testing.assert_allclose(Xb[k], sl.solve_discrete_lyapunov(A[k], Q), rtol=1e-9)
+
+
 def test_jacfwd_dare_matches_grad():
     sys_ = _fd_systems("d")[0]
     A, B, Q, R, S = (jnp.asarray(x) for x in sys_)
