@@ -145,20 +145,19 @@ class VehicleConfig(Block):
 
     def host_params(self) -> MulticopterParams:
         """:meth:`params` as float64 NumPy arrays (cheap to build and stack for many configs)."""
-        rot = self.rotors
-        col = lambda key: np.array([getattr(r, key) for r in rot], np.float64)  # noqa: E731
-        n = np.array([r.thrust_direction_B for r in rot], np.float64)
-        active = np.ones(len(rot))
+        # one table of the rotors' numbers (a row per rotor: position, direction, handedness, the five scalars)
+        t = np.array([[*r.propeller_position_B, *r.thrust_direction_B, 1.0 if r.handedness == "left" else -1.0,
+                       r.thrust_coefficient, r.torque_to_thrust, r.propeller_inertia, r.motor_time_constant,
+                       r.max_thrust] for r in self.rotors], np.float64)
+        n = t[:, 3:6]
+        active = np.ones(len(t))
         active[list(self.failed)] = 0.0
         a = lambda x: np.asarray(x, np.float64)  # noqa: E731
         leaves: dict[str, Any] = dict(  # NumPy leaves in the JAX-typed tuple (params() converts them)
             mass=a(self.mass), inertia_B=a(self.inertia_B), drag_B=a(self.drag_coefficients_B), gravity=a(self.gravity),
-            r_P_B=a(np.array([r.propeller_position_B for r in rot]) - np.asarray(self.com_offset_B)),
-            n_P_B=a(n / np.linalg.norm(n, axis=1, keepdims=True)),
-            handedness=a([1.0 if r.handedness == "left" else -1.0 for r in rot]),
-            thrust_coefficient=col("thrust_coefficient"), torque_to_thrust=col("torque_to_thrust"),
-            propeller_inertia=col("propeller_inertia"), motor_time_constant=col("motor_time_constant"),
-            max_thrust=col("max_thrust"), active=active)
+            r_P_B=t[:, 0:3] - a(self.com_offset_B), n_P_B=n / np.sqrt(np.sum(n * n, axis=1, keepdims=True)),
+            handedness=t[:, 6], thrust_coefficient=t[:, 7], torque_to_thrust=t[:, 8], propeller_inertia=t[:, 9],
+            motor_time_constant=t[:, 10], max_thrust=t[:, 11], active=active)
         return MulticopterParams(**leaves)
 
 
