@@ -25,6 +25,13 @@ The equations are written once in struct-of-arrays form (:func:`inertial_derivat
 lanes, 3-vectors as lists): the engine evaluates them on one vmapped lane (:func:`inertial_dynamics`, the array
 form), the fused kernel (:mod:`mcdesign.monospinner.fused`) on a block of lanes, and the C/L-frame model of the
 linearization through :func:`angular_acceleration_B`.
+
+Euler's equation (2) of any rotor count is :func:`euler_torque` (its right-hand side ``I_B omega_dot``) and
+:func:`euler_acceleration` (solved for ``omega_dot``), given the rotors' summed terms (:class:`RotorSums`). The
+Monospinner's one left-handed rotor (``sigma = +1``) gives them :func:`rotor_terms`; the multicopter
+(:mod:`mcdesign.multicopter.dynamics`) its N-rotor sums. The hover torque balance (12) of both models is
+:func:`euler_torque` at ``omega_dot = 0`` (:func:`mcdesign.monospinner.hover.hover_residual`,
+:func:`mcdesign.multicopter.hover.torque_balance`).
 """
 
 from __future__ import annotations
@@ -48,8 +55,9 @@ from ..rotations import (
 from .vehicle import VehicleParams
 
 __all__ = ["ModelOptions", "DEFAULT_OPTIONS", "BodyTerms", "body_terms", "unstack_terms", "cross", "sym_matvec",
-           "quat_rotation", "symmetric_entries", "unstack", "tiny", "drag_terms", "angular_acceleration",
-           "inertial_derivative", "drag_torque", "gravity_E", "cl_kinematics", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
+           "quat_rotation", "symmetric_entries", "unstack", "tiny", "drag_terms", "RotorSums", "euler_torque",
+           "euler_acceleration", "rotor_terms", "angular_acceleration", "inertial_derivative", "drag_torque",
+           "gravity_E", "cl_kinematics", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
            "cl_dynamics_thrust_input", "cl_to_inertial", "inertial_to_cl", "propeller_speed", "thrust_from_speed"]
 
 
@@ -150,24 +158,72 @@ def drag_terms(drag, w, opts: ModelOptions, eps: float) -> list:
     return [drag[i] * w[i] * jnp.abs(w[i]) for i in range(3)]
 
 
-def angular_acceleration(b: BodyTerms, w, f, f_dot, opts: ModelOptions, eps: float) -> list:
-    """The Euler equation (2) solved for ``omega_dot_BE^B`` (struct-of-arrays): thrust moment, propeller
-    torque (6), drag (7), gyroscopic term of the total angular momentum ``I_B w + I_P w_PE`` and, with
-    ``opts.spinup_torque``, the spin-up reaction. The spin rate is ``(f / kappa_f)^(1/2) = kappa_f f /
-    (kappa_f sqrt(kappa_f f))`` and the spin-up factor ``1 / (2 sqrt(kappa_f f))``: one reciprocal square root."""
+class RotorSums(NamedTuple):
+    """The rotors' terms of Euler's equation (2), summed over the rotors ``i`` (struct of arrays: 3-lists of
+    scalars or lane vectors, in B). ``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] is rotor ``i``'s spin relative to the
+    air along its thrust-producing sense and ``sigma_i`` its handedness (+1 left-handed, eq. (3)).
+
+    ``spin_momentum`` enters (2) with the sign of the propellers' spin: their axial angular momentum
+    ``sum_i I_P,i n_i (n_i . omega_PiE)`` is ``-spin_momentum`` (``n_i . omega_PiE = -sigma_i w_i``, the sign
+    convention of this module), so that one left-handed rotor's terms carry no negation."""
+
+    moment: list  # sum_i (r_i x n_i f_i + sigma_i kappa_i f_i n_i): thrust moments and reaction torques (6) [N m]
+    spin_momentum: list  # L = sum_i sigma_i I_P,i w_i n_i [kg m^2/s]; the angular momentum is I_B omega - L
+    spin_momentum_rate: list | None  # dL/dt = sum_i sigma_i I_P,i w_i_dot n_i, the spin-up reaction [N m]; None: 0
+
+
+def euler_torque(inertia, drag, w, rotors: RotorSums, opts: ModelOptions, eps: float) -> list:
+    """The right-hand side of Euler's equation (2) in B, ``I_B omega_dot`` [N m] (struct of arrays):
+
+        I_B omega_dot = moment - tau_drag - omega x (I_B omega - L) + dL/dt,
+
+    ``inertia`` the inertia that turns with the body as ``(xx, yy, zz, xy, xz, yz)`` [kg m^2], ``drag`` the
+    diagonal of ``K_d`` (7) [N m s^2], ``w`` ``omega_BE^B`` [rad/s], ``rotors`` the summed rotor terms
+    (:class:`RotorSums`), ``tau_drag`` the airframe drag (7)-(8) with the sign reversed (:func:`drag_terms`,
+    ``eps`` keeps ``|omega|`` differentiable at 0). At ``omega_dot = 0`` and ``dL/dt = 0`` it is the hover torque
+    balance (12)."""
+    L = rotors.spin_momentum
+    Iw = sym_matvec(inertia, w)
+    h = [Iw[i] - L[i] for i in range(3)]
+    wxh = cross(w, h)
+    d = drag_terms(drag, w, opts, eps)
+    rhs = [rotors.moment[i] - d[i] - wxh[i] for i in range(3)]
+    if rotors.spin_momentum_rate is not None:
+        rhs = [rhs[i] + rotors.spin_momentum_rate[i] for i in range(3)]
+    return rhs
+
+
+def euler_acceleration(inertia, inertia_inv, drag, w, rotors: RotorSums, opts: ModelOptions, eps: float) -> list:
+    """Euler's equation (2) solved for ``omega_dot_BE^B`` [rad/s^2] (struct of arrays): ``inertia_inv``
+    (``(xx, yy, zz, xy, xz, yz)`` of the inverse of ``inertia`` [1/(kg m^2)]) times :func:`euler_torque`; a
+    product with the inverse, not a solve, so that it stays elementwise arithmetic in the fused kernel."""
+    return sym_matvec(inertia_inv, euler_torque(inertia, drag, w, rotors, opts, eps))
+
+
+def rotor_terms(b: BodyTerms, f, f_dot, eps: float) -> RotorSums:
+    """The :class:`RotorSums` of the Monospinner's one left-handed rotor (``sigma = +1``) at thrust ``f`` [N]
+    with rate ``f_dot`` [N/s] (None: no spin-up term): ``r_P x n_P f + kappa f n_P``, ``I_P w n_P`` and
+    ``I_P w_dot n_P`` with ``w = (f / kappa_f)^(1/2) = kappa_f f / (kappa_f sqrt(kappa_f f))`` and ``w_dot =
+    f_dot / (2 sqrt(kappa_f f))``: one reciprocal square root (``eps`` bounds ``kappa_f f`` below)."""
     n = b.thrust_direction
     kff = jnp.maximum(b.thrust_coefficient * f, eps)
     ir = jax.lax.rsqrt(kff)
     spin = kff * ir * b.inv_thrust_coefficient
-    Iw = sym_matvec(b.inertia, w)
-    h = [Iw[i] - b.propeller_inertia * spin * n[i] for i in range(3)]
-    wxh = cross(w, h)
-    drag = drag_terms(b.drag, w, opts, eps)
-    rhs = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) - drag[i] - wxh[i] for i in range(3)]
-    if opts.spinup_torque:
+    moment = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) for i in range(3)]
+    L = [b.propeller_inertia * spin * n[i] for i in range(3)]
+    rate = None
+    if f_dot is not None:
         spinup = b.propeller_inertia * f_dot * (0.5 * ir)
-        rhs = [rhs[i] + n[i] * spinup for i in range(3)]
-    return sym_matvec(b.inertia_inv, rhs)
+        rate = [n[i] * spinup for i in range(3)]
+    return RotorSums(moment, L, rate)
+
+
+def angular_acceleration(b: BodyTerms, w, f, f_dot, opts: ModelOptions, eps: float) -> list:
+    """The Monospinner's Euler equation (2) solved for ``omega_dot_BE^B`` [rad/s^2] (struct of arrays):
+    :func:`euler_acceleration` of its one rotor (:func:`rotor_terms`), the spin-up reaction included with
+    ``opts.spinup_torque``."""
+    rotors = rotor_terms(b, f, f_dot if opts.spinup_torque else None, eps)
+    return euler_acceleration(b.inertia, b.inertia_inv, b.drag, w, rotors, opts, eps)
 
 
 def inertial_derivative(b: BodyTerms, x: list, f_com, opts: ModelOptions, eps: float) -> list:
