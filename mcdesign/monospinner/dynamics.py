@@ -56,8 +56,8 @@ from .vehicle import VehicleParams
 
 __all__ = ["ModelOptions", "DEFAULT_OPTIONS", "BodyTerms", "body_terms", "unstack_terms", "cross", "sym_matvec",
            "quat_rotation", "symmetric_entries", "unstack", "tiny", "drag_terms", "RotorSums", "euler_torque",
-           "euler_acceleration", "rotor_terms", "angular_acceleration", "inertial_derivative", "drag_torque",
-           "gravity_E", "cl_kinematics", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
+           "euler_acceleration", "spin_of_thrust", "rotor_terms", "angular_acceleration", "inertial_derivative",
+           "drag_torque", "gravity_E", "cl_kinematics", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
            "cl_dynamics_thrust_input", "cl_to_inertial", "inertial_to_cl", "propeller_speed", "thrust_from_speed"]
 
 
@@ -200,15 +200,23 @@ def euler_acceleration(inertia, inertia_inv, drag, w, rotors: RotorSums, opts: M
     return sym_matvec(inertia_inv, euler_torque(inertia, drag, w, rotors, opts, eps))
 
 
+def spin_of_thrust(thrust_coefficient, inv_thrust_coefficient, f, eps: float):
+    """(5) inverted on the thrust-producing branch, elementwise: ``(w, 1 / sqrt(kappa_f f))`` with the spin
+    ``w = (f / kappa_f)^(1/2) = kappa_f f / (kappa_f sqrt(kappa_f f))`` [rad/s] (one reciprocal square root; the
+    spin-up rate is ``w_dot = f_dot / (2 sqrt(kappa_f f))``). ``thrust_coefficient`` ``kappa_f`` [N s^2],
+    ``inv_thrust_coefficient`` its reciprocal, ``f`` [N]; ``eps`` bounds ``kappa_f f`` below, so ``f <= 0`` gives
+    ``w = sqrt(eps) / kappa_f`` with derivative 0."""
+    kff = jnp.maximum(thrust_coefficient * f, eps)
+    ir = jax.lax.rsqrt(kff)
+    return kff * ir * inv_thrust_coefficient, ir
+
+
 def rotor_terms(b: BodyTerms, f, f_dot, eps: float) -> RotorSums:
     """The :class:`RotorSums` of the Monospinner's one left-handed rotor (``sigma = +1``) at thrust ``f`` [N]
     with rate ``f_dot`` [N/s] (None: no spin-up term): ``r_P x n_P f + kappa f n_P``, ``I_P w n_P`` and
-    ``I_P w_dot n_P`` with ``w = (f / kappa_f)^(1/2) = kappa_f f / (kappa_f sqrt(kappa_f f))`` and ``w_dot =
-    f_dot / (2 sqrt(kappa_f f))``: one reciprocal square root (``eps`` bounds ``kappa_f f`` below)."""
+    ``I_P w_dot n_P`` (:func:`spin_of_thrust`; ``eps`` bounds ``kappa_f f`` below)."""
     n = b.thrust_direction
-    kff = jnp.maximum(b.thrust_coefficient * f, eps)
-    ir = jax.lax.rsqrt(kff)
-    spin = kff * ir * b.inv_thrust_coefficient
+    spin, ir = spin_of_thrust(b.thrust_coefficient, b.inv_thrust_coefficient, f, eps)
     moment = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) for i in range(3)]
     L = [b.propeller_inertia * spin * n[i] for i in range(3)]
     rate = None

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .dynamics import DEFAULT_OPTIONS, ModelOptions, drag_torque
+from .dynamics import DEFAULT_OPTIONS, ModelOptions, body_terms, euler_torque, rotor_terms, tiny, unstack, unstack_terms
 from .vehicle import VehicleParams
 
 __all__ = ["HoverSolution", "Equilibrium", "hover_residual", "planar_initial_guess", "solve_hover",
@@ -71,14 +71,17 @@ def _thrust(p: VehicleParams, w):
 
 
 def hover_residual(w, p: VehicleParams, opts: ModelOptions = DEFAULT_OPTIONS):
-    """(12) with (11) substituted, divided by the torque scale ``m g (|r_P| + kappa)`` (dimensionless)."""
+    """(12) with (11) substituted at the body rate ``w`` [rad/s] in B: ``omega x h - r_P x n_P f - kappa f n_P -
+    tau_d``, divided by the torque scale ``m g (|r_P| + kappa)`` (dimensionless). It is the right-hand side of
+    Euler's equation (2) at ``omega_dot = 0`` with the sign reversed (:func:`mcdesign.monospinner.dynamics.euler_torque`
+    of the rotor's :func:`~mcdesign.monospinner.dynamics.rotor_terms`), the equation of the multicopter's
+    :func:`mcdesign.multicopter.hover.torque_balance`."""
     f = _thrust(p, w)
-    n = p.n_P_B
-    spin = jnp.sqrt(jnp.maximum(f, 0.0) / p.thrust_coefficient)
-    h = p.inertia_B @ w - p.propeller_inertia * spin * n
-    torque = jnp.cross(p.r_P_B, n) * f + n * (p.torque_to_thrust * f) + drag_torque(p, w, opts)
+    eps = tiny(w.dtype)
+    b = unstack_terms(body_terms(p))
+    rhs = euler_torque(b.inertia, b.drag, unstack(w), rotor_terms(b, f, None, eps), opts, eps)
     scale = p.mass * p.gravity * (jnp.linalg.norm(p.r_P_B) + p.torque_to_thrust)
-    return (jnp.cross(w, h) - torque) / scale
+    return -jnp.stack(rhs) / scale
 
 
 def planar_initial_guess(p: VehicleParams):

@@ -18,8 +18,14 @@ Euler's equation (2) summed over the rotors, with ``h = I_eff omega + sum_active
     I_eff omega_dot = sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i) + tau_d - omega x h
                       + sum_active sigma_i I_P,i n_i w_i_dot,
 
-the last (spin-up) term with ``w_i_dot = f_i_dot / (2 sqrt(kappa_f,i f_i))`` (option ``spinup_torque``). With one
-left-handed rotor every expression is the Monospinner's.
+the last (spin-up) term with ``w_i_dot = f_i_dot / (2 sqrt(kappa_f,i f_i))`` (option ``spinup_torque``). The
+equation itself is the Monospinner's :func:`mcdesign.monospinner.dynamics.euler_acceleration` (and
+:func:`~mcdesign.monospinner.dynamics.euler_torque`, its right-hand side): this module forms the N-rotor sums
+(:func:`rotor_sums`) and hands them over. The sums are written so that one working left-handed rotor gives the bits
+of the Monospinner's :func:`~mcdesign.monospinner.dynamics.rotor_terms` (the same spin formula,
+:func:`~mcdesign.monospinner.dynamics.spin_of_thrust`, and the same order of the products), so
+:func:`angular_acceleration_B` of :func:`mcdesign.multicopter.vehicle.from_monospinner` is the Monospinner's
+:func:`mcdesign.monospinner.dynamics.angular_acceleration_B` exactly.
 
 State layouts (flat vectors), ``N`` rotors:
 
@@ -32,31 +38,47 @@ State layouts (flat vectors), ``N`` rotors:
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..monospinner.dynamics import (
     DEFAULT_OPTIONS,
     ModelOptions,
+    RotorSums,
     cl_kinematics,
     cl_to_inertial,
-    drag_torque,
+    euler_acceleration,
     gravity_E,
     inertial_to_cl,
+    spin_of_thrust,
+    symmetric_entries,
+    tiny,
+    unstack,
 )
-from ..rotations import quat_derivative, quat_to_rotmat
+from ..rotations import inv3, quat_derivative, quat_to_rotmat
 from .vehicle import MulticopterParams, effective_inertia
 
-__all__ = ["ModelOptions", "DEFAULT_OPTIONS", "rotor_spin", "thrust_force_B", "rotor_torque_B", "angular_momentum_B",
+__all__ = ["ModelOptions", "DEFAULT_OPTIONS", "rotor_spin", "thrust_force_B", "rotor_torque_B", "rotor_sums",
            "angular_acceleration_B", "inertial_dynamics", "cl_dynamics_thrust_input", "cl_to_inertial",
            "inertial_to_cl", "propeller_speed", "gravity_E"]
 
 
-def rotor_spin(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, " N"]:
-    """``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] of the working rotors, 0 for failed ones (and for ``f_i <= 0``, where
-    the derivative is 0 rather than infinite)."""
+def _spin(p: MulticopterParams, f: Float[Array, " N"]):
+    """``(w, 1 / sqrt(kappa_f f))`` per rotor: :func:`mcdesign.monospinner.dynamics.spin_of_thrust` where
+    ``f_i > 0`` (the same bits), ``w_i = 0`` and ``1 / sqrt(tiny)`` where ``f_i <= 0`` (there with derivative 0: the
+    thrusts of failed rotors and of rotors at their lower bound are differentiated by the hover's Newton method),
+    ``w_i = 0`` for the failed rotors."""
+    eps = tiny(f.dtype)
     pos = f > 0
-    return p.active * jnp.where(pos, jnp.sqrt(jnp.where(pos, f, 1.0) / p.thrust_coefficient), 0.0)
+    w, ir = spin_of_thrust(p.thrust_coefficient, 1.0 / p.thrust_coefficient, jnp.where(pos, f, 1.0), eps)
+    return p.active * jnp.where(pos, w, 0.0), jnp.where(pos, ir, jax.lax.rsqrt(jnp.asarray(eps, f.dtype)))
+
+
+def rotor_spin(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, " N"]:
+    """``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] of the working rotors, 0 for failed ones and for ``f_i <= 0`` (where
+    the derivative is 0 rather than infinite); :func:`mcdesign.monospinner.dynamics.spin_of_thrust`."""
+    return _spin(p, f)[0]
 
 
 def propeller_speed(p: MulticopterParams, f: Float[Array, " N"], omega_B: Float[Array, "3"]) -> Float[Array, " N"]:
@@ -77,25 +99,32 @@ def rotor_torque_B(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, 
     return fa @ jnp.cross(p.r_P_B, p.n_P_B) + (fa * p.handedness * p.torque_to_thrust) @ p.n_P_B
 
 
-def angular_momentum_B(p: MulticopterParams, omega_B: Float[Array, "3"], f: Float[Array, " N"]) -> Float[Array, "3"]:
-    """``I_B omega + sum_i I_P,i n_i (n_i . omega_PiE)`` [kg m^2/s] in B (the bracket of (2))."""
-    prop = -(p.handedness * p.propeller_inertia * rotor_spin(p, f)) @ p.n_P_B
-    return effective_inertia(p) @ omega_B + prop
+def rotor_sums(p: MulticopterParams, f: Float[Array, " N"], f_dot: Float[Array, " N"] | None = None) -> RotorSums:
+    """The rotors' terms of (2) summed over the working rotors at the thrusts ``f`` [N] and, unless None, their
+    rates ``f_dot`` [N/s] (:class:`mcdesign.monospinner.dynamics.RotorSums`, 3-lists of scalars in B):
+    :func:`rotor_torque_B`, ``L = sum_active sigma_i I_P,i w_i n_i`` [kg m^2/s] and ``dL/dt = sum_active sigma_i
+    I_P,i w_i_dot n_i`` [N m] with ``w_i_dot = f_i_dot / (2 sqrt(kappa_f,i f_i))``."""
+    w, ir = _spin(p, f)
+    sigma_I = p.handedness * p.propeller_inertia
+    rate = None
+    if f_dot is not None:
+        rate = unstack(((p.active * sigma_I) * f_dot * (0.5 * ir)) @ p.n_P_B)
+    return RotorSums(unstack(rotor_torque_B(p, f)), unstack((sigma_I * w) @ p.n_P_B), rate)
 
 
 def angular_acceleration_B(p: MulticopterParams, omega_B, f, f_dot=None, opts: ModelOptions = DEFAULT_OPTIONS,
                            inertia_inv=None):
     """Solve (2) for ``omega_dot_BE^B`` [rad/s^2] given the thrusts ``f`` (N,) and, with ``opts.spinup_torque``,
-    their rates ``f_dot`` (N,). ``inertia_inv`` (optional, ``I_eff^-1``) replaces the solve by a product."""
-    h = angular_momentum_B(p, omega_B, f)
-    rhs = rotor_torque_B(p, f) + drag_torque(p, omega_B, opts) - jnp.cross(omega_B, h)
-    if opts.spinup_torque and f_dot is not None:
-        safe = jnp.sqrt(jnp.maximum(p.thrust_coefficient * f, jnp.finfo(omega_B.dtype).tiny))
-        w_dot = p.active * f_dot / (2.0 * safe)
-        rhs = rhs + (p.handedness * p.propeller_inertia * w_dot) @ p.n_P_B
-    if inertia_inv is not None:
-        return inertia_inv @ rhs
-    return jnp.linalg.solve(effective_inertia(p), rhs)
+    their rates ``f_dot`` (N,): :func:`mcdesign.monospinner.dynamics.euler_acceleration` of :func:`rotor_sums`
+    with the inertia :func:`mcdesign.multicopter.vehicle.effective_inertia`. ``inertia_inv`` (optional, ``I_eff^-1``
+    [1/(kg m^2)]) is the inverse the plant holds; without it the inverse is formed by
+    :func:`mcdesign.rotations.inv3`."""
+    inertia = effective_inertia(p)
+    inertia_inv = inv3(inertia) if inertia_inv is None else inertia_inv
+    rotors = rotor_sums(p, f, f_dot if opts.spinup_torque else None)
+    w_dot = euler_acceleration(unstack(symmetric_entries(inertia)), unstack(symmetric_entries(inertia_inv)),
+                               unstack(p.drag_B), unstack(omega_B), rotors, opts, tiny(omega_B.dtype))
+    return jnp.stack(w_dot)
 
 
 def inertial_dynamics(p: MulticopterParams, x: Float[Array, " S"], f_com: Float[Array, " N"],

@@ -8,7 +8,10 @@ degrees of freedom), ``omega`` and the N thrusts; the equations are
 
 * the vertical force balance (10): ``sum_active f_i n_i . n_a = m g``;
 * the torque balance (12): ``omega_bar x h(omega_bar, f) = sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i)
-  + tau_d(omega_bar)`` with the angular momentum ``h`` of :func:`mcdesign.multicopter.dynamics.angular_momentum_B`.
+  + tau_d(omega_bar)``, the right-hand side of Euler's equation (2) at ``omega_dot = 0``
+  (:func:`torque_balance`: :func:`mcdesign.monospinner.dynamics.euler_torque` of the rotor sums
+  :func:`mcdesign.multicopter.dynamics.rotor_sums`, the equation of the Monospinner's
+  :func:`mcdesign.monospinner.hover.hover_residual`).
 
 With N_active working rotors the solutions form an (N_active - 1)-dimensional family. The member is chosen
 
@@ -46,19 +49,19 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ..monospinner.dynamics import drag_torque
+from ..monospinner.dynamics import RotorSums, euler_torque, symmetric_entries, tiny, unstack
 from .dynamics import (
     DEFAULT_OPTIONS,
     ModelOptions,
-    angular_momentum_B,
     propeller_speed,
+    rotor_sums,
     rotor_torque_B,
     thrust_force_B,
 )
 from .vehicle import MulticopterParams, effective_inertia, n_rotors
 
-__all__ = ["HoverSolution", "Equilibrium", "HOVER_REASONS", "hover_equations", "solve_hover", "c_frame",
-           "equilibrium"]
+__all__ = ["HoverSolution", "Equilibrium", "HOVER_REASONS", "torque_balance", "hover_equations", "solve_hover",
+           "c_frame", "equilibrium"]
 
 HOVER_REASONS = {
     0: "",
@@ -106,13 +109,28 @@ def _torque_scale(p):
     return _weight(p) * (jnp.max(jnp.linalg.norm(p.r_P_B, axis=-1)) + jnp.max(p.torque_to_thrust))
 
 
+def _hover_torque(p, w, rotors: RotorSums, opts):
+    """``-I_eff omega_dot`` [N m] at the body rate ``w`` [rad/s] and no spin-up: ``omega x h - torques``, minus the
+    right-hand side of (2) (:func:`mcdesign.monospinner.dynamics.euler_torque`)."""
+    rhs = euler_torque(unstack(symmetric_entries(effective_inertia(p))), unstack(p.drag_B), unstack(w), rotors, opts,
+                       tiny(w.dtype))
+    return -jnp.stack(rhs)
+
+
+def torque_balance(p: MulticopterParams, omega_B, f, opts: ModelOptions = DEFAULT_OPTIONS) -> Float[Array, "3"]:
+    """The torque balance (12) at the body rate ``omega_B`` [rad/s] and the thrusts ``f`` [N], ``omega x h -
+    sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i) - tau_d``, over ``m g (max |r_i| + max kappa_i)``
+    (dimensionless): the right-hand side of Euler's equation (2) at ``omega_dot = 0`` with the sign reversed. For
+    one left-handed rotor at the thrust (11) it is the Monospinner's :func:`mcdesign.monospinner.hover.hover_residual`
+    exactly."""
+    return _hover_torque(p, omega_B, rotor_sums(p, f), opts) / _torque_scale(p)
+
+
 def hover_equations(p: MulticopterParams, n_a, omega, f, opts: ModelOptions = DEFAULT_OPTIONS) -> Float[Array, "4"]:
-    """The vertical force balance (10) over ``m g`` and the torque balance (12) over ``m g (max |r_i| + max
-    kappa_i)``: zero at a relaxed hover (dimensionless)."""
-    w = omega * n_a
+    """The vertical force balance (10) over ``m g`` and the torque balance (12) (:func:`torque_balance`) at
+    ``omega_bar = omega n_a``: zero at a relaxed hover (dimensionless)."""
     force = thrust_force_B(p, f) @ n_a / _weight(p) - 1.0
-    torque = jnp.cross(w, angular_momentum_B(p, w, f)) - rotor_torque_B(p, f) - drag_torque(p, w, opts)
-    return jnp.concatenate([force[None], torque / _torque_scale(p)])
+    return jnp.concatenate([force[None], torque_balance(p, omega * n_a, f, opts)])
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -216,7 +234,8 @@ def _initial_thrusts(p, c, omega, opts):
     N = n_rotors(p)
     eye = jnp.eye(N, dtype=c.dtype)
     w = omega * c
-    rhs_t = jnp.cross(w, effective_inertia(p) @ w) - drag_torque(p, w, opts)
+    zero = [jnp.zeros((), c.dtype)] * 3
+    rhs_t = _hover_torque(p, w, RotorSums(zero, zero, None), opts)
     cols = jax.vmap(lambda e: jnp.concatenate([(thrust_force_B(p, e) @ c)[None] / _weight(p),
                                                rotor_torque_B(p, e) / _torque_scale(p)]))(eye).T  # (4, N)
     b = jnp.concatenate([jnp.ones(1, c.dtype), rhs_t / _torque_scale(p)])
