@@ -31,7 +31,9 @@ Euler's equation (2) of any rotor count is :func:`euler_torque` (its right-hand 
 Monospinner's one left-handed rotor (``sigma = +1``) gives them :func:`rotor_terms`; the multicopter
 (:mod:`mcdesign.multicopter.dynamics`) its N-rotor sums. The hover torque balance (12) of both models is
 :func:`euler_torque` at ``omega_dot = 0`` (:func:`mcdesign.monospinner.hover.hover_residual`,
-:func:`mcdesign.multicopter.hover.torque_balance`).
+:func:`mcdesign.multicopter.hover.torque_balance`), in its array form. The spin ``sqrt(f / kappa_f)`` has two
+numerical forms: :func:`spin_and_inverse_root` (one reciprocal square root shared with the spin-up term) in the
+dynamics, :func:`spin_of_thrust` (a square root) in the hover and the propeller speed.
 """
 
 from __future__ import annotations
@@ -56,9 +58,10 @@ from .vehicle import VehicleParams
 
 __all__ = ["ModelOptions", "DEFAULT_OPTIONS", "BodyTerms", "body_terms", "unstack_terms", "cross", "sym_matvec",
            "quat_rotation", "symmetric_entries", "unstack", "tiny", "drag_terms", "RotorSums", "euler_torque",
-           "euler_acceleration", "spin_of_thrust", "rotor_terms", "angular_acceleration", "inertial_derivative",
-           "drag_torque", "gravity_E", "cl_kinematics", "angular_acceleration_B", "inertial_dynamics", "cl_dynamics",
-           "cl_dynamics_thrust_input", "cl_to_inertial", "inertial_to_cl", "propeller_speed", "thrust_from_speed"]
+           "euler_acceleration", "spin_of_thrust", "spin_and_inverse_root", "rotor_terms", "angular_acceleration",
+           "inertial_derivative", "drag_torque", "gravity_E", "cl_kinematics", "angular_acceleration_B",
+           "inertial_dynamics", "cl_dynamics", "cl_dynamics_thrust_input", "cl_to_inertial", "inertial_to_cl",
+           "propeller_speed", "thrust_from_speed"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,78 +162,110 @@ def drag_terms(drag, w, opts: ModelOptions, eps: float) -> list:
 
 
 class RotorSums(NamedTuple):
-    """The rotors' terms of Euler's equation (2), summed over the rotors ``i`` (struct of arrays: 3-lists of
-    scalars or lane vectors, in B). ``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] is rotor ``i``'s spin relative to the
-    air along its thrust-producing sense and ``sigma_i`` its handedness (+1 left-handed, eq. (3)).
+    """The rotors' terms of Euler's equation (2), summed over the rotors ``i``, in B: 3-vectors as 3-lists of
+    scalars or lane vectors (struct of arrays) or as (3,) arrays (array form). ``w_i = sqrt(f_i / kappa_f,i)``
+    [rad/s] is rotor ``i``'s spin relative to the air along its thrust-producing sense and ``sigma_i`` its
+    handedness (+1 left-handed, eq. (3)).
 
     ``spin_momentum`` enters (2) with the sign of the propellers' spin: their axial angular momentum
     ``sum_i I_P,i n_i (n_i . omega_PiE)`` is ``-spin_momentum`` (``n_i . omega_PiE = -sigma_i w_i``, the sign
     convention of this module), so that one left-handed rotor's terms carry no negation."""
 
-    moment: list  # sum_i (r_i x n_i f_i + sigma_i kappa_i f_i n_i): thrust moments and reaction torques (6) [N m]
-    spin_momentum: list  # L = sum_i sigma_i I_P,i w_i n_i [kg m^2/s]; the angular momentum is I_B omega - L
-    spin_momentum_rate: list | None  # dL/dt = sum_i sigma_i I_P,i w_i_dot n_i, the spin-up reaction [N m]; None: 0
+    moment: list | Array  # sum_i (r_i x n_i f_i + sigma_i kappa_i f_i n_i): thrust moments, reaction torques (6) [N m]
+    spin_momentum: list | Array  # L = sum_i sigma_i I_P,i w_i n_i [kg m^2/s]; the angular momentum is I_B omega - L
+    spin_momentum_rate: list | Array | None  # dL/dt = sum_i sigma_i I_P,i w_i_dot n_i, the spin-up reaction [N m]
 
 
-def euler_torque(inertia, drag, w, rotors: RotorSums, opts: ModelOptions, eps: float) -> list:
-    """The right-hand side of Euler's equation (2) in B, ``I_B omega_dot`` [N m] (struct of arrays):
+def _listed(v) -> bool:
+    return isinstance(v, (list, tuple))
 
-        I_B omega_dot = moment - tau_drag - omega x (I_B omega - L) + dL/dt,
 
-    ``inertia`` the inertia that turns with the body as ``(xx, yy, zz, xy, xz, yz)`` [kg m^2], ``drag`` the
-    diagonal of ``K_d`` (7) [N m s^2], ``w`` ``omega_BE^B`` [rad/s], ``rotors`` the summed rotor terms
-    (:class:`RotorSums`), ``tau_drag`` the airframe drag (7)-(8) with the sign reversed (:func:`drag_terms`,
+def _componentwise(fn, *vectors):
+    """``fn`` of 3-vectors component by component: per entry of 3-lists, elementwise on (3,) arrays."""
+    if _listed(vectors[0]):
+        return [fn(*entries) for entries in zip(*vectors)]
+    return fn(*vectors)
+
+
+def euler_torque(inertia, drag, w, rotors: RotorSums, opts: ModelOptions, eps: float):
+    """The right-hand side of Euler's equation (2) in B, ``I_B omega_dot`` [N m]:
+
+        I_B omega_dot = moment + tau_d - omega x (I_B omega - L) + dL/dt,
+
+    ``w`` ``omega_BE^B`` [rad/s], ``drag`` the diagonal of ``K_d`` (7) [N m s^2], ``rotors`` the summed rotor terms
+    (:class:`RotorSums`), ``tau_d`` the airframe drag torque (7)-(8) (:func:`drag_terms` with the sign reversed;
     ``eps`` keeps ``|omega|`` differentiable at 0). At ``omega_dot = 0`` and ``dL/dt = 0`` it is the hover torque
-    balance (12)."""
+    balance (12).
+
+    One body for two representations, all arguments in the same one:
+
+    * 3-lists of scalars or lane vectors, ``inertia`` the entries ``(xx, yy, zz, xy, xz, yz)`` [kg m^2] (struct of
+      arrays: the engine, the fused kernel, the linearization);
+    * (3,) arrays, ``inertia`` the (3, 3) matrix [kg m^2] (array form: the hovers' Newton iterations, whose roots
+      are sensitive to the rounding of the residual; ``I_B omega`` is one matrix product and the residual of (12),
+      ``omega x h - (moment + tau_d)``, is formed in that order and negated, which is exact)."""
     L = rotors.spin_momentum
-    Iw = sym_matvec(inertia, w)
-    h = [Iw[i] - L[i] for i in range(3)]
-    wxh = cross(w, h)
-    d = drag_terms(drag, w, opts, eps)
-    rhs = [rotors.moment[i] - d[i] - wxh[i] for i in range(3)]
+    rhs: list | Array
+    if _listed(w):
+        Iw = sym_matvec(inertia, w)
+        wxh = cross(w, [Iw[i] - L[i] for i in range(3)])
+        d = drag_terms(drag, w, opts, eps)
+        rhs = [rotors.moment[i] - d[i] - wxh[i] for i in range(3)]
+    else:
+        tau_d = -jnp.stack(drag_terms(unstack(drag), unstack(w), opts, eps))  # (7)-(8)
+        # omega x h - (moment + tau_d), the residual of (12) as the hovers read it, negated (exactly)
+        rhs = -(jnp.cross(w, inertia @ w - L) - (jnp.asarray(rotors.moment) + tau_d))
     if rotors.spin_momentum_rate is not None:
-        rhs = [rhs[i] + rotors.spin_momentum_rate[i] for i in range(3)]
+        rhs = _componentwise(lambda r, dL: r + dL, rhs, rotors.spin_momentum_rate)
     return rhs
 
 
 def euler_acceleration(inertia, inertia_inv, drag, w, rotors: RotorSums, opts: ModelOptions, eps: float) -> list:
-    """Euler's equation (2) solved for ``omega_dot_BE^B`` [rad/s^2] (struct of arrays): ``inertia_inv``
-    (``(xx, yy, zz, xy, xz, yz)`` of the inverse of ``inertia`` [1/(kg m^2)]) times :func:`euler_torque`; a
-    product with the inverse, not a solve, so that it stays elementwise arithmetic in the fused kernel."""
+    """Euler's equation (2) solved for ``omega_dot_BE^B`` [rad/s^2] (struct of arrays, 3-lists):
+    ``inertia_inv`` (``(xx, yy, zz, xy, xz, yz)`` of the inverse of ``inertia`` [1/(kg m^2)]) times
+    :func:`euler_torque`; a product with the inverse, not a solve, so that it stays elementwise arithmetic in the
+    fused kernel."""
     return sym_matvec(inertia_inv, euler_torque(inertia, drag, w, rotors, opts, eps))
 
 
-def spin_of_thrust(thrust_coefficient, inv_thrust_coefficient, f, eps: float):
-    """(5) inverted on the thrust-producing branch, elementwise: ``(w, 1 / sqrt(kappa_f f))`` with the spin
-    ``w = (f / kappa_f)^(1/2) = kappa_f f / (kappa_f sqrt(kappa_f f))`` [rad/s] (one reciprocal square root; the
-    spin-up rate is ``w_dot = f_dot / (2 sqrt(kappa_f f))``). ``thrust_coefficient`` ``kappa_f`` [N s^2],
-    ``inv_thrust_coefficient`` its reciprocal, ``f`` [N]; ``eps`` bounds ``kappa_f f`` below, so ``f <= 0`` gives
-    ``w = sqrt(eps) / kappa_f`` with derivative 0."""
+def spin_of_thrust(thrust_coefficient, f):
+    """(5) inverted on the thrust-producing branch: the spin ``w = sqrt(max(f, 0) / kappa_f)`` [rad/s] relative to
+    the air, elementwise (``thrust_coefficient`` ``kappa_f`` [N s^2], ``f`` [N]); the hover's form (a correctly
+    rounded square root), :func:`spin_and_inverse_root` the dynamics'."""
+    return jnp.sqrt(jnp.maximum(f, 0.0) / thrust_coefficient)
+
+
+def spin_and_inverse_root(thrust_coefficient, inv_thrust_coefficient, f, eps: float):
+    """The spin of :func:`spin_of_thrust` and ``1 / sqrt(kappa_f f)`` (the factor of the spin-up rate ``w_dot =
+    f_dot / (2 sqrt(kappa_f f))``) with one reciprocal square root, elementwise: ``w = kappa_f f / (kappa_f
+    sqrt(kappa_f f))``, the form of the dynamics (of the fused kernel's arithmetic). ``inv_thrust_coefficient`` is
+    ``1 / kappa_f``; ``eps`` bounds ``kappa_f f`` below, so ``f <= 0`` gives the finite ``w = sqrt(eps) /
+    kappa_f``, though not a finite derivative (a caller that differentiates at ``f <= 0`` guards ``f``, as
+    :func:`mcdesign.multicopter.dynamics.angular_acceleration_B` does)."""
     kff = jnp.maximum(thrust_coefficient * f, eps)
     ir = jax.lax.rsqrt(kff)
     return kff * ir * inv_thrust_coefficient, ir
 
 
-def rotor_terms(b: BodyTerms, f, f_dot, eps: float) -> RotorSums:
-    """The :class:`RotorSums` of the Monospinner's one left-handed rotor (``sigma = +1``) at thrust ``f`` [N]
-    with rate ``f_dot`` [N/s] (None: no spin-up term): ``r_P x n_P f + kappa f n_P``, ``I_P w n_P`` and
-    ``I_P w_dot n_P`` (:func:`spin_of_thrust`; ``eps`` bounds ``kappa_f f`` below)."""
+def rotor_terms(b: BodyTerms, f, spin, spinup=None) -> RotorSums:
+    """The :class:`RotorSums` of the Monospinner's one left-handed rotor (``sigma = +1``) at thrust ``f`` [N] and
+    spin ``spin`` = ``w`` [rad/s]: ``r_P x n_P f + kappa f n_P``, ``I_P w n_P`` and ``spinup n_P`` with ``spinup
+    = I_P w_dot`` [N m] (None: no spin-up term). ``b``'s leaves as 3-lists (struct of arrays) or arrays (array
+    form, :func:`body_terms`)."""
     n = b.thrust_direction
-    spin, ir = spin_of_thrust(b.thrust_coefficient, b.inv_thrust_coefficient, f, eps)
-    moment = [b.arm[i] * f + n[i] * (b.torque_to_thrust * f) for i in range(3)]
-    L = [b.propeller_inertia * spin * n[i] for i in range(3)]
-    rate = None
-    if f_dot is not None:
-        spinup = b.propeller_inertia * f_dot * (0.5 * ir)
-        rate = [n[i] * spinup for i in range(3)]
+    moment = _componentwise(lambda a, ni: a * f + ni * (b.torque_to_thrust * f), b.arm, n)
+    L = _componentwise(lambda ni: b.propeller_inertia * spin * ni, n)
+    rate = None if spinup is None else _componentwise(lambda ni: ni * spinup, n)
     return RotorSums(moment, L, rate)
 
 
 def angular_acceleration(b: BodyTerms, w, f, f_dot, opts: ModelOptions, eps: float) -> list:
     """The Monospinner's Euler equation (2) solved for ``omega_dot_BE^B`` [rad/s^2] (struct of arrays):
-    :func:`euler_acceleration` of its one rotor (:func:`rotor_terms`), the spin-up reaction included with
-    ``opts.spinup_torque``."""
-    rotors = rotor_terms(b, f, f_dot if opts.spinup_torque else None, eps)
+    :func:`euler_acceleration` of its one rotor (:func:`rotor_terms`, the spin of :func:`spin_and_inverse_root`),
+    the spin-up reaction ``I_P f_dot / (2 sqrt(kappa_f f))`` included with ``opts.spinup_torque``."""
+    spin, ir = spin_and_inverse_root(b.thrust_coefficient, b.inv_thrust_coefficient, f, eps)
+    spinup = b.propeller_inertia * f_dot * (0.5 * ir) if opts.spinup_torque else None
+    rotors = rotor_terms(b, f, spin, spinup)
     return euler_acceleration(b.inertia, b.inertia_inv, b.drag, w, rotors, opts, eps)
 
 
@@ -278,7 +313,7 @@ def thrust_from_speed(p: VehicleParams, Omega, omega_B):
 
 def propeller_speed(p: VehicleParams, f, omega_B):
     """Inverse of :func:`thrust_from_speed` on the thrust-producing branch: ``Omega`` [rad/s]."""
-    return p.n_P_B @ omega_B + jnp.sqrt(jnp.maximum(f, 0.0) / p.thrust_coefficient)
+    return p.n_P_B @ omega_B + spin_of_thrust(p.thrust_coefficient, f)
 
 
 def angular_acceleration_B(p: VehicleParams, omega_B, f, f_dot=0.0, opts: ModelOptions = DEFAULT_OPTIONS,

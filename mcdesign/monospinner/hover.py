@@ -24,7 +24,16 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .dynamics import DEFAULT_OPTIONS, ModelOptions, body_terms, euler_torque, rotor_terms, tiny, unstack, unstack_terms
+from .dynamics import (
+    DEFAULT_OPTIONS,
+    ModelOptions,
+    body_terms,
+    euler_torque,
+    propeller_speed,
+    rotor_terms,
+    spin_of_thrust,
+    tiny,
+)
 from .vehicle import VehicleParams
 
 __all__ = ["HoverSolution", "Equilibrium", "hover_residual", "planar_initial_guess", "solve_hover",
@@ -74,14 +83,14 @@ def hover_residual(w, p: VehicleParams, opts: ModelOptions = DEFAULT_OPTIONS):
     """(12) with (11) substituted at the body rate ``w`` [rad/s] in B: ``omega x h - r_P x n_P f - kappa f n_P -
     tau_d``, divided by the torque scale ``m g (|r_P| + kappa)`` (dimensionless). It is the right-hand side of
     Euler's equation (2) at ``omega_dot = 0`` with the sign reversed (:func:`mcdesign.monospinner.dynamics.euler_torque`
-    of the rotor's :func:`~mcdesign.monospinner.dynamics.rotor_terms`), the equation of the multicopter's
+    in its array form, of the rotor's :func:`~mcdesign.monospinner.dynamics.rotor_terms` with the spin of
+    :func:`~mcdesign.monospinner.dynamics.spin_of_thrust`), the equation of the multicopter's
     :func:`mcdesign.multicopter.hover.torque_balance`."""
     f = _thrust(p, w)
-    eps = tiny(w.dtype)
-    b = unstack_terms(body_terms(p))
-    rhs = euler_torque(b.inertia, b.drag, unstack(w), rotor_terms(b, f, None, eps), opts, eps)
+    rotors = rotor_terms(body_terms(p), f, spin_of_thrust(p.thrust_coefficient, f))
+    rhs = euler_torque(p.inertia_B, p.drag_B, w, rotors, opts, tiny(w.dtype))
     scale = p.mass * p.gravity * (jnp.linalg.norm(p.r_P_B) + p.torque_to_thrust)
-    return -jnp.stack(rhs) / scale
+    return -rhs / scale
 
 
 def planar_initial_guess(p: VehicleParams):
@@ -169,7 +178,7 @@ def solve_hover(p: VehicleParams, opts: ModelOptions = DEFAULT_OPTIONS, *, omega
     w = jnp.where(ok, w_corr, w_fixed)
     f = _thrust(p, w)
     omega = jnp.linalg.norm(w)
-    Omega = p.n_P_B @ w + jnp.sqrt(jnp.maximum(f, 0.0) / p.thrust_coefficient)
+    Omega = propeller_speed(p, f, w)
     return HoverSolution(w, Omega, f, omega, w / omega, ok, code, resids[i])
 
 

@@ -21,11 +21,13 @@ Euler's equation (2) summed over the rotors, with ``h = I_eff omega + sum_active
 the last (spin-up) term with ``w_i_dot = f_i_dot / (2 sqrt(kappa_f,i f_i))`` (option ``spinup_torque``). The
 equation itself is the Monospinner's :func:`mcdesign.monospinner.dynamics.euler_acceleration` (and
 :func:`~mcdesign.monospinner.dynamics.euler_torque`, its right-hand side): this module forms the N-rotor sums
-(:func:`rotor_sums`) and hands them over. The sums are written so that one working left-handed rotor gives the bits
-of the Monospinner's :func:`~mcdesign.monospinner.dynamics.rotor_terms` (the same spin formula,
-:func:`~mcdesign.monospinner.dynamics.spin_of_thrust`, and the same order of the products), so
-:func:`angular_acceleration_B` of :func:`mcdesign.multicopter.vehicle.from_monospinner` is the Monospinner's
-:func:`mcdesign.monospinner.dynamics.angular_acceleration_B` exactly.
+(:func:`rotor_sums`) and hands them over. The sums are written so that one working left-handed rotor with a positive
+thrust gives the bits of the Monospinner's :func:`~mcdesign.monospinner.dynamics.rotor_terms` (the same spin
+formulas, :func:`~mcdesign.monospinner.dynamics.spin_and_inverse_root` in the dynamics and
+:func:`~mcdesign.monospinner.dynamics.spin_of_thrust` in the hover, and the same order of the products), so
+:func:`angular_acceleration_B` of :func:`mcdesign.multicopter.vehicle.from_monospinner` is the arithmetic of the
+Monospinner's :func:`mcdesign.monospinner.dynamics.angular_acceleration_B` (the same bits, evaluated op by op; a
+compiled program may fuse the two differently).
 
 State layouts (flat vectors), ``N`` rotors:
 
@@ -51,6 +53,7 @@ from ..monospinner.dynamics import (
     euler_acceleration,
     gravity_E,
     inertial_to_cl,
+    spin_and_inverse_root,
     spin_of_thrust,
     symmetric_entries,
     tiny,
@@ -64,21 +67,12 @@ __all__ = ["ModelOptions", "DEFAULT_OPTIONS", "rotor_spin", "thrust_force_B", "r
            "inertial_to_cl", "propeller_speed", "gravity_E"]
 
 
-def _spin(p: MulticopterParams, f: Float[Array, " N"]):
-    """``(w, 1 / sqrt(kappa_f f))`` per rotor: :func:`mcdesign.monospinner.dynamics.spin_of_thrust` where
-    ``f_i > 0`` (the same bits), ``w_i = 0`` and ``1 / sqrt(tiny)`` where ``f_i <= 0`` (there with derivative 0: the
-    thrusts of failed rotors and of rotors at their lower bound are differentiated by the hover's Newton method),
-    ``w_i = 0`` for the failed rotors."""
-    eps = tiny(f.dtype)
-    pos = f > 0
-    w, ir = spin_of_thrust(p.thrust_coefficient, 1.0 / p.thrust_coefficient, jnp.where(pos, f, 1.0), eps)
-    return p.active * jnp.where(pos, w, 0.0), jnp.where(pos, ir, jax.lax.rsqrt(jnp.asarray(eps, f.dtype)))
-
-
 def rotor_spin(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, " N"]:
-    """``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] of the working rotors, 0 for failed ones and for ``f_i <= 0`` (where
-    the derivative is 0 rather than infinite); :func:`mcdesign.monospinner.dynamics.spin_of_thrust`."""
-    return _spin(p, f)[0]
+    """``w_i = sqrt(f_i / kappa_f,i)`` [rad/s] of the working rotors
+    (:func:`mcdesign.monospinner.dynamics.spin_of_thrust`, the hover's form), 0 for failed ones and for ``f_i <= 0``
+    (where the derivative is 0 rather than infinite)."""
+    pos = f > 0
+    return p.active * jnp.where(pos, spin_of_thrust(p.thrust_coefficient, jnp.where(pos, f, 1.0)), 0.0)
 
 
 def propeller_speed(p: MulticopterParams, f: Float[Array, " N"], omega_B: Float[Array, "3"]) -> Float[Array, " N"]:
@@ -99,31 +93,40 @@ def rotor_torque_B(p: MulticopterParams, f: Float[Array, " N"]) -> Float[Array, 
     return fa @ jnp.cross(p.r_P_B, p.n_P_B) + (fa * p.handedness * p.torque_to_thrust) @ p.n_P_B
 
 
-def rotor_sums(p: MulticopterParams, f: Float[Array, " N"], f_dot: Float[Array, " N"] | None = None) -> RotorSums:
-    """The rotors' terms of (2) summed over the working rotors at the thrusts ``f`` [N] and, unless None, their
-    rates ``f_dot`` [N/s] (:class:`mcdesign.monospinner.dynamics.RotorSums`, 3-lists of scalars in B):
-    :func:`rotor_torque_B`, ``L = sum_active sigma_i I_P,i w_i n_i`` [kg m^2/s] and ``dL/dt = sum_active sigma_i
-    I_P,i w_i_dot n_i`` [N m] with ``w_i_dot = f_i_dot / (2 sqrt(kappa_f,i f_i))``."""
-    w, ir = _spin(p, f)
-    sigma_I = p.handedness * p.propeller_inertia
-    rate = None
-    if f_dot is not None:
-        rate = unstack(((p.active * sigma_I) * f_dot * (0.5 * ir)) @ p.n_P_B)
-    return RotorSums(unstack(rotor_torque_B(p, f)), unstack((sigma_I * w) @ p.n_P_B), rate)
+def rotor_sums(p: MulticopterParams, f: Float[Array, " N"], spin: Float[Array, " N"],
+               spinup: Float[Array, " N"] | None = None) -> RotorSums:
+    """The rotors' terms of (2) summed over the working rotors (:class:`mcdesign.monospinner.dynamics.RotorSums`,
+    (3,) arrays in B) at the thrusts ``f`` [N] with the spins ``spin`` = ``w_i`` [rad/s] (0 for failed rotors):
+    :func:`rotor_torque_B`, ``L = sum_i sigma_i I_P,i w_i n_i`` [kg m^2/s] and, unless ``spinup`` is None, ``dL/dt
+    = sum_i spinup_i n_i`` [N m] with ``spinup_i = sigma_i I_P,i w_i_dot`` (0 for failed rotors)."""
+    L = (p.handedness * p.propeller_inertia * spin) @ p.n_P_B
+    return RotorSums(rotor_torque_B(p, f), L, None if spinup is None else spinup @ p.n_P_B)
 
 
 def angular_acceleration_B(p: MulticopterParams, omega_B, f, f_dot=None, opts: ModelOptions = DEFAULT_OPTIONS,
                            inertia_inv=None):
     """Solve (2) for ``omega_dot_BE^B`` [rad/s^2] given the thrusts ``f`` (N,) and, with ``opts.spinup_torque``,
-    their rates ``f_dot`` (N,): :func:`mcdesign.monospinner.dynamics.euler_acceleration` of :func:`rotor_sums`
-    with the inertia :func:`mcdesign.multicopter.vehicle.effective_inertia`. ``inertia_inv`` (optional, ``I_eff^-1``
-    [1/(kg m^2)]) is the inverse the plant holds; without it the inverse is formed by
-    :func:`mcdesign.rotations.inv3`."""
+    their rates ``f_dot`` (N,): :func:`mcdesign.monospinner.dynamics.euler_acceleration` (struct of arrays) of
+    :func:`rotor_sums` with the inertia :func:`mcdesign.multicopter.vehicle.effective_inertia`. The spins and the
+    spin-up factors ``1 / sqrt(kappa_f f)`` are :func:`mcdesign.monospinner.dynamics.spin_and_inverse_root` where
+    ``f_i > 0`` (the Monospinner's dynamics), ``w_i = 0`` and ``1 / sqrt(tiny)`` where ``f_i <= 0`` (there with
+    derivative 0). ``inertia_inv`` (optional, ``I_eff^-1`` [1/(kg m^2)]) is the inverse the plant holds; without
+    it the inverse is formed by :func:`mcdesign.rotations.inv3`."""
+    eps = tiny(omega_B.dtype)
+    pos = f > 0
+    w, ir = spin_and_inverse_root(p.thrust_coefficient, 1.0 / p.thrust_coefficient, jnp.where(pos, f, 1.0), eps)
+    w = p.active * jnp.where(pos, w, 0.0)
+    spinup = None
+    if opts.spinup_torque and f_dot is not None:
+        ir = jnp.where(pos, ir, jax.lax.rsqrt(jnp.asarray(eps, ir.dtype)))
+        spinup = (p.active * p.handedness * p.propeller_inertia) * f_dot * (0.5 * ir)
+    sums = rotor_sums(p, f, w, spinup)
+    rate = None if sums.spin_momentum_rate is None else unstack(sums.spin_momentum_rate)
+    rotors = RotorSums(unstack(sums.moment), unstack(sums.spin_momentum), rate)
     inertia = effective_inertia(p)
     inertia_inv = inv3(inertia) if inertia_inv is None else inertia_inv
-    rotors = rotor_sums(p, f, f_dot if opts.spinup_torque else None)
     w_dot = euler_acceleration(unstack(symmetric_entries(inertia)), unstack(symmetric_entries(inertia_inv)),
-                               unstack(p.drag_B), unstack(omega_B), rotors, opts, tiny(omega_B.dtype))
+                               unstack(p.drag_B), unstack(omega_B), rotors, opts, eps)
     return jnp.stack(w_dot)
 
 

@@ -49,11 +49,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ..monospinner.dynamics import RotorSums, euler_torque, symmetric_entries, tiny, unstack
+from ..monospinner.dynamics import RotorSums, euler_torque, tiny
 from .dynamics import (
     DEFAULT_OPTIONS,
     ModelOptions,
     propeller_speed,
+    rotor_spin,
     rotor_sums,
     rotor_torque_B,
     thrust_force_B,
@@ -111,19 +112,18 @@ def _torque_scale(p):
 
 def _hover_torque(p, w, rotors: RotorSums, opts):
     """``-I_eff omega_dot`` [N m] at the body rate ``w`` [rad/s] and no spin-up: ``omega x h - torques``, minus the
-    right-hand side of (2) (:func:`mcdesign.monospinner.dynamics.euler_torque`)."""
-    rhs = euler_torque(unstack(symmetric_entries(effective_inertia(p))), unstack(p.drag_B), unstack(w), rotors, opts,
-                       tiny(w.dtype))
-    return -jnp.stack(rhs)
+    right-hand side of (2) (:func:`mcdesign.monospinner.dynamics.euler_torque` in its array form)."""
+    return -euler_torque(effective_inertia(p), p.drag_B, w, rotors, opts, tiny(w.dtype))
 
 
 def torque_balance(p: MulticopterParams, omega_B, f, opts: ModelOptions = DEFAULT_OPTIONS) -> Float[Array, "3"]:
     """The torque balance (12) at the body rate ``omega_B`` [rad/s] and the thrusts ``f`` [N], ``omega x h -
     sum_active (r_i x n_i f_i + sigma_i kappa_i f_i n_i) - tau_d``, over ``m g (max |r_i| + max kappa_i)``
-    (dimensionless): the right-hand side of Euler's equation (2) at ``omega_dot = 0`` with the sign reversed. For
-    one left-handed rotor at the thrust (11) it is the Monospinner's :func:`mcdesign.monospinner.hover.hover_residual`
-    exactly."""
-    return _hover_torque(p, omega_B, rotor_sums(p, f), opts) / _torque_scale(p)
+    (dimensionless): the right-hand side of Euler's equation (2) at ``omega_dot = 0`` with the sign reversed, with
+    the spins of :func:`mcdesign.multicopter.dynamics.rotor_spin`. For one left-handed rotor at the thrust (11) it is
+    the arithmetic of the Monospinner's :func:`mcdesign.monospinner.hover.hover_residual` (the same bits, evaluated op
+    by op)."""
+    return _hover_torque(p, omega_B, rotor_sums(p, f, rotor_spin(p, f)), opts) / _torque_scale(p)
 
 
 def hover_equations(p: MulticopterParams, n_a, omega, f, opts: ModelOptions = DEFAULT_OPTIONS) -> Float[Array, "4"]:
@@ -234,7 +234,7 @@ def _initial_thrusts(p, c, omega, opts):
     N = n_rotors(p)
     eye = jnp.eye(N, dtype=c.dtype)
     w = omega * c
-    zero = [jnp.zeros((), c.dtype)] * 3
+    zero = jnp.zeros(3, c.dtype)
     rhs_t = _hover_torque(p, w, RotorSums(zero, zero, None), opts)
     cols = jax.vmap(lambda e: jnp.concatenate([(thrust_force_B(p, e) @ c)[None] / _weight(p),
                                                rotor_torque_B(p, e) / _torque_scale(p)]))(eye).T  # (4, N)
