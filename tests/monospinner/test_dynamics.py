@@ -203,6 +203,32 @@ def test_drag_forms(paper_params):
         ModelOptions(drag="cubic")
 
 
+@pytest.mark.parametrize("drag", ["norm", "axis"])
+def test_euler_torque_is_one_equation_in_both_forms(paper_params, drag):
+    """(2)'s right-hand side in struct-of-arrays form (3-lists: the dynamics) and in array form ((3,) arrays: the
+    hovers) agree to rounding, and both vanish at the hover (12)."""
+    from mcdesign.monospinner import dynamics as dyn
+    from mcdesign.monospinner.hover import solve_hover
+
+    opts, p, eps = ModelOptions(drag=drag), paper_params, dyn.tiny(jnp.float64)
+    inertia = dyn.unstack(dyn.symmetric_entries(p.inertia_B))
+
+    def both(w, rotors: dyn.RotorSums):
+        listed = dyn.euler_torque(inertia, dyn.unstack(p.drag_B), dyn.unstack(w),
+                                  dyn.RotorSums(*(dyn.unstack(v) for v in rotors)), opts, eps)
+        return np.asarray(jnp.stack(listed)), np.asarray(dyn.euler_torque(p.inertia_B, p.drag_B, w, rotors, opts, eps))
+
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        w = jnp.asarray(rng.normal(size=3) * 30.0)
+        listed, arrays = both(w, dyn.RotorSums(*(jnp.asarray(rng.normal(size=3)) * s for s in (0.1, 1e-3, 1.0))))
+        np.testing.assert_allclose(arrays, listed, rtol=1e-13, atol=1e-15)
+    h = solve_hover(p, opts)
+    rotors = dyn.rotor_terms(dyn.body_terms(p), h.f, dyn.spin_of_thrust(p.thrust_coefficient, h.f))
+    for rhs in both(h.omega_BE_B, rotors._replace(spin_momentum_rate=jnp.zeros(3))):
+        assert np.max(np.abs(rhs)) < 1e-13 * float(p.mass * p.gravity * jnp.linalg.norm(p.r_P_B))
+
+
 def test_motor_first_order_and_thrust_direction(paper_params):
     x = jnp.concatenate([jnp.zeros(6), jnp.array([1.0, 0, 0, 0]), jnp.zeros(3), jnp.array([1.0])])
     xdot = np.asarray(_inertial_rhs(paper_params, x, jnp.asarray(2.5)))
